@@ -1,0 +1,33 @@
+"""Shared fixtures: real data location, default dtype."""
+from __future__ import annotations
+
+import os
+import pathlib
+
+import pytest
+import torch
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def data_dir() -> pathlib.Path | None:
+    """`$TORCHINS_DATA`, else `../shared/data` beside the project; None when neither exists."""
+    env = os.environ.get("TORCHINS_DATA")
+    for cand in ([pathlib.Path(env)] if env else []) + [ROOT.parent / "shared" / "data"]:
+        if cand.is_dir():
+            return cand
+    return None
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> pathlib.Path:
+    d = data_dir()
+    if d is None:
+        pytest.skip("real data folder ../shared/data (or $TORCHINS_DATA) is absent")
+    return d
+
+
+@pytest.fixture(autouse=True)
+def _float64_default():
+    torch.set_default_dtype(torch.float64)
+    yield
