@@ -1,0 +1,109 @@
+"""Validation helpers for YAML scenario files: every error names the file, the key path and what was expected."""
+from __future__ import annotations
+
+import difflib
+import math
+import pathlib
+from typing import Any, Iterable
+
+import yaml
+
+from .errors import TorchinsError, describe
+
+
+class Section:
+    """A mapping read from a config file, remembering where it came from (`file: a.b.c`) for error messages."""
+
+    def __init__(self, data: Any, where: str, path: str = ""):
+        self.where, self.path = where, path
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise TorchinsError(f"{self._loc()}: got {describe(data)}: expected a mapping of keys to values")
+        self.data = data
+
+    def _loc(self, key: str | None = None) -> str:
+        p = ".".join(x for x in (self.path, key) if x)
+        return f"{self.where}: {p}" if p else self.where
+
+    def error(self, key: str | None, msg: str) -> TorchinsError:
+        return TorchinsError(f"{self._loc(key)}: {msg}")
+
+    def check_keys(self, allowed: Iterable[str], required: Iterable[str] = ()) -> None:
+        allowed = list(allowed)
+        for k in self.data:
+            if k not in allowed:
+                close = difflib.get_close_matches(str(k), allowed, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else f"; expected one of {', '.join(allowed)}"
+                raise self.error(str(k), f"unknown key{hint}")
+        for k in required:
+            if k not in self.data:
+                raise self.error(k, "missing required key")
+
+    def __contains__(self, key):
+        return key in self.data
+
+    def section(self, key: str, default: Any = None) -> "Section":
+        return Section(self.data.get(key, default), self.where, ".".join(x for x in (self.path, key) if x))
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return self.data.get(key, default)
+
+    def number(self, key: str, default: Any = None, lo: float = -math.inf, hi: float = math.inf,
+               lo_open: bool = False, integer: bool = False) -> Any:
+        v = self.data.get(key, default)
+        if v is None:
+            if default is None and key not in self.data:
+                raise self.error(key, "missing required key")
+            return None
+        kind = "an integer" if integer else "a number"
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not float(v).is_integer()):
+            raise self.error(key, f"got {describe(v)}: expected {kind}")
+        ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
+        if not ok:
+            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+            raise self.error(key, f"got {describe(v)}: expected {kind} in {rng}")
+        return int(v) if integer else float(v)
+
+    def string(self, key: str, default: Any = None, choices: Iterable[str] | None = None) -> Any:
+        v = self.data.get(key, default)
+        if v is None:
+            if key not in self.data and default is None:
+                raise self.error(key, "missing required key")
+            return None
+        if not isinstance(v, str):
+            raise self.error(key, f"got {describe(v)}: expected a string")
+        if choices is not None and v not in (choices := list(choices)):
+            close = difflib.get_close_matches(v, choices, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise self.error(key, f"got {v!r}{hint}: expected one of {', '.join(choices)}")
+        return v
+
+    def boolean(self, key: str, default: bool) -> bool:
+        v = self.data.get(key, default)
+        if not isinstance(v, bool):
+            raise self.error(key, f"got {describe(v)}: expected true or false")
+        return v
+
+    def path_value(self, key: str, base: pathlib.Path) -> pathlib.Path:
+        """A file path relative to the config file's folder (absolute paths kept); must exist."""
+        v = self.string(key)
+        p = pathlib.Path(v)
+        if not p.is_absolute():
+            p = (base / p).resolve()
+        if not p.exists():
+            raise self.error(key, f"file {v!r} does not exist (looked for {p})")
+        return p
+
+
+def load_yaml(path: str | pathlib.Path) -> Section:
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise TorchinsError(f"{path}: no such config file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise TorchinsError(f"{path}: invalid YAML{at}: {getattr(e, 'problem', e)}") from None
+    return Section(data, str(path))
