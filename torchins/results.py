@@ -1,0 +1,93 @@
+"""Monte-Carlo results and their file format.
+
+A result is saved as one `.npz` file (numpy's zip of `.npy` arrays, no pickles) holding the arrays below in
+float64 / int64 and an entry `metadata`: a 0-d unicode array containing JSON. It reads without torchins:
+
+    z = numpy.load("run.npz"); meta = json.loads(str(z["metadata"])); err = z["position_error"]
+
+Arrays (N runs, E output epochs, S sensor-error states):
+    times (E,) s; run_ids (N,); position_error (N, E, 3) m, p_hat - p (NED); velocity_error (N, E, 3) m/s;
+    orientation_error (N, E, 3) rad, Log(R_hat^T R) (body frame); covariance (N, E, 6, 6) of
+    [position_error, orientation_error]; sensor_states (N, E, S) estimated sensor-error states (channel units);
+    sensor_variances (N, E, S) their variances. metadata["state_labels"] names the S states.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .errors import TorchinsError
+
+FORMAT = "torchins.MonteCarloResult/1"
+ARRAYS = ("times", "run_ids", "position_error", "velocity_error", "orientation_error", "covariance",
+          "sensor_states", "sensor_variances")
+
+
+@dataclass
+class MonteCarloResult:
+    """Outputs of `torchins.monte_carlo` (torch tensors, shapes and units in the module docstring)."""
+
+    times: torch.Tensor
+    run_ids: torch.Tensor
+    position_error: torch.Tensor
+    velocity_error: torch.Tensor
+    orientation_error: torch.Tensor
+    covariance: torch.Tensor
+    sensor_states: torch.Tensor
+    sensor_variances: torch.Tensor
+    state_labels: tuple = ()
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.position_error.shape[0])
+
+    @property
+    def n_epochs(self) -> int:
+        return int(self.times.shape[0])
+
+    def __repr__(self):
+        return (f"MonteCarloResult(n_runs={self.n_runs}, n_epochs={self.n_epochs}, "
+                f"t=[{float(self.times[0]) if self.n_epochs else 0:g}, {float(self.times[-1]) if self.n_epochs else 0:g}] s, "
+                f"states={len(self.state_labels)})")
+
+    def select(self, runs) -> "MonteCarloResult":
+        """The result restricted to runs at positions `runs` (index, slice or boolean mask over N)."""
+        kw = {k: getattr(self, k)[runs] for k in ARRAYS if k != "times"}
+        return MonteCarloResult(times=self.times, state_labels=self.state_labels, metadata=dict(self.metadata), **kw)
+
+    def save(self, path: str | os.PathLike) -> pathlib.Path:
+        """Write the `.npz` file described in the module docstring (atomically: temp file, then rename)."""
+        path = pathlib.Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(path.suffix + ".npz")
+        meta = dict(self.metadata, format=FORMAT, state_labels=list(self.state_labels))
+        arrays = {k: getattr(self, k).detach().cpu().numpy() for k in ARRAYS}
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, metadata=np.array(json.dumps(meta)), **arrays)
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "MonteCarloResult":
+        path = pathlib.Path(path)
+        try:
+            z = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise TorchinsError(f"{path}: cannot read a Monte-Carlo result: {e}") from None
+        with z:
+            missing = [k for k in ARRAYS + ("metadata",) if k not in z.files]
+            if missing:
+                raise TorchinsError(f"{path}: missing entries {missing}: expected a file written by MonteCarloResult.save")
+            meta = json.loads(str(z["metadata"]))
+            if meta.get("format") != FORMAT:
+                raise TorchinsError(f"{path}: format = {meta.get('format')!r}: expected {FORMAT!r}")
+            arrays = {k: torch.from_numpy(np.array(z[k])) for k in ARRAYS}
+        labels = tuple(meta.pop("state_labels", ()))
+        meta.pop("format", None)
+        return cls(state_labels=labels, metadata=meta, **arrays)
