@@ -189,6 +189,10 @@ def test_smoothing_a_smooth_trajectory_changes_little():
     assert float(_rot_err(sm.R, traj.R).max()) < 1e-5
     with pytest.raises(TorchinsError, match=r"cutoff = 0: expected a cutoff frequency > 0"):
         traj.smooth(cutoff=0)
+    with pytest.raises(TorchinsError, match=r"figure_eight: attitude_cutoff = -1: expected a cutoff frequency"):
+        traj.smooth(attitude_cutoff=-1)
+    with pytest.raises(TorchinsError, match=r"cutoff = \(1, 2\): expected one cutoff frequency or \(north"):
+        traj.smooth(cutoff=(1, 2))
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ does so to ~1e-9 m over tens of thousands of steps, and both are handled here:
 * `mechanize` integrates with compensated (error-free two-sum) accumulation: the attitude is advanced as
   `R + R (Exp(w dt) - I)` with `Exp(w dt) - I` computed without the leading identity, and velocity and position
   are compensated prefix sums. A plain Euler loop (`mechanize_step` repeated) accumulates a random walk of
-  rounding errors in the attitude that gravity turns into ~1e-8 m over 600 s at 100 Hz.
+  rounding errors in the attitude that gravity turns into a few 1e-9 m over 600 s at 100 Hz.
 """
 from __future__ import annotations
 
@@ -75,6 +75,11 @@ def _compensated_cumsum(x: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.
     return hi, torch.cumsum((u - hi) + r, dim)
 
 
+def _add_gravity(x: torch.Tensor, g: float) -> torch.Tensor:
+    """`x + (0, 0, g)` for `x (..., 3)`, without creating a host tensor (keeps the filter loop on the device)."""
+    return torch.cat((x[..., :2], x[..., 2:] + g), -1)
+
+
 def _matvec(M: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return (M @ x[..., None])[..., 0]
 
@@ -124,8 +129,7 @@ def mechanize_step(p: torch.Tensor, v: torch.Tensor, R: torch.Tensor, w: torch.T
     `(p + v dt, v + (R f + g_n) dt, R Exp(w dt))`. Plain float arithmetic: repeating it over very long runs
     accumulates rounding errors that `mechanize` compensates.
     """
-    g_n = gravity_vector(g, like=v)
-    return p + v * dt, v + (_matvec(R, f) + g_n) * dt, R @ so3.exp(w * dt)
+    return p + v * dt, v + _add_gravity(_matvec(R, f), g) * dt, R @ so3.exp(w * dt)
 
 
 def _broadcast_inputs(p0, v0, R0, gyro, accel):
@@ -158,7 +162,8 @@ def mechanize(p0: torch.Tensor, v0: torch.Tensor, R0: torch.Tensor, gyro: torch.
     0..K: `p (..., K+1, 3)`, `v (..., K+1, 3)`, `R (..., K+1, 3, 3)`.
 
     `compensated=True` (default) evaluates the same recursion with error-free accumulation (see the module
-    docstring): noise-free readings from `imu_from_trajectory` then reproduce a 600 s, 100 Hz flight to ~1e-11 m.
+    docstring): noise-free readings from `imu_from_trajectory` then reproduce a 600 s, 100 Hz flight to ~1e-10 m
+    (plain Euler: ~3e-9 m).
     `compensated=False` simply repeats `mechanize_step` (the filter's arithmetic). The attitude recursion is
     sequential in K (a Python loop of ~10 small tensor operations per step); memory is O(batch * K).
     """
@@ -175,7 +180,7 @@ def mechanize(p0: torch.Tensor, v0: torch.Tensor, R0: torch.Tensor, gyro: torch.
         his.append(hi)
         los.append(lo)
     R_hi, R_lo = torch.stack(his, -3), torch.stack(los, -3)  # (..., K+1, 3, 3)
-    acc = _matvec(R_hi[..., :-1, :, :], accel) + _matvec(R_lo[..., :-1, :, :], accel) + gravity_vector(g, like=accel)
+    acc = _add_gravity(_matvec(R_hi[..., :-1, :, :], accel) + _matvec(R_lo[..., :-1, :, :], accel), g)
     v_hi, v_lo = _compensated_cumsum(torch.cat((v0[..., None, :], acc * dt), -2), -2)
     steps = v_hi[..., :-1, :] * dt + v_lo[..., :-1, :] * dt
     p_hi, p_lo = _compensated_cumsum(torch.cat((p0[..., None, :], steps), -2), -2)

@@ -154,6 +154,10 @@ class Trajectory:
     name: str = "trajectory"
     source: str | None = None
 
+    def __repr__(self) -> str:
+        return (f"Trajectory(name={self.name!r}, T={len(self)}, freq={self.freq:.6g} Hz, "
+                f"t=[{float(self.t[0]):.6g}, {float(self.t[-1]):.6g}] s)")
+
     def __post_init__(self):
         where = self.source or self.name
         t = _tensor(self.t, where, "t")
@@ -329,7 +333,7 @@ class Trajectory:
         cut = tuple(cutoff) if isinstance(cutoff, (tuple, list)) else (cutoff,) * 3
         if len(cut) != 3:
             raise bad_input(where, "cutoff", cutoff, "one cutoff frequency or (north, east, down), Hz")
-        for field, fc in (("cutoff", c) for c in cut + (attitude_cutoff,)):
+        for field, fc in [("cutoff", c) for c in cut] + [("attitude_cutoff", attitude_cutoff)]:
             if fc is not None and not (isinstance(fc, (int, float)) and math.isfinite(fc) and fc > 0):
                 raise bad_input(where, field, fc, "a cutoff frequency > 0 in Hz, or None")
         h = self.dt
