@@ -1,3 +1,26 @@
-"""Stochastic calibration of inertial sensors: empirical wavelet and Allan variances, GMWM, AVLR."""
+"""Stochastic calibration of inertial sensors (the paper's section III).
+
+static recording -> `wavelet_variance` / `allan_variance` -> `gmwm` (+ `rank_models`, `select_model`) or
+`avlr` / `avlr_auto` -> a `torchins.processes` model for the noise generator and the filter.
+"""
+from .avlr import AVLRResult, avlr, avlr_auto
+from .gmwm import BootstrapResult, GMWMResult, gmwm, gmwm_bootstrap, objective_at
+from .selection import ModelRanking, rank_models, select_model, submodels, wic
 from .variance import (AllanVariance, WaveletVariance, allan_variance, load_av_json, load_wv_json,
                        wavelet_variance)
+
+__all__ = ["AVLRResult", "AllanVariance", "BootstrapResult", "GMWMResult", "ModelRanking", "WaveletVariance",
+           "allan_variance", "avlr", "avlr_auto", "calibrate_command", "gmwm", "gmwm_bootstrap", "load_av_json",
+           "load_wv_json", "objective_at", "plot_av", "plot_wv", "rank_models", "select_model", "submodels",
+           "wavelet_variance", "wic"]
+
+
+def __getattr__(name):
+    # matplotlib and file I/O load only when plots or the command are used
+    if name in ("plot_wv", "plot_av"):
+        from . import plot
+        return getattr(plot, name)
+    if name == "calibrate_command":
+        from .command import calibrate_command
+        return calibrate_command
+    raise AttributeError(f"module 'torchins.calibration' has no attribute {name!r}")

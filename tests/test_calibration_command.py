@@ -1,0 +1,71 @@
+"""The calibrate command: files in, models (YAML, JSON) and figures out."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from test_calibration_gmwm import simulate
+from torchins.calibration import calibrate_command
+from torchins.calibration.command import load_recording
+from torchins.errors import TorchinsError
+from torchins.processes import SensorModel, Sum, parse_model
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rec")
+    g = parse_model("WN(sigma2=1e-6) + AR1(phi=0.999, sigma2=1e-10)")
+    a = parse_model("WN(sigma2=1e-4) + RW(gamma2=1e-11)")
+    T = 2**14
+    gyro = simulate(g, 3, T, seed=1).T
+    accel = simulate(a, 3, T, seed=2).T + np.array([0.0, 0.0, 9.81])
+    np.savez(d / "static.npz", gyro=gyro, accel=accel, freq=100.0)
+    np.savetxt(d / "static.csv", np.c_[np.arange(T) / 100.0, gyro[:, :2]], delimiter=",",
+               header="t,gyro_x,gyro_y", comments="")
+    np.save(d / "static.npy", gyro[:, 0])
+    return d
+
+
+def test_npz_both_methods(recording, tmp_path):
+    summary = calibrate_command(recording / "static.npz", model="WN + AR1", method="both", out=tmp_path)
+    assert summary.count("GMWM") == 6 and summary.count("AVLR") == 6
+    js = json.loads((tmp_path / "models.json").read_text())
+    ym = yaml.safe_load((tmp_path / "models.yaml").read_text())
+    assert js == ym
+    gyro = SensorModel.from_dict(js["sensors"]["gyro"]["gmwm"]["model"])
+    assert all(a.is_set and [t.name for t in a] == ["WN", "AR1"] for a in gyro.axes)
+    assert abs(gyro.axes[0].terms[0].sigma2 / 1e-6 - 1) < 0.1
+    assert [t.name for t in SensorModel.from_dict(js["sensors"]["accel"]["avlr"]["model"]).axes[0]] == ["WN", "RW"]
+    for f in ("gyro_wv.png", "accel_wv.png", "gyro_av.png", "accel_av.png"):
+        assert (tmp_path / f).stat().st_size > 10_000
+
+
+def test_csv_npy_and_channel_choice(recording, tmp_path):
+    sensors, f = load_recording(recording / "static.csv")
+    assert f == pytest.approx(100.0) and sensors["gyro"][1] == ["gyro 0", "gyro 1"]
+    out = calibrate_command(recording / "static.csv", model="WN + AR1", out=tmp_path, channels=["gyro 1"])
+    assert out.splitlines()[0].startswith("gyro 1: GMWM")
+    js = json.loads((tmp_path / "models.json").read_text())
+    (only,) = js["sensors"]["gyro"]["gmwm"]["model"]["channels"]
+    assert [t["type"] for t in Sum.from_dict(only).to_dict()["terms"]] == ["WN", "AR1"]
+    out = calibrate_command(recording / "static.npy", freq=100.0, method="avlr", out=tmp_path)
+    assert out.startswith("data: AVLR")
+
+
+def test_bad_input(recording, tmp_path):
+    with pytest.raises(TorchinsError, match="existing"):
+        calibrate_command(tmp_path / "missing.npz", out=tmp_path)
+    with pytest.raises(TorchinsError, match="freq"):
+        calibrate_command(recording / "static.npy", out=tmp_path)
+    with pytest.raises(TorchinsError, match="channels"):
+        calibrate_command(recording / "static.npz", channels=["mag x"], out=tmp_path)
+    with pytest.raises(TorchinsError, match="method"):
+        calibrate_command(recording / "static.npz", method="psd", out=tmp_path)
+    with pytest.raises(TorchinsError, match="process"):
+        calibrate_command(recording / "static.npz", model="WN + FOO", out=tmp_path)
+    (tmp_path / "x.txt").write_text("1\n2\n")
+    with pytest.raises(TorchinsError, match=r"\.npz, \.npy or \.csv"):
+        calibrate_command(tmp_path / "x.txt", out=tmp_path)
