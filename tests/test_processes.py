@@ -362,6 +362,19 @@ def test_replicate_values_do_not_depend_on_the_batch():
     assert not torch.equal(sm.sample([9], 100, seed=8, tag="h"), b[:, :100])  # tags name independent streams
 
 
+def test_values_do_not_depend_on_the_number_of_threads():
+    sm = SensorModel(FULL)
+    n = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = sm.sample([0, 3], 2 * P.BLOCK, seed=6, tag="thr")
+        torch.set_num_threads(max(2, n))
+        many = sm.sample([0, 3], 2 * P.BLOCK, seed=6, tag="thr")
+    finally:
+        torch.set_num_threads(n)
+    assert torch.equal(one, many)
+
+
 def test_sum_sampler_shapes_and_dtypes():
     s = Sum([WN(1.0), AR1(0.5, 1.0)])
     assert s.sample(4, 10, seed=0).shape == (4, 10)
