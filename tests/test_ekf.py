@@ -4,9 +4,10 @@ import pytest
 import torch
 
 from torchins import so3
-from torchins.ekf import NAV, ErrorStateEKF, FilterState, InitialError, initial_covariance, split_covariance
+from torchins.ekf import NAV, ErrorStateEKF, InitialError, initial_covariance, make_state
 from torchins.errors import TorchinsError
 from torchins.generators import figure_eight
+from torchins.montecarlo import intra_op_threads
 from torchins.imu import GRAVITY, imu_from_trajectory, mechanize_step, reference_states
 from torchins.processes import AR1, DR, QN, RC, RW, WN
 from torchins.statespace import ImuModel, build_state_space
@@ -19,18 +20,12 @@ MODEL = ImuModel(gyro=WN(1e-6) + AR1(0.99, 1e-9) + RW(1e-12) + QN(1e-8),
 @pytest.fixture(autouse=True)
 def _one_thread():
     """These batches are tiny: intra-op threads only add synchronisation."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+    with intra_op_threads(1):
+        yield
 
 
 def make_filter(model=MODEL):
     return ErrorStateEKF(build_state_space(model), DT, GRAVITY)
-
-
-def state(ekf, p, v, R, x, P):
-    return FilterState(p, v, R, x, *split_covariance(P))
 
 
 def test_noise_free_imu_reproduces_the_trajectory():
@@ -49,10 +44,9 @@ def test_noise_free_imu_reproduces_the_trajectory():
 
 
 def dense_F(ekf, R, f, dRt):
-    Fnn, Fns = ekf.transition(R, f, dRt)
     B, S = R.shape[0], ekf.S
     F = torch.zeros(B, NAV + S, NAV + S)
-    F[:, :NAV, :NAV], F[:, :NAV, NAV:] = Fnn, Fns
+    F[:, :NAV, :NAV], F[:, :NAV, NAV:] = ekf.transition_nav(R, f, dRt), ekf.transition_sensor(R)
     F[:, NAV:, NAV:] = torch.diag(ekf.ss.phi)
     return F
 
@@ -68,7 +62,7 @@ def one_step_error(ekf, omega, delta, B=4, seed=0):
     e = x @ ekf.C.T  # true sensor errors
     dp, dv, dth, dx = delta[:, 0:3], delta[:, 3:6], delta[:, 6:9], delta[:, 9:]
     # truth = estimate (+) error
-    st = state(ekf, p - dp, v - dv, R @ so3.exp(-dth), x - dx, torch.eye(ekf.n).expand(B, -1, -1))
+    st = make_state(p - dp, v - dv, R @ so3.exp(-dth), x - dx, torch.eye(ekf.n).expand(B, -1, -1))
     st1 = ekf.propagate(st, w + e[:, :3], f + e[:, 3:])
     p1, v1, R1 = mechanize_step(p, v, R, w, f, DT, GRAVITY)
     x1 = x * ekf.ss.phi + ekf.ss.drift
@@ -100,17 +94,12 @@ def test_sensor_error_columns_match_the_nonlinear_system():
 
 
 def test_covariance_propagation_equals_dense_product_with_process_noise():
-    """P' = F P F^T + G W G^T, with G and W written out densely (QN couples white noise and its state)."""
+    """Steps of P' = F P F^T + G W G^T, with G and W written out densely (QN couples white noise and its state)."""
     ekf = make_filter()
     B, n, S = 3, ekf.n, ekf.S
     g = torch.Generator().manual_seed(4)
     A = torch.randn(B, n, n, generator=g)
     P = A @ A.mT / n
-    R = so3.exp(torch.randn(B, 3, generator=g))
-    st = state(ekf, torch.zeros(B, 3), torch.zeros(B, 3), R, torch.zeros(B, S), P)
-    w, f = torch.randn(B, 3, generator=g), torch.randn(B, 3, generator=g)
-    st1 = ekf.propagate(st, w, f)
-    F = dense_F(ekf, R, f, so3.exp(w * DT).mT)
     ss = ekf.ss
     C = ss.selection()
     # noise vector [w (6 channels), eta (S)]: Var w = white, Var eta = q, Cov(eta_j, w_c(j)) = cross_j
@@ -119,12 +108,21 @@ def test_covariance_propagation_equals_dense_product_with_process_noise():
     W[6:, 6:] = torch.diag(ss.q)
     W[:6, 6:] = C.abs() * ss.cross
     W[6:, :6] = W[:6, 6:].T
-    G = torch.zeros(B, n, 6 + S)
-    G[:, 3:6, 3:6] = -DT * R
-    G[:, 6:9, 0:3] = -DT * torch.eye(3)
-    G[:, NAV:, 6:] = torch.eye(S)
-    want = F @ P @ F.mT + G @ W @ G.mT
-    torch.testing.assert_close(st1.covariance(), want, rtol=1e-12, atol=1e-15)
+    st = make_state(torch.zeros(B, 3), torch.zeros(B, 3), so3.exp(torch.randn(B, 3, generator=g)), torch.zeros(B, S), P)
+    for _ in range(4):
+        w, f = torch.randn(B, 3, generator=g), torch.randn(B, 3, generator=g)
+        R = st.R
+        w_hat, f_hat = ekf.corrected(st, w, f)  # the DR state makes the estimated errors non-zero
+        F = dense_F(ekf, R, f_hat, so3.exp(w_hat * DT).mT)
+        G = torch.zeros(B, n, 6 + S)
+        G[:, 3:6, 3:6] = -DT * R
+        G[:, 6:9, 0:3] = -DT * torch.eye(3)
+        G[:, NAV:, 6:] = torch.eye(S)
+        P = F @ P @ F.mT + G @ W @ G.mT
+        st = ekf.propagate(st, w, f)
+        torch.testing.assert_close(st.covariance(), P, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(st.sensor_variances().numpy(), torch.diagonal(P, dim1=1, dim2=2)[:, NAV:].numpy(),
+                                   rtol=1e-12)
 
 
 def test_joseph_update_matches_the_kalman_formulas():
@@ -134,7 +132,7 @@ def test_joseph_update_matches_the_kalman_formulas():
     A = torch.randn(B, n, n, generator=g)
     P = A @ A.mT / n + 0.1 * torch.eye(n)
     R = so3.exp(0.1 * torch.randn(B, 3, generator=g))
-    st = state(ekf, torch.randn(B, 3, generator=g), torch.randn(B, 3, generator=g), R, torch.zeros(B, ekf.S), P)
+    st = make_state(torch.randn(B, 3, generator=g), torch.randn(B, 3, generator=g), R, torch.zeros(B, ekf.S), P)
     rows = ("pn", "pe", "pd", "vn", "ve", "vd", "alt")
     H = ekf.measurement_matrix(rows)
     Rm = torch.diag(torch.tensor([1.0, 1.0, 4.0, 0.01, 0.01, 0.02, 0.25]))
@@ -157,7 +155,7 @@ def test_failed_factorisation_poisons_only_that_replicate():
     ekf = make_filter(ImuModel(gyro=WN(1e-6), accel=WN(1e-4)))
     P = torch.eye(9).repeat(2, 1, 1)
     P[1, 0, 0] = -10.0  # innovation covariance not positive definite
-    st = state(ekf, torch.zeros(2, 3), torch.zeros(2, 3), torch.eye(3).repeat(2, 1, 1), torch.zeros(2, 0), P)
+    st = make_state(torch.zeros(2, 3), torch.zeros(2, 3), torch.eye(3).repeat(2, 1, 1), torch.zeros(2, 0), P)
     rows = ("pn", "pe", "pd")
     st1 = ekf.update(st, torch.ones(2, 3), ekf.measurement_matrix(rows), torch.eye(3), rows)
     assert bool(torch.isfinite(st1.Pnn[0]).all()) and bool(torch.isfinite(st1.p[0]).all())

@@ -17,8 +17,8 @@ with e_hat = C x_hat, then
     dtheta' = Exp(w_hat dt)^T dtheta - dt de_g           (first order in the error, Jacobian of Exp taken as I)
     dx' = phi dx + eta,        de = C dx + w,
 
-so P' = F P F^T + Q with F and Q sparse; F P F^T is applied as two structured row operations instead of dense
-products. Updates: Joseph form, symmetrised, gain from Cholesky solves; the estimated error is fed back into
+so P' = F P F^T + Q with F and Q sparse: propagation works on covariance blocks and never forms F densely
+(see `ErrorStateEKF.propagate`). Updates: Joseph form, symmetrised, gain from Cholesky solves; the estimated error is fed back into
 the nominal state (R_hat <- R_hat Exp(dtheta_hat)) and reset to zero (the reset Jacobian is taken as I).
 """
 from __future__ import annotations
@@ -97,8 +97,10 @@ class FilterState(NamedTuple):
     """Nominal state and error covariance of B replicates at one epoch.
 
     p (B, 3) m; v (B, 3) m/s; R (B, 3, 3); x (B, S) sensor-error estimates. The covariance of
-    [dp, dv, dtheta | dx] is kept in blocks: Pnn (B, 9, 9), Pns (B, 9, S), Pss (B, S, S), so that propagation
-    touches each block once and never writes the redundant lower-left block.
+    [dp, dv, dtheta | dx] is kept in blocks: Pnn (B, 9, 9), Pns (B, 9, S) and the sensor block in the lazy form
+    Pss = D Pss_ref D + diag(qacc) with D = diag(decay): between two updates the sensor block evolves on its
+    own (Pss' = Phi Pss Phi + diag(q), Phi diagonal), so only the replicate-independent vectors decay (S,) and
+    qacc (S,) are stepped and Pss_ref (B, S, S) is read, never rewritten, until the next update.
     """
 
     p: torch.Tensor
@@ -107,18 +109,33 @@ class FilterState(NamedTuple):
     x: torch.Tensor
     Pnn: torch.Tensor
     Pns: torch.Tensor
-    Pss: torch.Tensor
+    Pss_ref: torch.Tensor
+    decay: torch.Tensor
+    qacc: torch.Tensor
+
+    def sensor_covariance(self) -> torch.Tensor:
+        """Pss (B, S, S)."""
+        d = self.decay
+        return torch.diagonal_scatter(self.Pss_ref * (d[:, None] * d[None, :]),
+                                      torch.diagonal(self.Pss_ref, dim1=1, dim2=2) * d * d + self.qacc,
+                                      dim1=1, dim2=2)
+
+    def sensor_variances(self) -> torch.Tensor:
+        """diag(Pss) (B, S)."""
+        return torch.diagonal(self.Pss_ref, dim1=1, dim2=2) * (self.decay * self.decay) + self.qacc
 
     def covariance(self) -> torch.Tensor:
         """Full covariance (B, 9 + S, 9 + S)."""
         top = torch.cat([self.Pnn, self.Pns], 2)
-        bottom = torch.cat([self.Pns.mT, self.Pss], 2)
+        bottom = torch.cat([self.Pns.mT, self.sensor_covariance()], 2)
         return torch.cat([top, bottom], 1)
 
 
-def split_covariance(P: torch.Tensor):
-    """(Pnn, Pns, Pss) blocks of a full covariance (B, n, n)."""
-    return P[:, :NAV, :NAV], P[:, :NAV, NAV:], P[:, NAV:, NAV:]
+def make_state(p, v, R, x, P: torch.Tensor) -> FilterState:
+    """FilterState from a full covariance P (B, n, n)."""
+    S = P.shape[-1] - NAV
+    one = torch.ones(S, dtype=P.dtype, device=P.device)
+    return FilterState(p, v, R, x, P[:, :NAV, :NAV], P[:, :NAV, NAV:], P[:, NAV:, NAV:], one, 0 * one)
 
 
 class ErrorStateEKF:
@@ -136,22 +153,22 @@ class ErrorStateEKF:
         dt = self.dt
         self.C = ss.selection()  # (6, S)
         self.CT = self.C.T.contiguous()
-        self.phi_row = ss.phi[None, None, :]  # scales the columns of Pns
-        self.phi2 = ss.phi[:, None] * ss.phi[None, :]  # (S, S)
+        self.CT_dt = (-dt * self.C).T.contiguous()  # (S, 6): Fns X = [0; R_hat E_a; E_g] with E = (-dt C) X
+        self.phi = ss.phi
+        self.phi2 = ss.phi * ss.phi
         Xc = self.C.abs() * ss.cross  # (6, S): Cov(eta_j, w_c), non-zero for QN only
         self.Qns_g = -dt * Xc[:3] if ss.has_cross else None  # (3, S) into the dtheta rows
         self.Qns_a = -dt * Xc[3:] if ss.has_cross else None  # (3, S) into dv rows, rotated by R_hat
         self.qg = dt * dt * ss.white[:3]  # (3,) dtheta diagonal of Q
         self.wa = dt * dt * ss.white[3:]  # (3,) dv block of Q is R diag(wa) R^T
-        self.q = ss.q
-        self.Qss = torch.diag(ss.q)
-        self.Qnn_const = torch.diag(torch.cat([torch.zeros(6, dtype=dtype, device=device), self.qg]))
-        eye3 = torch.eye(3, dtype=dtype, device=device)
+        # with equal accel white noise on the 3 axes R diag(wa) R^T = wa I needs no rotation (unless wa is
+        # being differentiated: its per-axis gradients do depend on R)
+        self.isotropic_accel = bool((ss.white[3:] == ss.white[3]).all()) and not self.wa.requires_grad
+        zeros3 = torch.zeros(3, dtype=dtype, device=device)
+        self.Qnn_const = torch.diag(torch.cat([zeros3, self.wa if self.isotropic_accel else zeros3, self.qg]))
         Fnn = torch.eye(NAV, dtype=dtype, device=device)
-        Fnn[0:3, 3:6] = dt * eye3
+        Fnn[0:3, 3:6] = dt * torch.eye(3, dtype=dtype, device=device)
         self.Fnn_const = Fnn
-        self.Ca_dt = -dt * self.C[3:]  # (3, S): dv rows of Fns before rotation by R_hat
-        self.Fns_const = torch.cat([torch.zeros(6, self.S, dtype=dtype, device=device), -dt * self.C[:3]], 0)
 
     # ---------------------------------------------------------------------------------------------------
     def initial(self, p, v, R, P0nav: torch.Tensor) -> FilterState:
@@ -159,8 +176,9 @@ class ErrorStateEKF:
         B = p.shape[0]
         ss = self.ss
         zeros = torch.zeros(B, NAV, self.S, dtype=p.dtype, device=p.device)
+        one = torch.ones(self.S, dtype=p.dtype, device=p.device)
         return FilterState(p, v, R, ss.x0.expand(B, self.S), P0nav.expand(B, NAV, NAV), zeros,
-                           torch.diag(ss.p0).expand(B, self.S, self.S))
+                           torch.diag(ss.p0).expand(B, self.S, self.S), one, 0 * one)
 
     def corrected(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor):
         """IMU readings (B, 3) minus the estimated sensor errors: (w_hat rad/s, f_hat m/s^2)."""
@@ -169,18 +187,37 @@ class ErrorStateEKF:
         e = st.x @ self.CT  # (B, 6)
         return gyro - e[:, :3], accel - e[:, 3:]
 
-    def transition(self, R: torch.Tensor, f: torch.Tensor, dRt: torch.Tensor):
-        """Navigation rows of F: Fnn (B, 9, 9) and Fns (B, 9, S), at attitude R, corrected specific force f."""
-        dt = self.dt
-        B = R.shape[0]
-        Fnn = self.Fnn_const.repeat(B, 1, 1)
-        Fnn[:, 3:6, 6:9] = -dt * (R @ so3.hat(f))
+    def transition_nav(self, R: torch.Tensor, f: torch.Tensor, dRt: torch.Tensor) -> torch.Tensor:
+        """Fnn (B, 9, 9), the navigation block of F, at attitude R, corrected specific force f, dRt = Exp(w dt)^T."""
+        Fnn = self.Fnn_const.repeat(R.shape[0], 1, 1)
+        # R [f]x, row by row: r_i^T [f]x = (r_i x f)^T
+        Fnn[:, 3:6, 6:9] = torch.linalg.cross(R, f[:, None, :].expand_as(R), dim=2).mul_(-self.dt)
         Fnn[:, 6:9, 6:9] = dRt
-        Fns = None
-        if self.S:
-            Fns = self.Fns_const.repeat(B, 1, 1)
-            Fns[:, 3:6] = torch.matmul(R, self.Ca_dt)
-        return Fnn, Fns
+        return Fnn
+
+    def transition_sensor(self, R: torch.Tensor) -> torch.Tensor:
+        """Fns (B, 9, S), the navigation rows of F acting on the sensor states (dense; propagation never forms it)."""
+        E = self.CT_dt.T.expand(R.shape[0], 6, self.S)
+        return torch.cat([torch.zeros_like(E[:, :3]), R @ E[:, 3:], E[:, :3]], 1)
+
+    def _add_Fns(self, Y: torch.Tensor, E: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+        """Y + Fns X for Y (B, 9, m), given E = (-dt C) X (B, 6, m); adds in place into the fresh Y."""
+        Y[:, 3:6] += R @ E[:, 3:]
+        Y[:, 6:9] += E[:, :3]
+        return Y
+
+    def _sens(self, X: torch.Tensor, CT: torch.Tensor) -> torch.Tensor:
+        """(X CT)^T (B, 6, m) for X (B, m, S), CT (S, 6): one GEMM over the whole batch."""
+        B, m, S = X.shape
+        return (X.reshape(B * m, S) @ CT).reshape(B, m, 6).mT
+
+    def process_noise_nav(self, R: torch.Tensor) -> torch.Tensor:
+        """Qnn (B, 9, 9) or (9, 9): white gyro noise on dtheta, white accel noise rotated into dv."""
+        if self.isotropic_accel:
+            return self.Qnn_const
+        Q = self.Qnn_const.repeat(R.shape[0], 1, 1)
+        Q[:, 3:6, 3:6] = (R * self.wa) @ R.mT
+        return Q
 
     def propagate(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
         """One IMU sample: measured gyro (B, 3) rad/s and accel (B, 3) m/s^2 take epoch k to k + 1."""
@@ -190,37 +227,39 @@ class ErrorStateEKF:
         p1, v1, R1 = mechanize_step(st.p, st.v, st.R, w, f, self.dt, self.g)
         R = st.R
         dRt = R1.mT @ R  # Exp(w dt)^T, exactly the increment the mechanisation applied
-        Fnn, Fns = self.transition(R, f, dRt)
-        Pnn, Pns, Pss = st.Pnn, st.Pns, st.Pss
-        # F = [[Fnn, Fns], [0, Phi]]: with G = nav rows of F P, the blocks of F P F^T + Q are
-        # Pnn' = G1 Fnn^T + G2 Fns^T + Qnn, Pns' = G2 Phi + Qns, Pss' = Phi Pss Phi + Qss
-        Qvv = (R * self.wa) @ R.mT
-        if self.S:
-            G1 = torch.baddbmm(Fnn @ Pnn, Fns, Pns.mT)
-            G2 = torch.baddbmm(Fnn @ Pns, Fns, Pss)
-            Pnn1 = torch.baddbmm(G1 @ Fnn.mT, G2, Fns.mT)
-        else:
-            Pnn1 = Fnn @ Pnn @ Fnn.mT
-        Pnn1 = 0.5 * (Pnn1 + Pnn1.mT) + self.Qnn_const
-        Pnn1[:, 3:6, 3:6] += Qvv
-        x = st.x
-        if self.S:
-            Pns1 = G2 * self.phi_row
-            Pss1 = Pss * self.phi2 + self.Qss
-            if self.Qns_g is not None:
-                Pns1[:, 3:6] += R @ self.Qns_a
-                Pns1[:, 6:9] += self.Qns_g
-            x = x * self.ss.phi
-            if self.ss.has_drift:
-                x = x + self.ss.drift
-        else:
-            Pns1, Pss1 = Pns, Pss
-        return FilterState(p1, v1, R1, x, Pnn1, Pns1, Pss1)
+        Fnn = self.transition_nav(R, f, dRt)
+        Qnn = self.process_noise_nav(R)
+        if not self.S:
+            return st._replace(p=p1, v=v1, R=R1, Pnn=torch.baddbmm(Qnn, Fnn @ st.Pnn, Fnn.mT))
+        # F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
+        #   G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
+        #   Pnn' = G1 Fnn^T + G2 Fns^T + Qnn,  Pns' = G2 Phi + Qns,  Pss' = Phi Pss Phi + diag(q).
+        # Fns is sparse (each sensor state drives one axis), so every product with it goes through E = -dt C X,
+        # a GEMM over the whole batch, followed by the 3x3 rotation of the accelerometer part.
+        Pnn, Pns, d = st.Pnn, st.Pns, st.decay
+        E_sn = self._sens(Pns, self.CT_dt)  # (-dt C) Psn
+        # (-dt C) Pss with Pss = D Pss_ref D + diag(qacc), Pss_ref symmetric
+        E_ss = self._sens(st.Pss_ref, self.CT_dt * d[:, None]) * d + self.CT_dt.T * st.qacc
+        G1 = self._add_Fns(Fnn @ Pnn, E_sn, R)
+        G2 = self._add_Fns(Fnn @ Pns, E_ss, R)
+        # G2 Fns^T = (Fns G2^T)^T
+        Pnn1 = torch.baddbmm(Qnn, G1, Fnn.mT)
+        E = self._sens(G2, self.CT_dt)
+        Pnn1[:, :, 3:6] += (R @ E[:, 3:]).mT
+        Pnn1[:, :, 6:9] += E[:, :3].mT
+        Pns1 = G2 * self.phi
+        if self.Qns_g is not None:
+            Pns1 = Pns1 + torch.cat([torch.zeros_like(self.Qns_g).expand(R.shape[0], 3, self.S),
+                                     R @ self.Qns_a, self.Qns_g.expand(R.shape[0], 3, self.S)], 1)
+        x = st.x * self.phi
+        if self.ss.has_drift:
+            x = x + self.ss.drift
+        return FilterState(p1, v1, R1, x, Pnn1, Pns1, st.Pss_ref, d * self.phi, st.qacc * self.phi2 + self.ss.q)
 
     # ---------------------------------------------------------------------------------------------------
     def measurement_matrix(self, rows: Sequence[str]) -> torch.Tensor:
         """H (m, n) of measured components `rows` (see `torchins.aiding.GNSS.rows`)."""
-        H = torch.zeros(len(rows), self.n, dtype=self.q.dtype, device=self.q.device)
+        H = torch.zeros(len(rows), self.n, dtype=self.phi.dtype, device=self.phi.device)
         for i, r in enumerate(rows):
             j, s = _MEAS_ROWS[r]
             H[i, j] = s
@@ -252,12 +291,13 @@ class ErrorStateEKF:
         innov = y - self.predict_measurement(st, rows)
         dx = (K @ innov[:, :, None])[:, :, 0]
         R = st.R @ so3.exp(dx[:, 6:9])
-        return FilterState(st.p + dx[:, 0:3], st.v + dx[:, 3:6], R, st.x + dx[:, NAV:], *split_covariance(P))
+        return make_state(st.p + dx[:, 0:3], st.v + dx[:, 3:6], R, st.x + dx[:, NAV:], P)
 
 
 def output_covariance(P: torch.Tensor) -> torch.Tensor:
     """(B, 6, 6) covariance of the reported errors [p_hat - p, Log(R_hat^T R)] = [-dp, dtheta] from P (B, >=9, >=9)."""
     idx = torch.tensor([0, 1, 2, 6, 7, 8], device=P.device)
     Pe = P[:, idx][:, :, idx]
+    Pe = 0.5 * (Pe + Pe.mT)
     sign = torch.tensor([-1.0, -1, -1, 1, 1, 1], dtype=P.dtype, device=P.device)
     return Pe * sign[:, None] * sign[None, :]

@@ -1,0 +1,183 @@
+"""Monte-Carlo engine: noise-free runs, batch/chunk invariance, bad input, divergence, files, gradients."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from torchins import metrics
+from torchins.aiding import GNSS, Outage
+from torchins.ekf import InitialError
+from torchins.errors import TorchinsError
+from torchins.generators import figure_eight
+from torchins.montecarlo import intra_op_threads, monte_carlo
+from torchins.noise import ModelNoise
+from torchins.processes import AR1, DR, QN, RC, RW, WN
+from torchins.results import MonteCarloResult
+from torchins.statespace import ImuModel
+
+RICH = ImuModel(gyro=WN(1e-6) + AR1(0.999, 1e-10) + RW(1e-14),
+                accel=[WN(1e-4) + AR1(0.99, 1e-7) + QN(1e-7), WN(1e-4) + RC(1e-4) + DR(1e-7), WN(2e-4)])
+ARRAYS = ("position_error", "velocity_error", "orientation_error", "covariance", "sensor_states", "sensor_variances")
+
+
+@pytest.fixture(scope="module")
+def traj():
+    return figure_eight(duration=12.0, freq=100.0, altitude_amplitude=3.0)
+
+
+class InjectedNoise:
+    """Noise source serving zeros, or NaN at one (replicate, sample): exercises the engine's contract only."""
+
+    def __init__(self, bad=None, freq=None):
+        self.bad, self.freq = bad, freq
+
+    def open(self, ids, seed, n_samples, dtype, device):
+        return _Stream(self, list(ids), dtype, device)
+
+
+class _Stream:
+    def __init__(self, src, ids, dtype, device):
+        self.src, self.ids, self.dtype, self.device, self.t = src, ids, dtype, device, 0
+
+    def next(self, T):
+        g = torch.zeros(len(self.ids), T, 3, dtype=self.dtype, device=self.device)
+        if self.src.bad is not None:
+            i, k = self.src.bad
+            if i in self.ids and self.t <= k < self.t + T:
+                g[self.ids.index(i), k - self.t, 0] = float("nan")
+        self.t += T
+        return g, g.clone()
+
+
+def run(traj, truth=RICH, model=RICH, gnss=None, n_runs=4, **kw):
+    gnss = gnss or GNSS(rate=2.0, velocity=True, sigma_vel=0.05, baro=0.5, outages=[(2.0, 4.0)])
+    return monte_carlo(traj, truth, model, gnss, n_runs=n_runs, seed=11, **kw)
+
+
+def test_noise_free_run_reproduces_the_trajectory(traj):
+    """No IMU noise, no initial error, no fix: the filter follows the truth while its covariance grows."""
+    model = ImuModel(gyro=WN(1e-6) + AR1(0.999, 1e-10), accel=WN(1e-4) + RW(1e-12) + QN(1e-7))  # zero-mean
+    r = run(traj, truth=InjectedNoise(), model=model, gnss=GNSS(outages=[(0.0, 12.0)]), n_runs=2,
+            p0=InitialError(position=0.0, velocity=0.0, attitude=0.0))
+    assert float(r.position_error.abs().max()) < 1e-8
+    assert float(r.orientation_error.abs().max()) < 1e-11
+    var = torch.diagonal(r.covariance, dim1=-2, dim2=-1)
+    assert bool((var[:, -1] > var[:, 1]).all())
+    assert r.times.tolist() == [float(t) for t in range(12)]
+
+
+def test_results_do_not_depend_on_batching_or_chunking():
+    traj = figure_eight(duration=6.0, freq=100.0, altitude_amplitude=3.0)
+    ref = run(traj, n_runs=9, chunk_size=500)
+    for chunk_size, time_chunk in ((1, 1000), (7, 333), (4, 97)):
+        r = run(traj, n_runs=9, chunk_size=chunk_size, time_chunk=time_chunk)
+        for k in ARRAYS:
+            torch.testing.assert_close(getattr(r, k), getattr(ref, k), rtol=1e-12, atol=1e-14, msg=k)
+    tail = run(traj, n_runs=3, first_run=6)
+    for k in ARRAYS:
+        torch.testing.assert_close(getattr(tail, k), getattr(ref, k)[6:], rtol=1e-12, atol=1e-14, msg=k)
+    assert tail.run_ids.tolist() == [6, 7, 8]
+
+
+def test_outputs_and_metadata(traj):
+    r = run(traj, n_runs=3, output_rate=4.0)
+    N, E, S = 3, 12 * 4, 10
+    assert r.position_error.shape == (N, E, 3) and r.covariance.shape == (N, E, 6, 6)
+    assert r.sensor_states.shape == (N, E, S) and r.sensor_variances.shape == (N, E, S)
+    assert r.state_labels[:3] == ("gyro.x.AR1[0]", "gyro.x.RW[0]", "gyro.y.AR1[0]")
+    torch.testing.assert_close(r.covariance, r.covariance.mT, rtol=0, atol=0)
+    assert bool((torch.linalg.eigvalsh(r.covariance) > 0).all())
+    assert bool((r.sensor_variances >= 0).all())
+    # the DR state is deterministic: known drift, zero variance
+    j = r.state_labels.index("accel.y.DR[0]")
+    assert float(r.sensor_variances[..., j].abs().max()) < 1e-25
+    cfg = r.metadata["config"]
+    assert cfg["gnss"]["outages"] == [[2.0, 4.0]] and cfg["n_runs"] == 3 and r.metadata["seed"] == 11
+    assert set(r.metadata["versions"]) >= {"torchins", "torch", "numpy"}
+
+
+def test_save_and_load_round_trip(traj, tmp_path):
+    r = run(traj, n_runs=2)
+    path = r.save(tmp_path / "run.npz")
+    with np.load(path, allow_pickle=False) as z:  # plain numpy reads it
+        meta = json.loads(str(z["metadata"]))
+        np.testing.assert_array_equal(z["position_error"], r.position_error.numpy())
+    assert meta["state_labels"] == list(r.state_labels) and meta["seed"] == 11
+    back = MonteCarloResult.load(path)
+    for k in ARRAYS + ("times", "run_ids"):
+        assert torch.equal(getattr(back, k), getattr(r, k)), k
+    assert back.state_labels == r.state_labels and back.metadata["config"] == r.metadata["config"]
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(TorchinsError, match="junk.npz"):
+        MonteCarloResult.load(tmp_path / "junk.npz")
+
+
+def test_divergence_names_the_replicate_and_the_time(traj):
+    with pytest.raises(TorchinsError, match=r"replicate 5 diverged .* between t = 5 s and t = 6 s"):
+        run(traj, truth=InjectedNoise(bad=(5, 534)), n_runs=8, chunk_size=3, time_chunk=400)
+
+
+def test_bad_input(traj):
+    with pytest.raises(TorchinsError, match="at most the IMU rate"):
+        run(traj, gnss=GNSS(rate=200.0))
+    with pytest.raises(TorchinsError, match="not an integer"):
+        run(traj, gnss=GNSS(rate=3.0))
+    with pytest.raises(TorchinsError, match="inside the trajectory"):
+        run(traj, gnss=GNSS(outages=[(10.0, 13.0)]))
+    with pytest.raises(TorchinsError, match="inside the trajectory"):
+        run(traj, gnss=GNSS(outages=[(-1.0, 2.0)]))
+    with pytest.raises(TorchinsError, match="end"):
+        GNSS(outages=[(5.0, 4.0)])
+    with pytest.raises(TorchinsError, match="truth.freq"):
+        run(traj, truth=InjectedNoise(freq=200.0))
+    with pytest.raises(TorchinsError, match="output_rate"):
+        run(traj, output_rate=0.3)
+    with pytest.raises(TorchinsError, match="positive semi-definite"):
+        run(traj, p0=np.diag([1.0] * 8 + [-1.0]))
+    with pytest.raises(TorchinsError, match="n_runs"):
+        run(traj, n_runs=0)
+    with pytest.raises(TorchinsError, match="sigma_h"):
+        GNSS(sigma_h=0.0)
+    with pytest.raises(TorchinsError, match="filter_model"):
+        run(traj, model="WN")
+
+
+def test_gnss_plan_and_noise_streams():
+    t = np.arange(0, 1001) / 100.0
+    g = GNSS(rate=2.0, outages=[Outage(2.0, 3.5), (8.0, 8.6)])
+    plan = g.plan(t, 100.0)
+    want = [k for k in range(0, 1001, 50) if not (200 <= k < 350 or 800 <= k < 860)]
+    assert plan.epochs.tolist() == want and plan.index.tolist() == [k // 50 for k in want]
+    # a fix's noise depends only on (seed, replicate, fix number): not on outages, batch or other channels
+    n1 = g.noise(3, [4, 9], plan.index)
+    n2 = GNSS(rate=2.0, velocity=True, baro=1.0).noise(3, [9], plan.index)
+    torch.testing.assert_close(n2[0, :, :3], n1[1], rtol=0, atol=0)
+    assert n2.shape == (1, len(want), 7)
+    z = GNSS(rate=2.0).noise(3, list(range(300)), np.arange(40)) / torch.tensor([1.0, 1.0, 2.0])
+    assert abs(float(z.mean())) < 4 / np.sqrt(z.numel()) and abs(float(z.var()) - 1) < 4 * np.sqrt(2 / z.numel())
+
+
+def test_progress_reports(traj):
+    seen = []
+    run(traj, n_runs=5, chunk_size=2, progress=lambda done, total: seen.append((done, total)))
+    assert seen[-1] == (5, 5) and all(b == 5 for _, b in seen) and len(seen) >= 3
+
+
+def test_gradients_wrt_filter_parameters():
+    """d(mean NEES)/d(AR1 phi, AR1 sigma2, WN sigma2) of the gyro model, checked by finite differences."""
+    traj = figure_eight(duration=0.5, freq=100.0)
+    truth = ImuModel(gyro=WN(1e-4) + AR1(0.9, 1e-5), accel=WN(1e-3))
+    gnss = GNSS(rate=10.0, sigma_h=0.05, sigma_v=0.05)
+
+    def loss(phi, s2, w):
+        model = ImuModel(gyro=WN(w) + AR1(phi, s2), accel=WN(1e-3))
+        r = monte_carlo(traj, truth, model, gnss, n_runs=3, seed=2, output_rate=10.0,
+                        p0=InitialError(position=0.05, velocity=0.05, attitude=0.01))
+        return metrics.nees(r).mean() + r.orientation_error.pow(2).sum() * 1e4
+
+    args = tuple(torch.tensor(v, requires_grad=True) for v in (0.9, 1e-5, 1e-4))
+    with intra_op_threads(1):  # the backward pass runs outside monte_carlo's own thread setting
+        assert torch.autograd.gradcheck(loss, args, eps=1e-8, atol=1e-6, rtol=1e-4)
+        g = torch.autograd.grad(loss(*args), args)
+    assert all(float(x.abs()) > 0 for x in g)

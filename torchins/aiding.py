@@ -1,0 +1,167 @@
+"""GNSS aiding: position (optionally velocity) fixes and barometric altitude, with white noise and outages.
+
+Fixes fall on the IMU grid: with IMU rate f and GNSS rate r, the ratio m = f / r must be an integer and epoch k
+(time t[k]) carries a fix when k is a multiple of m and t[k] lies in no outage window [t_start, t_end).
+Measurement noise of fix number j = k / m comes from `torchins.rng.NormalStream` keyed by (seed, replicate, j),
+so it does not depend on batching, chunking, or the outage windows.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .errors import TorchinsError, bad_input
+from .rng import NormalStream
+
+
+@dataclass(frozen=True)
+class Outage:
+    """No GNSS fix at times `start <= t < end` (s, on the trajectory's time axis)."""
+
+    start: float
+    end: float
+
+    def __post_init__(self):
+        for k in ("start", "end"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise bad_input("Outage", k, v, "a finite time in s")
+        if not self.end > self.start:
+            raise bad_input("Outage", "end", self.end, f"a time after start = {self.start:g} s")
+
+
+def _positive(where, name, v, allow_zero=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise bad_input(where, name, v, "a finite number >= 0" if allow_zero else "a finite number > 0")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class MeasurementPlan:
+    """Where the fixes fall for one trajectory: `epochs` (J,) IMU epoch indices with a fix, increasing;
+    `index` (J,) the fix number k / m of each (key of its noise); `rows` the measured quantities in order."""
+
+    epochs: np.ndarray
+    index: np.ndarray
+    rows: tuple
+
+    def __len__(self):
+        return len(self.epochs)
+
+
+@dataclass(frozen=True)
+class GNSS:
+    """GNSS receiver model.
+
+    rate: fixes per s (Hz); sigma_h, sigma_v: standard deviations (m) of the horizontal (north, east) and
+    vertical (down) position noise; velocity: also measure NED velocity with standard deviation sigma_vel (m/s);
+    outages: windows `(t_start, t_end)` (s) without fixes; baro: standard deviation (m) of a barometric altitude
+    (-down) measured at every fix epoch, outages included, or None for no barometer.
+    """
+
+    rate: float = 1.0
+    sigma_h: float = 1.0
+    sigma_v: float = 2.0
+    velocity: bool = False
+    sigma_vel: float = 0.1
+    outages: tuple = field(default=())
+    baro: float | None = None
+
+    def __post_init__(self):
+        _positive("GNSS", "rate", self.rate)
+        for k in ("sigma_h", "sigma_v", "sigma_vel"):
+            _positive("GNSS", k, getattr(self, k))
+        if not isinstance(self.velocity, bool):
+            raise bad_input("GNSS", "velocity", self.velocity, "True or False")
+        if self.baro is not None:
+            _positive("GNSS", "baro", self.baro)
+        outs = []
+        for o in self.outages or ():
+            if isinstance(o, Outage):
+                outs.append(o)
+            elif isinstance(o, (tuple, list)) and len(o) == 2:
+                outs.append(Outage(*o))
+            else:
+                raise bad_input("GNSS", "outages", o, "a list of (t_start, t_end) pairs in s")
+        object.__setattr__(self, "outages", tuple(outs))
+
+    # --- what is measured -------------------------------------------------------------------------------
+    def rows(self) -> tuple:
+        """Measured components: ("pn", "pe", "pd"[, "vn", "ve", "vd"][, "alt"])."""
+        r = ("pn", "pe", "pd")
+        if self.velocity:
+            r += ("vn", "ve", "vd")
+        if self.baro is not None:
+            r += ("alt",)
+        return r
+
+    def sigmas(self) -> tuple:
+        """Standard deviation of each row of `rows()` (m, m/s)."""
+        s = (self.sigma_h, self.sigma_h, self.sigma_v)
+        if self.velocity:
+            s += (self.sigma_vel,) * 3
+        if self.baro is not None:
+            s += (self.baro,)
+        return s
+
+    def config(self) -> dict:
+        return dict(rate=self.rate, sigma_h=self.sigma_h, sigma_v=self.sigma_v, velocity=self.velocity,
+                    sigma_vel=self.sigma_vel, outages=[[o.start, o.end] for o in self.outages], baro=self.baro)
+
+    # --- where the fixes fall -------------------------------------------------------------------------
+    def plan(self, t: np.ndarray, freq: float, span: tuple | None = None) -> MeasurementPlan:
+        """Fix epochs among the IMU epochs with times `t` (K,) s at IMU rate `freq` (Hz); outages must lie in
+        `span` = (t_start, t_end) s, the trajectory's time span (default: that of `t`)."""
+        t = np.asarray(t, dtype=np.float64)
+        lo, hi = (float(t[0]), float(t[-1])) if span is None else (float(span[0]), float(span[1]))
+        if self.rate > freq * (1 + 1e-12):
+            raise bad_input("GNSS", "rate", self.rate, f"at most the IMU rate {freq:g} Hz")
+        ratio = freq / self.rate
+        m = int(round(ratio))
+        if abs(ratio - m) > 1e-9 * ratio:
+            raise bad_input("GNSS", "rate", self.rate,
+                            f"a rate dividing the IMU rate {freq:g} Hz (IMU rate / GNSS rate = {ratio:.6g} is not an integer)")
+        for o in self.outages:
+            if o.start < lo - 1e-9 or o.end > hi + 1e-9:
+                raise bad_input("GNSS", "outages", (o.start, o.end),
+                                f"a window inside the trajectory's time span [{lo:g}, {hi:g}] s")
+        k = np.arange(0, len(t), m)
+        keep = np.ones(len(k), dtype=bool)
+        for o in self.outages:
+            keep &= ~((t[k] >= o.start) & (t[k] < o.end))
+        epochs = k[keep]
+        return MeasurementPlan(epochs=epochs, index=epochs // m, rows=self.rows())
+
+    # --- noise ------------------------------------------------------------------------------------------
+    def noise(self, seed: int, ids, index: np.ndarray, dtype=torch.float64, device="cpu") -> torch.Tensor:
+        """Measurement noise `(B, J, len(rows()))` (m, m/s) of fixes numbered `index` (J,) for replicates `ids`.
+
+        Position, velocity and barometer use separate streams, so adding one leaves the others' noise unchanged.
+        """
+        index = np.asarray(index, dtype=np.int64)
+        B, J = len(ids), len(index)
+        parts = [("position", 3)] + ([("velocity", 3)] if self.velocity else []) + ([("baro", 1)] if self.baro is not None else [])
+        sig = torch.tensor(self.sigmas(), dtype=dtype, device=device)
+        if J == 0:
+            return torch.zeros(B, 0, len(sig), dtype=dtype, device=device)
+        j0, j1 = int(index[0]), int(index[-1]) + 1
+        sel = torch.as_tensor(index - j0, device=device)
+        out = []
+        for name, ch in parts:
+            z = NormalStream(seed, f"aiding/gnss-{name}", ch, block=256).normal(ids, j0, j1 - j0, dtype, device)
+            out.append(z[:, sel])
+        return torch.cat(out, -1) * sig
+
+
+def as_gnss(gnss) -> GNSS:
+    if isinstance(gnss, GNSS):
+        return gnss
+    if isinstance(gnss, dict):
+        try:
+            return GNSS(**gnss)
+        except TypeError as e:
+            raise TorchinsError(f"GNSS: {e}") from None
+    raise bad_input("monte_carlo", "gnss", gnss, "a GNSS(...) receiver model")

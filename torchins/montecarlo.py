@@ -1,0 +1,329 @@
+"""Monte-Carlo engine: noisy IMU + GNSS through the batched EKF, replicate by replicate batch, time by chunk.
+
+Replicate i (ids first_run, first_run + 1, ...) draws everything random from streams keyed by (seed, i):
+the truth IMU noise (from the noise source), its initial estimation error and its GNSS noise. Its outputs are
+therefore identical whatever `chunk_size` (replicates per batch) and `time_chunk` (IMU samples per noise
+chunk) are; only B x time_chunk x 6 noise values are ever in memory.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import platform
+import sys
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from . import so3
+from .aiding import GNSS, as_gnss
+from .ekf import ErrorStateEKF, FilterState, covariance_sqrt, initial_covariance, output_covariance
+from .errors import TorchinsError, bad_input
+from .results import MonteCarloResult
+from .rng import NormalStream, check_seed
+from .statespace import ImuModel, StateSpace, as_imu_model, build_state_space
+
+INITIAL_ERROR_TAG = "ekf/initial-error"
+
+
+def as_noise_source(truth):
+    """A noise source (anything with `open(ids, seed, n_samples, dtype, device)`), or a model to sample."""
+    if hasattr(truth, "open"):
+        return truth
+    model = as_imu_model(truth, "monte_carlo", "truth")
+    from .noise import ModelNoise
+
+    return ModelNoise(gyro=model.gyro, accel=model.accel)
+
+
+def initial_errors(seed: int, ids, P0: np.ndarray, dtype=torch.float64, device="cpu") -> torch.Tensor:
+    """Initial estimation errors [dp, dv, dtheta] (B, 9) of replicates `ids`, drawn from N(0, P0) (9, 9)."""
+    z = NormalStream(seed, INITIAL_ERROR_TAG, 9).initial(ids, dtype, device)
+    L = torch.as_tensor(covariance_sqrt(P0), dtype=dtype, device=device)
+    return z @ L.T
+
+
+def perturbed_start(p, v, R, err: torch.Tensor):
+    """Nominal start (B, ...) from true p (3,), v (3,), R (3, 3) and errors err (B, 9): p = p_hat + dp,
+    v = v_hat + dv, R = R_hat Exp(dtheta)."""
+    R_hat = R @ so3.exp(-err[:, 6:9])
+    return p - err[:, 0:3], v - err[:, 3:6], R_hat
+
+
+def measurement_truth(rows, p_ref: torch.Tensor, v_ref: torch.Tensor) -> torch.Tensor:
+    """Noise-free values (J, m) of measured components `rows` from true positions/velocities (J, 3)."""
+    cols = {"pn": p_ref[:, 0], "pe": p_ref[:, 1], "pd": p_ref[:, 2], "vn": v_ref[:, 0], "ve": v_ref[:, 1],
+            "vd": v_ref[:, 2], "alt": -p_ref[:, 2]}
+    return torch.stack([cols[r] for r in rows], -1)
+
+
+def _integer_ratio(where: str, field: str, rate, freq: float) -> int:
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
+        raise bad_input(where, field, rate, "a rate > 0 in Hz")
+    if rate > freq * (1 + 1e-12):
+        raise bad_input(where, field, rate, f"at most the IMU rate {freq:g} Hz")
+    ratio = freq / rate
+    m = int(round(ratio))
+    if abs(ratio - m) > 1e-9 * ratio:
+        raise bad_input(where, field, rate, f"a rate dividing the IMU rate {freq:g} Hz (ratio {ratio:.6g})")
+    return m
+
+
+class Progress:
+    """Minimal progress line on stderr: runs done, elapsed and remaining time."""
+
+    def __init__(self, total_runs: int, enabled: bool | Callable | None, work: float):
+        if enabled is None:
+            enabled = work > 5e7 and sys.stderr.isatty()
+        self.callback = enabled if callable(enabled) else None
+        self.enabled = bool(enabled)
+        self.total, self.t0 = total_runs, time.perf_counter()
+
+    def __call__(self, done: float):
+        if not self.enabled:
+            return
+        if self.callback is not None:
+            self.callback(done, self.total)
+            return
+        el = time.perf_counter() - self.t0
+        left = el * (self.total - done) / done if done > 0 else float("nan")
+        sys.stderr.write(f"\rmonte_carlo: {100 * done / self.total:5.1f}% ({done:.0f}/{self.total} runs, "
+                         f"{el:.0f} s elapsed, ~{left:.0f} s left)  ")
+        if done >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def monte_carlo(
+    trajectory,
+    truth,
+    filter_model,
+    gnss: GNSS,
+    n_runs: int,
+    seed: int,
+    device: str | torch.device = "cpu",
+    dtype: torch.dtype = torch.float64,
+    output_rate: float = 1.0,
+    chunk_size: int = 512,
+    p0=None,
+    gravity: float | None = None,
+    time_chunk: int = 1000,
+    first_run: int = 0,
+    progress: bool | Callable | None = None,
+    threads: int | None = None,
+) -> MonteCarloResult:
+    """Run `n_runs` replicates of the INS/GNSS filter along `trajectory` and collect errors and covariances.
+
+    trajectory: `torchins.Trajectory` (the truth; its rate is the IMU rate).
+    truth: the IMU noise: a noise source (`torchins.noise`), or an `ImuModel` / (gyro, accel) pair to sample.
+    filter_model: the filter's `ImuModel` (or (gyro, accel) pair, or a prebuilt `StateSpace`).
+    gnss: `GNSS` receiver model (rate, noise, outages). seed: non-negative int naming all random streams.
+    output_rate: output epochs per s (must divide the IMU rate; epoch 0 is an output).
+    chunk_size: replicates per batch; time_chunk: IMU samples per noise chunk (memory, not results).
+    p0: initial uncertainty: `InitialError` (sigmas of position m, velocity m/s, attitude rad), a dict of
+        those, or a (9, 9) covariance of [dp, dv, dtheta]; defaults to `InitialError()`.
+    gravity: g (m/s^2), default `torchins.imu.GRAVITY`. first_run: id of the first replicate.
+    progress: None (a stderr line on long interactive runs), True, False, or a callable(done_runs, total_runs).
+    threads: intra-op CPU threads while stepping; None: torch's setting for batches of at least
+        `THREADED_BATCH` replicates, 1 below (the per-replicate matrices are tiny, so threads would only add
+        synchronisation). Restored on return.
+
+    Raises TorchinsError for inconsistent inputs and when a replicate diverges (naming the replicate and time).
+    """
+    from . import imu
+
+    n_runs = _count("n_runs", n_runs, 1)
+    chunk_size = _count("chunk_size", chunk_size, 1)
+    time_chunk = _count("time_chunk", time_chunk, 1)
+    first_run = _count("first_run", first_run, 0)
+    seed = check_seed(seed)
+    device = torch.device(device)
+    if dtype not in (torch.float64, torch.float32):
+        raise bad_input("monte_carlo", "dtype", dtype, "torch.float64 or torch.float32")
+    gnss = as_gnss(gnss)
+    g = float(imu.GRAVITY if gravity is None else gravity)
+    source = as_noise_source(truth)
+
+    freq, dt = float(trajectory.freq), float(trajectory.dt)
+    src_freq = getattr(source, "freq", None)
+    if src_freq is not None and abs(float(src_freq) - freq) > 1e-9 * freq:
+        raise bad_input("monte_carlo", "truth.freq", float(src_freq),
+                        f"the trajectory's IMU rate {freq:g} Hz (noise recorded at another rate)")
+    ss = filter_model if isinstance(filter_model, StateSpace) else build_state_space(
+        as_imu_model(filter_model, "monte_carlo", "filter_model"), dtype, device)
+    model_repr = repr(filter_model)
+
+    gyro, accel = imu.imu_from_trajectory(trajectory)
+    p_ref, v_ref, R_ref = imu.reference_states(trajectory)
+    gyro, accel, p_ref, v_ref, R_ref = (torch.as_tensor(a).to(dtype=dtype, device=device)
+                                        for a in (gyro, accel, p_ref, v_ref, R_ref))
+    t_all = np.asarray(torch.as_tensor(trajectory.t).detach().cpu(), dtype=np.float64)
+    K = p_ref.shape[0]  # epochs 0..K-1; IMU sample k takes epoch k to k + 1
+    t_ep = t_all[:K]
+    m_out = _integer_ratio("monte_carlo", "output_rate", output_rate, freq)
+    out_epochs = np.arange(0, K, m_out)
+    plan = gnss.plan(t_ep, freq, span=(t_all[0], t_all[-1]))
+    P0 = initial_covariance(p0)
+
+    ekf = ErrorStateEKF(ss, dt, g)
+    ctx = _Context(ekf=ekf, source=source, seed=seed, gyro=gyro, accel=accel, p_ref=p_ref, v_ref=v_ref,
+                   R_ref=R_ref, t=t_ep, gnss=gnss, plan=plan, out_epochs=out_epochs, P0=P0, dtype=dtype,
+                   device=device, time_chunk=time_chunk)
+
+    ids_all = list(range(first_run, first_run + n_runs))
+    bar = Progress(n_runs, progress, float(n_runs) * K * ekf.n ** 2)
+    parts = []
+    for b0 in range(0, n_runs, chunk_size):
+        ids = ids_all[b0 : b0 + chunk_size]
+        with _threads(threads, len(ids), device):
+            parts.append(_run_batch(ctx, ids, lambda frac, done=b0, nb=len(ids): bar(done + frac * nb)))
+    out = {k: torch.cat([p[k] for p in parts], 0) for k in parts[0]}
+
+    meta = dict(
+        config=dict(
+            trajectory=dict(name=str(getattr(trajectory, "name", "") or ""), n_samples=int(len(t_all)), freq=freq,
+                            t0=float(t_all[0]), t1=float(t_all[-1])),
+            truth=repr(truth), filter_model=model_repr, state_labels=list(ss.labels), gnss=gnss.config(),
+            p0=P0.tolist(), n_runs=n_runs, first_run=first_run, output_rate=float(output_rate), gravity=g,
+            dtype=str(dtype).replace("torch.", ""), device=str(device),
+        ),
+        seed=seed,
+        versions=_versions(),
+    )
+    return MonteCarloResult(
+        times=torch.as_tensor(t_ep[out_epochs]),
+        run_ids=torch.tensor(ids_all, dtype=torch.int64),
+        state_labels=tuple(ss.labels),
+        metadata=meta,
+        **out,
+    )
+
+
+THREADED_BATCH = 128
+
+
+@contextlib.contextmanager
+def intra_op_threads(n: int):
+    """Run the block with `n` intra-op CPU threads (torch.set_num_threads), restoring the setting after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(_count("threads", n, 1))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _threads(threads, batch: int, device: torch.device):
+    if threads is None:
+        threads = torch.get_num_threads() if batch >= THREADED_BATCH or device.type != "cpu" else 1
+    return intra_op_threads(threads)
+
+
+def _count(name, v, lo):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+        raise bad_input("monte_carlo", name, v, f"an integer >= {lo}")
+    return int(v)
+
+
+def _versions() -> dict:
+    from . import __version__
+
+    return dict(torchins=__version__, torch=torch.__version__, numpy=np.__version__, python=platform.python_version())
+
+
+class _Context:
+    """Everything shared by the batches of one call (references on the target device, plans, the filter)."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+        plan, ekf = self.plan, self.ekf
+        self.H = ekf.measurement_matrix(plan.rows)
+        sig = torch.tensor(self.gnss.sigmas(), dtype=self.dtype, device=self.device)
+        self.Rm = torch.diag(sig * sig)
+        ep = torch.as_tensor(plan.epochs, device=self.device)
+        self.y_true = measurement_truth(plan.rows, self.p_ref[ep], self.v_ref[ep])  # (J, m)
+        self.fix_at = {int(k): j for j, k in enumerate(plan.epochs)}  # epoch -> fix number in the plan
+        self.out_at = {int(k): e for e, k in enumerate(self.out_epochs)}
+        self.P0_t = torch.as_tensor(self.P0, dtype=self.dtype, device=self.device)
+
+
+def _record(ctx: _Context, st: FilterState, k: int) -> dict:
+    """Outputs of one epoch k (each (B, ...)), errors against the reference state of epoch k."""
+    return dict(
+        position_error=st.p - ctx.p_ref[k],
+        velocity_error=st.v - ctx.v_ref[k],
+        orientation_error=so3.log(st.R.mT @ ctx.R_ref[k]),
+        covariance=output_covariance(st.Pnn),
+        sensor_states=st.x,
+        sensor_variances=st.sensor_variances(),
+    )
+
+
+def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
+    """All epochs of replicates `ids`; returns the stacked outputs (B, E, ...) on the CPU."""
+    ekf, B, K = ctx.ekf, len(ids), ctx.p_ref.shape[0]
+    n_samples = K - 1
+    stream = ctx.source.open(ids, ctx.seed, n_samples, ctx.dtype, ctx.device)
+    err0 = initial_errors(ctx.seed, ids, ctx.P0, ctx.dtype, ctx.device)
+    p, v, R = perturbed_start(ctx.p_ref[0], ctx.v_ref[0], ctx.R_ref[0], err0)
+    st = ekf.initial(p, v, R, ctx.P0_t)
+    records: list[dict] = []
+    gnss_noise_cache = None
+
+    def fix(st, k, noise, j0):
+        j = ctx.fix_at[k]
+        y = ctx.y_true[j] + noise[:, j - j0]
+        return ekf.update(st, y, ctx.H, ctx.Rm, ctx.plan.rows)
+
+    # epoch 0 (a fix there updates the prior before the first output)
+    if 0 in ctx.fix_at:
+        st = fix(st, 0, ctx.gnss.noise(ctx.seed, ids, ctx.plan.index[:1], ctx.dtype, ctx.device), 0)
+    if 0 in ctx.out_at:
+        records.append(_record(ctx, st, 0))
+    epochs = ctx.plan.epochs
+    for t0 in range(0, n_samples, ctx.time_chunk):
+        Tc = min(ctx.time_chunk, n_samples - t0)
+        gn, an = stream.next(Tc)
+        gyro = ctx.gyro[t0 : t0 + Tc] + gn  # (B, Tc, 3)
+        accel = ctx.accel[t0 : t0 + Tc] + an
+        # fixes at epochs t0 + 1 .. t0 + Tc
+        lo, hi = np.searchsorted(epochs, [t0 + 1, t0 + Tc + 1])
+        noise = ctx.gnss.noise(ctx.seed, ids, ctx.plan.index[lo:hi], ctx.dtype, ctx.device)
+        n_rec0 = len(records)
+        for i in range(Tc):
+            k = t0 + i + 1
+            st = ekf.propagate(st, gyro[:, i], accel[:, i])
+            if k in ctx.fix_at:
+                st = fix(st, k, noise, lo)
+            if k in ctx.out_at:
+                records.append(_record(ctx, st, k))
+        _check_finite(ctx, st, ids, records, n_rec0, t0 + Tc)
+        report((t0 + Tc) / n_samples)
+    if not records:
+        raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
+    return {key: torch.stack([r[key] for r in records], 1).cpu() for key in records[0]}
+
+
+def _check_finite(ctx: _Context, st: FilterState, ids, records, n_rec0: int, k_end: int) -> None:
+    """Raise naming the first replicate whose state or covariance is no longer finite (one sync per chunk)."""
+    ok = torch.isfinite(st.Pnn).flatten(1).all(1) & torch.isfinite(st.Pss_ref).flatten(1).all(1)
+    ok = ok & torch.isfinite(st.Pns).flatten(1).all(1) & torch.isfinite(st.p).all(1) & torch.isfinite(st.v).all(1)
+    ok = ok & torch.isfinite(st.R).flatten(1).all(1) & torch.isfinite(st.x).all(1)
+    if bool(ok.all()):
+        return
+    b = int((~ok).nonzero()[0])
+    t_bad = ctx.t[min(k_end, len(ctx.t) - 1)]
+    t_good = ctx.t[ctx.out_epochs[n_rec0 - 1]] if n_rec0 else ctx.t[0]
+    for r in range(n_rec0, len(records)):
+        vals = torch.cat([records[r][key][b].flatten() for key in ("position_error", "covariance")])
+        e = int(ctx.out_epochs[r])
+        if not bool(torch.isfinite(vals).all()):
+            t_bad = ctx.t[e]
+            break
+        t_good = ctx.t[e]
+    raise TorchinsError(
+        f"monte_carlo: replicate {ids[b]} diverged (non-finite state or covariance) between t = {t_good:.6g} s "
+        f"and t = {t_bad:.6g} s: expected a filter model and GNSS setup that keep the covariance finite"
+    )
