@@ -6,19 +6,23 @@ that (a draw's values depend on everything drawn before it), so time is cut into
 samples and each (tag, replicate, block) gets its own generator, seeded by a 64-bit hash of the key. Any window
 [t0, t0 + T) is then assembled from its blocks, identically for every chunking.
 
-Values depend on the dtype and on the device type (CPU and CUDA generators differ); within one of them they are
-bit-for-bit reproducible.
+On CPU each block comes from numpy's SFC64 generator (ziggurat normals); on CUDA from torch's generator on the
+device. Values depend on the dtype and on the device type; within one of them they are bit-for-bit reproducible,
+whatever the thread count.
 """
 from __future__ import annotations
 
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from .errors import bad_input
 
 _MASK64 = (1 << 64) - 1
+_PARALLEL_MIN = 1 << 18  # values per call above which blocks are drawn in parallel
 
 
 def _splitmix64(x: int) -> int:
@@ -57,9 +61,6 @@ class NormalStream:
         self.channels = int(channels)
         self.block = int(block)
 
-    def _gen(self, device: torch.device) -> torch.Generator:
-        return torch.Generator(device=device)
-
     def normal(
         self,
         ids: Sequence[int] | torch.Tensor,
@@ -70,17 +71,51 @@ class NormalStream:
     ) -> torch.Tensor:
         device = torch.device(device)
         ids = [int(i) for i in (ids.tolist() if isinstance(ids, torch.Tensor) else ids)]
+        if device.type == "cpu":
+            return torch.from_numpy(self._normal_numpy(ids, t0, T, dtype))
+        return self._normal_torch(ids, t0, T, dtype, device)
+
+    def _blocks(self, t0: int, T: int):
+        """(block index, slice in the block, slice in the window) of each block overlapping [t0, t0 + T)."""
+        out = []
+        for b in range(t0 // self.block, (t0 + T - 1) // self.block + 1 if T else t0 // self.block):
+            lo, hi = max(t0, b * self.block), min(t0 + T, (b + 1) * self.block)
+            out.append((b, slice(lo - b * self.block, hi - b * self.block), slice(lo - t0, hi - t0)))
+        return out
+
+    def _normal_numpy(self, ids: list, t0: int, T: int, dtype: torch.dtype) -> np.ndarray:
+        # numpy's ziggurat sampler on SFC64 is several times faster than torch.randn on CPU, and it releases
+        # the GIL, so large windows are filled by one thread per core (each (replicate, block) has its own
+        # generator, so the values do not depend on the thread count).
+        np_dtype = {torch.float64: np.float64, torch.float32: np.float32}.get(dtype)
+        if np_dtype is None:
+            raise bad_input("NormalStream", "dtype", dtype, "torch.float64 or torch.float32")
+        out = np.empty((len(ids), T, self.channels), dtype=np_dtype)
+        blocks = self._blocks(t0, T)
+
+        def fill(rows: range):
+            for r in rows:
+                for b, src, dst in blocks:
+                    g = np.random.Generator(np.random.SFC64(derive_seed(self.seed, self.tag, ids[r], b)))
+                    out[r, dst] = g.standard_normal((self.block, self.channels), dtype=np_dtype)[src]
+
+        workers = min(torch.get_num_threads(), len(ids)) if out.size >= _PARALLEL_MIN else 1
+        if workers <= 1:
+            fill(range(len(ids)))
+        else:
+            step = -(-len(ids) // workers)
+            with ThreadPoolExecutor(workers) as pool:
+                list(pool.map(fill, [range(i, min(i + step, len(ids))) for i in range(0, len(ids), step)]))
+        return out
+
+    def _normal_torch(self, ids: list, t0: int, T: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
         out = torch.empty(len(ids), T, self.channels, dtype=dtype, device=device)
-        if T == 0:
-            return out
-        gen = self._gen(device)
-        b0, b1 = t0 // self.block, (t0 + T - 1) // self.block
+        gen = torch.Generator(device=device)
+        blocks = self._blocks(t0, T)
         for r, i in enumerate(ids):
-            for b in range(b0, b1 + 1):
+            for b, src, dst in blocks:
                 gen.manual_seed(derive_seed(self.seed, self.tag, i, b))
-                vals = torch.randn(self.block, self.channels, generator=gen, dtype=dtype, device=device)
-                lo, hi = max(t0, b * self.block), min(t0 + T, (b + 1) * self.block)
-                out[r, lo - t0 : hi - t0] = vals[lo - b * self.block : hi - b * self.block]
+                out[r, dst] = torch.randn(self.block, self.channels, generator=gen, dtype=dtype, device=device)[src]
         return out
 
     def initial(self, ids: Sequence[int] | torch.Tensor, dtype=torch.float64, device="cpu") -> torch.Tensor:
