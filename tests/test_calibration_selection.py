@@ -1,13 +1,18 @@
 """WIC model ranking and automatic selection."""
 from __future__ import annotations
 
+import sys
+
 import pytest
 import torch
 
 from test_calibration_gmwm import simulate
 from torchins.calibration import gmwm, rank_models, select_model, submodels, wavelet_variance, wic
 from torchins.errors import TorchinsError
-from torchins.processes import parse_model
+from torchins.calibration.gmwm import Structure
+from torchins.processes import Sum, parse_model
+
+S = sys.modules["torchins.calibration.selection"]
 
 
 def test_penalty_is_twice_the_parameter_count_with_inverse_variance_weights():
@@ -32,9 +37,14 @@ def test_selection_keeps_every_true_component():
     true = parse_model("WN(sigma2=1e-4) + AR1(phi=0.995, sigma2=1e-6)")
     wv = wavelet_variance(simulate(true, 3, 2**15, seed=7), 100.0)
     rk = select_model(wv, max_model="WN + RW + 2*AR1", n_starts=60)
-    for m in rk.models:
+    for i, m in enumerate(rk.models):
         names = [t.name for t in m]
         assert "WN" in names and "AR1" in names, m
+        # a selected model keeps no collapsed term when the model without it was a candidate
+        best = rk.results[int(rk.best_index()[i])]
+        for k in S._negligible(best, i):
+            pruned = Sum([t for j, t in enumerate(m) if j != k])
+            assert Structure.of(pruned).label() not in rk.labels
     labels = [rk.labels[int(k)] for k in rk.best_index()]
     wics = rk.wic[:, 0]
     # models that miss a component are clearly worse than the truth's structure

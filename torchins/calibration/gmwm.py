@@ -11,7 +11,8 @@ conjugate-gradient run from one guess often stops far from the optimum, even for
   1. `n_starts` random AR1 shapes per series (correlation times log-uniform from 0.25 sample to 4x the
      largest scale), for each the optimal non-negative amplitudes by non-negative least squares (the model is
      linear in them), all scored at once as one `(series, starts)` tensor;
-  2. the best `n_polish` starts (plus the values set in the model, if any) are polished on all parameters by
+  2. `n_polish` of the best starts, with distinct AR1 shapes (plus the values set in the model, if any), are
+     polished on all parameters by
      batched Levenberg-Marquardt (all series and starts at once), the best of them finished by L-BFGS with
      strong-Wolfe line search (torch.optim.LBFGS);
   3. the best optimum is kept, its AR1 terms sorted by increasing phi. The spread of the polished optima is
@@ -223,10 +224,32 @@ def _starts(st: Structure, nu_hat, L, tau, n_starts: int, gen: torch.Generator) 
     Xs = st.basis(phi, tau) @ L.unsqueeze(1)  # (B, S, K, J) standardised basis
     ys = (nu_hat.unsqueeze(-2) @ L).squeeze(-2).unsqueeze(1)  # (B, 1, J)
     amp = _nnls(Xs, ys.expand(B, S, J))
-    # a dropped term restarts at a level where it changes the standardised fit by ~1e-6
-    floor = 1e-6 / Xs.abs().amax(-1)
-    amp = torch.maximum(amp, floor)
-    return torch.cat([amp.log(), torch.logit(phi)], -1)
+    return torch.cat([_floored(amp, Xs).log(), torch.logit(phi)], -1)
+
+
+def _floored(amp: torch.Tensor, Xs: torch.Tensor, level: float = 0.05) -> torch.Tensor:
+    """Raise amplitudes `(..., K)` to where each term moves the standardised fit (basis `Xs (..., K, J)`) by
+    `level` at its most visible scale: a log-amplitude near zero has a vanishing gradient, so a term dropped
+    by NNLS or collapsed in a polish could never come back."""
+    return torch.maximum(amp, level / Xs.abs().amax(-1))
+
+
+def _diverse(st: Structure, th: torch.Tensor, score: torch.Tensor, k: int, sep: float = 0.5) -> torch.Tensor:
+    """Indices of k good starts `th (S, P)` with distinct AR1 shapes: in increasing objective, a start is
+    kept when its log correlation times differ by more than `sep` from every kept one (else the best starts
+    often sit in one basin); the best remaining fill up when too few are distinct."""
+    order = score.argsort().tolist()
+    if not st.ar:
+        return torch.tensor(order[:k])
+    log_tc = torch.log(-1.0 / torch.log(torch.sigmoid(th[:, len(st.kinds):])))
+    kept = []
+    for i in order:
+        if all((log_tc[i] - log_tc[j]).abs().max() > sep for j in kept):
+            kept.append(i)
+            if len(kept) == k:
+                break
+    kept += [i for i in order if i not in kept][: k - len(kept)]
+    return torch.tensor(kept)
 
 
 # -------------------------------------------------------------------------------------------------- polish
@@ -297,6 +320,26 @@ def _polish(st: Structure, theta0: torch.Tensor, nu_hat, L, tau, max_iter: int) 
     return theta.detach(), f
 
 
+def _reinflate(st: Structure, th, f, nu_hat, L, tau, max_iter: int, tol: float = 1e-3):
+    """Second round for optima where a term collapsed (invisible in the standardised fit): raise its
+    amplitude to the start floor and polish again; keep whichever optimum is lower."""
+    K = len(st.kinds)
+    amp, phi = st.split(th)
+    Xs = st.basis(phi, tau) @ L  # (N, K, J) standardised term WVs
+    collapsed = (amp.unsqueeze(-1) * Xs).abs().amax(-1) < tol
+    rows = collapsed.any(-1).nonzero().reshape(-1)
+    if rows.numel() == 0:
+        return th, f
+    th2 = th[rows].clone()
+    th2[:, :K] = torch.where(collapsed[rows], _floored(amp[rows], Xs[rows]).log(), th2[:, :K])
+    # a useful term shows within a few steps; a useless one only crawls back to zero, so keep this round short
+    th2, f2 = _levenberg_marquardt(st, th2, nu_hat[rows], L[rows], tau, min(max_iter, 25))
+    better = f2 < f[rows]
+    th, f = th.clone(), f.clone()
+    th[rows[better]], f[rows[better]] = th2[better], f2[better]
+    return th, f
+
+
 # -------------------------------------------------------------------------------------------------- result
 
 @dataclass(frozen=True)
@@ -365,7 +408,7 @@ def _drift_signs(x, B: int, needed: bool) -> list[float]:
     return [1.0 if float(s) >= 0 else -1.0 for s in slope]
 
 
-def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish: int = 3, seed: int = 0,
+def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish: int = 6, seed: int = 0,
          optimizer: str = "lbfgs", max_iter: int = 100, robust: bool = False, max_scale: int | None = None,
          start=None) -> GMWMResult:
     """Fit `model` to the Haar wavelet variance of each series by GMWM (see the module docstring).
@@ -419,7 +462,7 @@ def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish:
         with torch.no_grad():
             score = objective(st, th0, nu[sel].unsqueeze(1), L[sel].unsqueeze(1), tau)
         k = min(n_polish, th0.shape[1])
-        cands = torch.take_along_dim(th0, score.argsort(-1)[:, :k, None], 1)  # (b, k, P)
+        cands = torch.stack([th0[r, _diverse(st, th0[r], score[r], k)] for r in range(len(idx))])  # (b, k, P)
         extra = cands[:, :1].clone()  # given starting values, else a copy of the best start
         for r, i in enumerate(idx):
             for given in (starts[i], models[i]):
@@ -428,8 +471,9 @@ def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish:
                     extra[r, 0] = th
         cands = torch.cat([cands, extra], 1)
         b, c, P = cands.shape
-        th, f = _levenberg_marquardt(st, cands.reshape(b * c, P), nu[sel].repeat_interleave(c, 0),
-                                     L[sel].repeat_interleave(c, 0), tau, max_iter)
+        nu_r, L_r = nu[sel].repeat_interleave(c, 0), L[sel].repeat_interleave(c, 0)
+        th, f = _levenberg_marquardt(st, cands.reshape(b * c, P), nu_r, L_r, tau, max_iter)
+        th, f = _reinflate(st, th, f, nu_r, L_r, tau, max_iter)
         th, f = th.reshape(b, c, P), f.reshape(b, c)
         f_sorted, order = f.sort(-1)
         for r, i in enumerate(idx):

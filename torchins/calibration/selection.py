@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -109,10 +109,58 @@ def rank_models(wv: WaveletVariance, candidates, weights="ci", **gmwm_kwargs) ->
     if not cands:
         raise bad_input("rank_models", "candidates", candidates, "at least one model")
     results = [gmwm(wv, c, weights=weights, **gmwm_kwargs) for c in cands]
-    wics, pens = zip(*(wic(r) for r in results))
-    return ModelRanking(labels=[Structure.of(c).label() for c in cands], wic=torch.stack(wics),
-                        objective=torch.stack([r.objective for r in results]), penalty=torch.stack(pens),
-                        results=results, n_params=[Structure.of(c).n_params for c in cands])
+    labels = [Structure.of(c).label() for c in cands]
+    n_params = [Structure.of(c).n_params for c in cands]
+    for _ in range(4):
+        wics, pens = zip(*(wic(r) for r in results))
+        ranking = ModelRanking(labels=labels, wic=torch.stack(wics), objective=torch.stack([r.objective for r in results]),
+                               penalty=torch.stack(pens), results=results, n_params=n_params)
+        if not _refit_pruned(ranking, wv, gmwm_kwargs):
+            break
+    return ranking
+
+
+def _negligible(result: GMWMResult, i: int, tol: float = 1e-3) -> list[int]:
+    """Terms of series i's fit whose WV moves the standardised fit by less than `tol` at every scale."""
+    J = len(result.wv)
+    L = result.weight_factors.reshape(-1, J, J)[i]
+    comp = result.components(i) @ L
+    return [k for k in range(comp.shape[0]) if float(comp[k].abs().max()) < tol]
+
+
+def _refit_pruned(rk: ModelRanking, wv: WaveletVariance, gmwm_kwargs) -> bool:
+    """When a series' selected model has collapsed terms, refit the candidate without them from the pruned
+    fit: a smaller structure can miss that optimum in its own search, and then loses the tie it should win.
+    Updates `rk.results` in place; True when some candidate improved."""
+    J = len(wv)
+    changed = False
+    for i, k in enumerate(rk.best_index().reshape(-1).tolist()):
+        res = rk.results[k]
+        drop = _negligible(res, i)
+        if not drop or len(drop) == len(res.models[i]):
+            continue
+        pruned = type(res.models[i])([t for j, t in enumerate(res.models[i]) if j not in drop])
+        label = Structure.of(pruned).label()
+        if label not in rk.labels:
+            continue
+        k2 = rk.labels.index(label)
+        one = _series_wv(wv, i)
+        kw = {key: v for key, v in gmwm_kwargs.items() if key not in ("start",)}
+        Lw = res.weight_factors.reshape(-1, J, J)[i]
+        refit = gmwm(one, pruned, weights=(Lw @ Lw.T).numpy(), start=pruned, **kw)  # the same Omega
+        target = rk.results[k2]
+        if float(refit.objective) < float(target.objective.reshape(-1)[i]) * (1 - 1e-9):
+            target.models[i], target.theta[i] = refit.models[0], refit.theta[0]
+            target.objective.view(-1)[i] = refit.objective.reshape(())
+            target.implied.view(-1, J)[i] = refit.implied.reshape(J)
+            changed = True
+    return changed
+
+
+def _series_wv(wv: WaveletVariance, i: int) -> WaveletVariance:
+    J = len(wv)
+    return replace(wv, variance=wv.variance.reshape(-1, J)[i], ci_low=wv.ci_low.reshape(-1, J)[i],
+                   ci_high=wv.ci_high.reshape(-1, J)[i], channels=None)
 
 
 def submodels(max_model) -> list[str]:
