@@ -189,3 +189,13 @@ def test_bad_input():
         gmwm(np.stack([x, x]), ["WN", "WN", "WN"], freq=1.0)
     with pytest.raises(TorchinsError, match="optimizer"):
         gmwm(x, "WN", freq=1.0, optimizer="sgd")
+
+
+def test_bootstrap_with_package_generator():
+    true = parse_model("WN(sigma2=1e-4) + AR1(phi=0.99, sigma2=1e-6)")
+    res = gmwm(simulate(true, 1, 2**12, seed=8), "WN + AR1", freq=100.0)
+    boot = gmwm_bootstrap(res, n_boot=4, seed=1)  # series drawn by Sum.sample
+    assert boot.samples[0].shape == (4, 3) and torch.isfinite(boot.samples[0]).all()
+    assert boot.names[0] == ["WN[1].sigma2", "AR1[1].phi", "AR1[1].sigma2"]
+    iv = boot.intervals(0)
+    assert all(lo <= float(v) <= hi for (lo, hi), v in zip(iv.values(), boot.estimate[0]))

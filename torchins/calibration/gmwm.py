@@ -13,8 +13,8 @@ conjugate-gradient run from one guess often stops far from the optimum, even for
      linear in them), all scored at once as one `(series, starts)` tensor;
   2. `n_polish` of the best starts, with distinct AR1 shapes (plus the values set in the model, if any), are
      polished on all parameters by
-     batched Levenberg-Marquardt (all series and starts at once), the best of them finished by L-BFGS with
-     strong-Wolfe line search (torch.optim.LBFGS);
+     batched Levenberg-Marquardt (all series and starts at once), the best of them finished, unless already
+     converged, by L-BFGS with strong-Wolfe line search (torch.optim.LBFGS);
   3. the best optimum is kept, its AR1 terms sorted by increasing phi. The spread of the polished optima is
      kept in the result (`polished_objective`, `n_distinct_optima`) to flag weak identifiability.
 
@@ -255,12 +255,12 @@ def _diverse(st: Structure, th: torch.Tensor, score: torch.Tensor, k: int, sep: 
 # -------------------------------------------------------------------------------------------------- polish
 
 def _levenberg_marquardt(st: Structure, theta: torch.Tensor, nu_hat, L, tau, max_iter: int = 200,
-                         ) -> tuple[torch.Tensor, torch.Tensor]:
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Batched Levenberg-Marquardt on independent problems: theta `(N, P)`, nu_hat `(N, J)`, L `(N, J, J)`.
 
     The objective is a weighted least-squares in few parameters, so Gauss-Newton steps with Marquardt's
     diagonal damping converge in tens of iterations; each problem has its own damping and stops on its own.
-    Returns (theta `(N, P)`, objective `(N,)`).
+    Returns (theta `(N, P)`, objective `(N,)`, converged `(N,)` bool).
     """
     def eval_(th):
         nu, D = st.wv_jacobian(th, tau)
@@ -297,7 +297,7 @@ def _levenberg_marquardt(st: Structure, theta: torch.Tensor, nu_hat, L, tau, max
             f = torch.where(ok, fc, f)
             lam = torch.where(ok, lam / 3.0, lam * 4.0).clamp(1e-12, 1e16)
             active = active & ~((ok & small) | (lam >= 1e16))
-    return theta, f
+    return theta, f, ~active
 
 
 
@@ -311,16 +311,20 @@ def _polish(st: Structure, theta0: torch.Tensor, nu_hat, L, tau, max_iter: int) 
         f.backward()
         return f
 
+    with torch.no_grad():
+        f0 = float(objective(st, theta, nu_hat, L, tau))
+    # stationary to ~1e-8 relative: a start that Levenberg-Marquardt already converged returns at once;
     # a second run restarts the curvature memory, which L-BFGS may have filled with pairs from far away
     for _ in range(2):
-        torch.optim.LBFGS([theta], lr=1.0, max_iter=max_iter, max_eval=2 * max_iter, tolerance_grad=1e-11,
-                          tolerance_change=1e-15, history_size=30, line_search_fn="strong_wolfe").step(closure)
+        torch.optim.LBFGS([theta], lr=1.0, max_iter=max_iter, max_eval=2 * max_iter,
+                          tolerance_grad=1e-8 * max(f0, 1e-3), tolerance_change=1e-15, history_size=30,
+                          line_search_fn="strong_wolfe").step(closure)
     with torch.no_grad():
         f = float(objective(st, theta, nu_hat, L, tau))
     return theta.detach(), f
 
 
-def _reinflate(st: Structure, th, f, nu_hat, L, tau, max_iter: int, tol: float = 1e-3):
+def _reinflate(st: Structure, th, f, conv, nu_hat, L, tau, max_iter: int, tol: float = 1e-3):
     """Second round for optima where a term collapsed (invisible in the standardised fit): raise its
     amplitude to the start floor and polish again; keep whichever optimum is lower."""
     K = len(st.kinds)
@@ -329,15 +333,15 @@ def _reinflate(st: Structure, th, f, nu_hat, L, tau, max_iter: int, tol: float =
     collapsed = (amp.unsqueeze(-1) * Xs).abs().amax(-1) < tol
     rows = collapsed.any(-1).nonzero().reshape(-1)
     if rows.numel() == 0:
-        return th, f
+        return th, f, conv
     th2 = th[rows].clone()
     th2[:, :K] = torch.where(collapsed[rows], _floored(amp[rows], Xs[rows]).log(), th2[:, :K])
     # a useful term shows within a few steps; a useless one only crawls back to zero, so keep this round short
-    th2, f2 = _levenberg_marquardt(st, th2, nu_hat[rows], L[rows], tau, min(max_iter, 25))
+    th2, f2, c2 = _levenberg_marquardt(st, th2, nu_hat[rows], L[rows], tau, min(max_iter, 25))
     better = f2 < f[rows]
-    th, f = th.clone(), f.clone()
-    th[rows[better]], f[rows[better]] = th2[better], f2[better]
-    return th, f
+    th, f, conv = th.clone(), f.clone(), conv.clone()
+    th[rows[better]], f[rows[better]], conv[rows[better]] = th2[better], f2[better], c2[better]
+    return th, f, conv
 
 
 # -------------------------------------------------------------------------------------------------- result
@@ -408,6 +412,19 @@ def _drift_signs(x, B: int, needed: bool) -> list[float]:
     return [1.0 if float(s) >= 0 else -1.0 for s in slope]
 
 
+class _single_thread:
+    """Run a block with one intra-op thread: the fit works on tensors of a few thousand elements, where
+    thread hand-offs cost more than they save (and, on a busy machine, ten times the arithmetic)."""
+
+    def __enter__(self):
+        self.n = torch.get_num_threads()
+        torch.set_num_threads(1)
+
+    def __exit__(self, *exc):
+        torch.set_num_threads(self.n)
+        return False
+
+
 def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish: int = 6, seed: int = 0,
          optimizer: str = "lbfgs", max_iter: int = 100, robust: bool = False, max_scale: int | None = None,
          start=None) -> GMWMResult:
@@ -422,7 +439,8 @@ def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish:
         n_starts: random AR1 shapes scored per series; n_polish: how many of the best are polished.
         seed: seeds the random starts (results are reproducible).
         optimizer: "lbfgs": the polished starts are first brought close to their optimum by batched
-            Levenberg-Marquardt, then the best is finished by L-BFGS with strong-Wolfe line search;
+            Levenberg-Marquardt, then the best is finished by L-BFGS with strong-Wolfe line search when
+            Levenberg-Marquardt stopped on `max_iter` (a flat valley) rather than converged;
             "lm": Levenberg-Marquardt only. `max_iter` bounds the iterations of each.
         start: optional fully set model(s) used as extra starting values (e.g. the true model in a study).
     Returns:
@@ -434,6 +452,11 @@ def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish:
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise bad_input(_WHERE, name, v, f"an integer >= {lo}")
     wv, x = _as_wv(x_or_wv, freq, robust, max_scale)
+    with _single_thread():
+        return _fit(wv, x, model, weights, n_starts, n_polish, seed, optimizer, max_iter, start)
+
+
+def _fit(wv, x, model, weights, n_starts, n_polish, seed, optimizer, max_iter, start) -> GMWMResult:
     J = len(wv)
     nu = wv.variance.reshape(-1, J)
     B = nu.shape[0]
@@ -472,13 +495,13 @@ def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish:
         cands = torch.cat([cands, extra], 1)
         b, c, P = cands.shape
         nu_r, L_r = nu[sel].repeat_interleave(c, 0), L[sel].repeat_interleave(c, 0)
-        th, f = _levenberg_marquardt(st, cands.reshape(b * c, P), nu_r, L_r, tau, max_iter)
-        th, f = _reinflate(st, th, f, nu_r, L_r, tau, max_iter)
-        th, f = th.reshape(b, c, P), f.reshape(b, c)
+        th, f, conv = _levenberg_marquardt(st, cands.reshape(b * c, P), nu_r, L_r, tau, max_iter)
+        th, f, conv = _reinflate(st, th, f, conv, nu_r, L_r, tau, max_iter)
+        th, f, conv = th.reshape(b, c, P), f.reshape(b, c), conv.reshape(b, c)
         f_sorted, order = f.sort(-1)
         for r, i in enumerate(idx):
             best, fbest = th[r, int(order[r, 0])], float(f_sorted[r, 0])
-            if optimizer == "lbfgs":
+            if optimizer == "lbfgs" and not bool(conv[r, int(order[r, 0])]):
                 t2, f2 = _polish(st, best, nu[i], L[i], tau, max_iter)
                 if f2 <= fbest:
                     best, fbest = t2, f2
