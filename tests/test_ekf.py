@@ -158,8 +158,7 @@ def test_failed_factorisation_poisons_only_that_replicate():
     st = make_state(torch.zeros(2, 3), torch.zeros(2, 3), torch.eye(3).repeat(2, 1, 1), torch.zeros(2, 0), P)
     rows = ("pn", "pe", "pd")
     st1 = ekf.update(st, torch.ones(2, 3), ekf.measurement_matrix(rows), torch.eye(3), rows)
-    assert bool(torch.isfinite(st1.Pnn[0]).all()) and bool(torch.isfinite(st1.p[0]).all())
-    assert not bool(torch.isfinite(st1.p[1]).all())
+    assert st1.finite().tolist() == [True, False]
 
 
 def test_initial_covariance_arguments():

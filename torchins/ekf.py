@@ -93,14 +93,39 @@ def covariance_sqrt(P: np.ndarray) -> np.ndarray:
     return V * np.sqrt(np.clip(lam, 0.0, None))
 
 
+def _mul3(A: tuple, Y: tuple, acc: torch.Tensor | None = None) -> torch.Tensor:
+    """acc + A Y for batch-last 3x3 matrices A and (3, m) blocks Y, given as columns `A = _cols(A)` (3 x (3, 1, B))
+    and rows `Y = Y.unbind(0)` (3 x (m, B)); acc (3, m, B) or None. Three fused multiply-adds, each vectorised
+    along the batch."""
+    out = A[0] * Y[0] if acc is None else torch.addcmul(acc, A[0], Y[0])
+    out = torch.addcmul(out, A[1], Y[1])
+    return torch.addcmul(out, A[2], Y[2])
+
+
+def _cols(A: torch.Tensor) -> tuple:
+    """Columns of batch-last 3x3 matrices A (3, 3, B) as 3 views (3, 1, B), for `_mul3`."""
+    return A[:, :, None].unbind(1)
+
+
+def _batch_last(X: torch.Tensor) -> torch.Tensor:
+    """(B, ...) -> (..., B), contiguous."""
+    return X.permute(*range(1, X.dim()), 0).contiguous()
+
+
+def _batch_first(X: torch.Tensor) -> torch.Tensor:
+    """(..., B) -> (B, ...) view."""
+    return X.permute(X.dim() - 1, *range(X.dim() - 1))
+
+
 class FilterState(NamedTuple):
     """Nominal state and error covariance of B replicates at one epoch.
 
-    p (B, 3) m; v (B, 3) m/s; R (B, 3, 3); x (B, S) sensor-error estimates. The covariance of
-    [dp, dv, dtheta | dx] is kept in blocks: Pnn (B, 9, 9), Pns (B, 9, S) and the sensor block in the lazy form
-    Pss = D Pss_ref D + diag(qacc) with D = diag(decay): between two updates the sensor block evolves on its
-    own (Pss' = Phi Pss Phi + diag(q), Phi diagonal), so only the replicate-independent vectors decay (S,) and
-    qacc (S,) are stepped and Pss_ref (B, S, S) is read, never rewritten, until the next update.
+    Nominal state, batch first: p (B, 3) m; v (B, 3) m/s; R (B, 3, 3); x (B, S) sensor-error estimates.
+    Covariance of [dp, dv, dtheta | dx], in blocks stored batch last (the per-replicate matrices are tiny, so
+    the batch is the contiguous, vectorised dimension): Pnn (9, 9, B), Pns (9, S, B), and the sensor block in
+    the lazy form Pss = D Pss_ref D + diag(qacc), D = diag(decay), with Pss_ref (S, S, B): between two updates
+    the sensor block evolves on its own (Pss' = Phi Pss Phi + diag(q), Phi diagonal), so only the
+    replicate-independent vectors decay (S,) and qacc (S,) are stepped; Pss_ref is read, never rewritten.
     """
 
     p: torch.Tensor
@@ -113,29 +138,42 @@ class FilterState(NamedTuple):
     decay: torch.Tensor
     qacc: torch.Tensor
 
-    def sensor_covariance(self) -> torch.Tensor:
-        """Pss (B, S, S)."""
-        d = self.decay
-        return torch.diagonal_scatter(self.Pss_ref * (d[:, None] * d[None, :]),
-                                      torch.diagonal(self.Pss_ref, dim1=1, dim2=2) * d * d + self.qacc,
-                                      dim1=1, dim2=2)
+    def nav_covariance(self) -> torch.Tensor:
+        """Covariance of [dp, dv, dtheta] (B, 9, 9)."""
+        return _batch_first(self.Pnn)
 
     def sensor_variances(self) -> torch.Tensor:
         """diag(Pss) (B, S)."""
-        return torch.diagonal(self.Pss_ref, dim1=1, dim2=2) * (self.decay * self.decay) + self.qacc
+        S = self.decay.shape[0]
+        if S == 0:
+            return self.x
+        diag = self.Pss_ref.reshape(S * S, -1)[:: S + 1]  # (S, B)
+        return (diag * (self.decay * self.decay)[:, None] + self.qacc[:, None]).T
+
+    def finite(self) -> torch.Tensor:
+        """(B,) bool: whether every state and covariance entry of each replicate is finite."""
+        ok = torch.isfinite(self.p).all(1) & torch.isfinite(self.v).all(1) & torch.isfinite(self.R).flatten(1).all(1)
+        ok = ok & torch.isfinite(self.x).all(1) & torch.isfinite(self.Pnn).flatten(0, 1).all(0)
+        return ok & torch.isfinite(self.Pns).flatten(0, 1).all(0) & torch.isfinite(self.Pss_ref).flatten(0, 1).all(0)
 
     def covariance(self) -> torch.Tensor:
         """Full covariance (B, 9 + S, 9 + S)."""
-        top = torch.cat([self.Pnn, self.Pns], 2)
-        bottom = torch.cat([self.Pns.mT, self.sensor_covariance()], 2)
-        return torch.cat([top, bottom], 1)
+        d = self.decay
+        Pss = self.Pss_ref * (d[:, None] * d[None, :])[:, :, None] + torch.diag(self.qacc)[:, :, None]
+        top = torch.cat([self.Pnn, self.Pns], 1)
+        bottom = torch.cat([self.Pns.permute(1, 0, 2), Pss], 1)
+        return _batch_first(torch.cat([top, bottom], 0)).contiguous()
 
 
-def make_state(p, v, R, x, P: torch.Tensor) -> FilterState:
-    """FilterState from a full covariance P (B, n, n)."""
+def make_state(p, v, R, x, P: torch.Tensor, symmetrise: bool = False) -> FilterState:
+    """FilterState from a full covariance P (B, n, n), optionally replaced by (P + P^T) / 2."""
     S = P.shape[-1] - NAV
     one = torch.ones(S, dtype=P.dtype, device=P.device)
-    return FilterState(p, v, R, x, P[:, :NAV, :NAV], P[:, :NAV, NAV:], P[:, NAV:, NAV:], one, 0 * one)
+    Pl = _batch_last(P)
+    if symmetrise:
+        Pl = 0.5 * (Pl + Pl.permute(1, 0, 2))
+    return FilterState(p, v, R, x, Pl[:NAV, :NAV].contiguous(), Pl[:NAV, NAV:].contiguous(),
+                       Pl[NAV:, NAV:].contiguous(), one, 0 * one)
 
 
 class ErrorStateEKF:
@@ -153,19 +191,19 @@ class ErrorStateEKF:
         dt = self.dt
         self.C = ss.selection()  # (6, S)
         self.CT = self.C.T.contiguous()
-        self.CT_dt = (-dt * self.C).T.contiguous()  # (S, 6): Fns X = [0; R_hat E_a; E_g] with E = (-dt C) X
+        self.Cdt = -dt * self.C  # (6, S): Fns X = [0; R_hat E_a; E_g] with E = (-dt C) X
         self.phi = ss.phi
         self.phi2 = ss.phi * ss.phi
         Xc = self.C.abs() * ss.cross  # (6, S): Cov(eta_j, w_c), non-zero for QN only
-        self.Qns_g = -dt * Xc[:3] if ss.has_cross else None  # (3, S) into the dtheta rows
-        self.Qns_a = -dt * Xc[3:] if ss.has_cross else None  # (3, S) into dv rows, rotated by R_hat
+        self.Qns_g = (-dt * Xc[:3])[:, :, None] if ss.has_cross else None  # (3, S, 1) into the dtheta rows
+        self.Qns_a = (-dt * Xc[3:])[:, :, None] if ss.has_cross else None  # (3, S, 1) into dv rows, rotated
         self.qg = dt * dt * ss.white[:3]  # (3,) dtheta diagonal of Q
         self.wa = dt * dt * ss.white[3:]  # (3,) dv block of Q is R diag(wa) R^T
         # with equal accel white noise on the 3 axes R diag(wa) R^T = wa I needs no rotation (unless wa is
         # being differentiated: its per-axis gradients do depend on R)
         self.isotropic_accel = bool((ss.white[3:] == ss.white[3]).all()) and not self.wa.requires_grad
         zeros3 = torch.zeros(3, dtype=dtype, device=device)
-        self.Qnn_const = torch.diag(torch.cat([zeros3, self.wa if self.isotropic_accel else zeros3, self.qg]))
+        self.Qnn = torch.diag(torch.cat([zeros3, self.wa if self.isotropic_accel else zeros3, self.qg]))[:, :, None]
         Fnn = torch.eye(NAV, dtype=dtype, device=device)
         Fnn[0:3, 3:6] = dt * torch.eye(3, dtype=dtype, device=device)
         self.Fnn_const = Fnn
@@ -175,10 +213,11 @@ class ErrorStateEKF:
         """Start at nominal state (p, v, R) (B, ...) with nav covariance P0nav (9, 9) and the model's sensor law."""
         B = p.shape[0]
         ss = self.ss
-        zeros = torch.zeros(B, NAV, self.S, dtype=p.dtype, device=p.device)
-        one = torch.ones(self.S, dtype=p.dtype, device=p.device)
-        return FilterState(p, v, R, ss.x0.expand(B, self.S), P0nav.expand(B, NAV, NAV), zeros,
-                           torch.diag(ss.p0).expand(B, self.S, self.S), one, 0 * one)
+        kw = dict(dtype=p.dtype, device=p.device)
+        one = torch.ones(self.S, **kw)
+        return FilterState(p, v, R, ss.x0.expand(B, self.S), P0nav[:, :, None].expand(NAV, NAV, B),
+                           torch.zeros(NAV, self.S, B, **kw),
+                           torch.diag(ss.p0)[:, :, None].expand(self.S, self.S, B).contiguous(), one, 0 * one)
 
     def corrected(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor):
         """IMU readings (B, 3) minus the estimated sensor errors: (w_hat rad/s, f_hat m/s^2)."""
@@ -188,36 +227,33 @@ class ErrorStateEKF:
         return gyro - e[:, :3], accel - e[:, 3:]
 
     def transition_nav(self, R: torch.Tensor, f: torch.Tensor, dRt: torch.Tensor) -> torch.Tensor:
-        """Fnn (B, 9, 9), the navigation block of F, at attitude R, corrected specific force f, dRt = Exp(w dt)^T."""
+        """Fnn (B, 9, 9), the navigation block of F, at attitude R, corrected specific force f, dRt = Exp(w dt)^T
+        (dense and batch first, for checks; propagation never forms it)."""
         Fnn = self.Fnn_const.repeat(R.shape[0], 1, 1)
-        # R [f]x, row by row: r_i^T [f]x = (r_i x f)^T
-        Fnn[:, 3:6, 6:9] = torch.linalg.cross(R, f[:, None, :].expand_as(R), dim=2).mul_(-self.dt)
+        Fnn[:, 3:6, 6:9] = -self.dt * (R @ so3.hat(f))
         Fnn[:, 6:9, 6:9] = dRt
         return Fnn
 
     def transition_sensor(self, R: torch.Tensor) -> torch.Tensor:
-        """Fns (B, 9, S), the navigation rows of F acting on the sensor states (dense; propagation never forms it)."""
-        E = self.CT_dt.T.expand(R.shape[0], 6, self.S)
+        """Fns (B, 9, S), the navigation rows of F acting on the sensor states (dense, batch first, for checks)."""
+        E = self.Cdt.expand(R.shape[0], 6, self.S)
         return torch.cat([torch.zeros_like(E[:, :3]), R @ E[:, 3:], E[:, :3]], 1)
 
-    def _add_Fns(self, Y: torch.Tensor, E: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
-        """Y + Fns X for Y (B, 9, m), given E = (-dt C) X (B, 6, m); adds in place into the fresh Y."""
-        Y[:, 3:6] += R @ E[:, 3:]
-        Y[:, 6:9] += E[:, :3]
-        return Y
+    def _rows(self, X: torch.Tensor, E: torch.Tensor | None, M, R, dRt) -> torch.Tensor:
+        """Navigation rows of F applied to a batch-last block: Fnn X + Fns X_s (9, m, B) from X = its nav rows
+        (9, m, B) and E = (-dt C) X_s (6, m, B) (None without sensor states); M = -dt R [f]x, R, dRt: the
+        columns (`_cols`) of those batch-last 3x3 matrices."""
+        Xp, Xv = X[0:3], X[3:6]
+        Xt = X[6:9].unbind(0)
+        rows_v = _mul3(M, Xt, Xv)
+        if E is not None:
+            rows_v = _mul3(R, E[3:].unbind(0), rows_v)
+        rows_t = _mul3(dRt, Xt, None if E is None else E[:3])
+        return torch.cat([torch.add(Xp, Xv, alpha=self.dt), rows_v, rows_t], 0)
 
-    def _sens(self, X: torch.Tensor, CT: torch.Tensor) -> torch.Tensor:
-        """(X CT)^T (B, 6, m) for X (B, m, S), CT (S, 6): one GEMM over the whole batch."""
-        B, m, S = X.shape
-        return (X.reshape(B * m, S) @ CT).reshape(B, m, 6).mT
-
-    def process_noise_nav(self, R: torch.Tensor) -> torch.Tensor:
-        """Qnn (B, 9, 9) or (9, 9): white gyro noise on dtheta, white accel noise rotated into dv."""
-        if self.isotropic_accel:
-            return self.Qnn_const
-        Q = self.Qnn_const.repeat(R.shape[0], 1, 1)
-        Q[:, 3:6, 3:6] = (R * self.wa) @ R.mT
-        return Q
+    def _sens(self, X: torch.Tensor) -> torch.Tensor:
+        """(-dt C) X^T (6, m, B) for a batch-last X (m, S, B): one batched GEMM."""
+        return torch.matmul(self.Cdt, X).permute(1, 0, 2)
 
     def propagate(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
         """One IMU sample: measured gyro (B, 3) rad/s and accel (B, 3) m/s^2 take epoch k to k + 1."""
@@ -225,32 +261,39 @@ class ErrorStateEKF:
 
         w, f = self.corrected(st, gyro, accel)
         p1, v1, R1 = mechanize_step(st.p, st.v, st.R, w, f, self.dt, self.g)
-        R = st.R
-        dRt = R1.mT @ R  # Exp(w dt)^T, exactly the increment the mechanisation applied
-        Fnn = self.transition_nav(R, f, dRt)
-        Qnn = self.process_noise_nav(R)
+        Rl, R1l = _batch_last(st.R), _batch_last(R1)  # (3, 3, B)
+        dRt = _cols(_mul3(_cols(R1l.permute(1, 0, 2)), Rl.unbind(0)))  # R1^T R = Exp(w dt)^T, the increment applied
+        # -dt R [f]x, row by row: r_i^T [f]x = (r_i x f)^T
+        M = _cols(torch.linalg.cross(Rl, _batch_last(f)[None].expand_as(Rl), dim=1).mul_(-self.dt))
+        Rc = _cols(Rl)
+        Q = self.Qnn
+        if not self.isotropic_accel:
+            Qvv = _mul3(Rc, (self.wa[:, None, None] * Rl.permute(1, 0, 2)).unbind(0))
+            Q = Q + torch.nn.functional.pad(Qvv, (0, 0, 3, 3, 3, 3))
         if not self.S:
-            return st._replace(p=p1, v=v1, R=R1, Pnn=torch.baddbmm(Qnn, Fnn @ st.Pnn, Fnn.mT))
+            G1 = self._rows(st.Pnn, None, M, Rc, dRt)
+            return st._replace(p=p1, v=v1, R=R1, Pnn=self._rows(G1.permute(1, 0, 2), None, M, Rc, dRt) + Q)
         # F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
         #   G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
-        #   Pnn' = G1 Fnn^T + G2 Fns^T + Qnn,  Pns' = G2 Phi + Qns,  Pss' = Phi Pss Phi + diag(q).
-        # Fns is sparse (each sensor state drives one axis), so every product with it goes through E = -dt C X,
-        # a GEMM over the whole batch, followed by the 3x3 rotation of the accelerometer part.
-        Pnn, Pns, d = st.Pnn, st.Pns, st.decay
-        E_sn = self._sens(Pns, self.CT_dt)  # (-dt C) Psn
-        # (-dt C) Pss with Pss = D Pss_ref D + diag(qacc), Pss_ref symmetric
-        E_ss = self._sens(st.Pss_ref, self.CT_dt * d[:, None]) * d + self.CT_dt.T * st.qacc
-        G1 = self._add_Fns(Fnn @ Pnn, E_sn, R)
-        G2 = self._add_Fns(Fnn @ Pns, E_ss, R)
-        # G2 Fns^T = (Fns G2^T)^T
-        Pnn1 = torch.baddbmm(Qnn, G1, Fnn.mT)
-        E = self._sens(G2, self.CT_dt)
-        Pnn1[:, :, 3:6] += (R @ E[:, 3:]).mT
-        Pnn1[:, :, 6:9] += E[:, :3].mT
-        Pns1 = G2 * self.phi
+        #   Pnn' = G1 Fnn^T + G2 Fns^T + Qnn = (Fnn G1^T + Fns G2^T)^T,  Pns' = G2 Phi + Qns,
+        #   Pss' = Phi Pss Phi + diag(q).
+        # Fns is sparse (each sensor state drives one axis): its products go through E = -dt C X (a GEMM)
+        # and the rotation of the accelerometer part. Pnn' is taken untransposed (it is symmetric; rounding
+        # asymmetry is removed at updates and outputs).
+        d = st.decay
+        S = self.S
+        E_sn = self._sens(st.Pns)
+        # (-dt C) Pss with Pss = D Pss_ref D + diag(qacc)
+        E_ss = (torch.matmul(self.Cdt * d, st.Pss_ref.reshape(S, -1)).reshape(6, S, -1) * d[:, None]
+                + (self.Cdt * st.qacc)[:, :, None])
+        G1 = self._rows(st.Pnn, E_sn, M, Rc, dRt)
+        G2 = self._rows(st.Pns, E_ss, M, Rc, dRt)
+        Pnn1 = self._rows(G1.permute(1, 0, 2), self._sens(G2), M, Rc, dRt) + Q
+        Pns1 = G2 * self.phi[:, None]
         if self.Qns_g is not None:
-            Pns1 = Pns1 + torch.cat([torch.zeros_like(self.Qns_g).expand(R.shape[0], 3, self.S),
-                                     R @ self.Qns_a, self.Qns_g.expand(R.shape[0], 3, self.S)], 1)
+            Pns1 = Pns1 + torch.cat([torch.zeros_like(self.Qns_g).expand(3, S, Rl.shape[-1]),
+                                     _mul3(Rc, self.Qns_a.expand(3, S, Rl.shape[-1]).unbind(0)),
+                                     self.Qns_g.expand(3, S, Rl.shape[-1])], 0)
         x = st.x * self.phi
         if self.ss.has_drift:
             x = x + self.ss.drift
@@ -277,21 +320,20 @@ class ErrorStateEKF:
     def update(self, st: FilterState, y: torch.Tensor, H: torch.Tensor, Rm: torch.Tensor, rows) -> FilterState:
         """Measurement update with y (B, m), H (m, n), noise covariance Rm (m, m); feedback and reset."""
         P = st.covariance()
-        HP = torch.matmul(H, P)  # (B, m, n)
-        Sm = torch.matmul(HP, H.T) + Rm
+        PH = P @ H.T  # (B, n, m), one GEMM over the batch; H P = PH^T since P is symmetric
+        Sm = PH.mT @ H.T + Rm
         L, info = torch.linalg.cholesky_ex(Sm)
         # a failed factorisation poisons that replicate only; it is reported once per chunk
         L = torch.where((info > 0)[:, None, None], torch.full_like(L, math.nan), L)
-        Kt = torch.cholesky_solve(HP, L)  # (B, m, n) = S^-1 H P = K^T
-        K = Kt.mT
-        eye = torch.eye(self.n, dtype=P.dtype, device=P.device)
-        A = eye - K @ H
-        P = A @ P @ A.mT + K @ Rm @ Kt
-        P = 0.5 * (P + P.mT)
+        Kt = torch.cholesky_solve(PH.mT, L)  # (B, m, n) = S^-1 H P = K^T
+        K = Kt.mT.contiguous()
+        # Joseph form (I - K H) P (I - K H)^T + K Rm K^T, with the products by H taken through PH:
+        # A P = P - K H P;  (A P) H^T - K Rm = PH - K S;  result = A P - (PH - K S) K^T
+        P = P - K @ PH.mT - (PH - K @ Sm) @ Kt
         innov = y - self.predict_measurement(st, rows)
         dx = (K @ innov[:, :, None])[:, :, 0]
         R = st.R @ so3.exp(dx[:, 6:9])
-        return make_state(st.p + dx[:, 0:3], st.v + dx[:, 3:6], R, st.x + dx[:, NAV:], P)
+        return make_state(st.p + dx[:, 0:3], st.v + dx[:, 3:6], R, st.x + dx[:, NAV:], P, symmetrise=True)
 
 
 def output_covariance(P: torch.Tensor) -> torch.Tensor:

@@ -7,10 +7,13 @@ chunk) are; only B x time_chunk x 6 noise values are ever in memory.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import math
+import os
 import platform
 import sys
+import threading
 import time
 from typing import Callable
 
@@ -112,6 +115,7 @@ def monte_carlo(
     time_chunk: int = 1000,
     first_run: int = 0,
     progress: bool | Callable | None = None,
+    workers: int | None = None,
     threads: int | None = None,
 ) -> MonteCarloResult:
     """Run `n_runs` replicates of the INS/GNSS filter along `trajectory` and collect errors and covariances.
@@ -126,9 +130,12 @@ def monte_carlo(
         those, or a (9, 9) covariance of [dp, dv, dtheta]; defaults to `InitialError()`.
     gravity: g (m/s^2), default `torchins.imu.GRAVITY`. first_run: id of the first replicate.
     progress: None (a stderr line on long interactive runs), True, False, or a callable(done_runs, total_runs).
-    threads: intra-op CPU threads while stepping; None: torch's setting for batches of at least
-        `THREADED_BATCH` replicates, 1 below (the per-replicate matrices are tiny, so threads would only add
-        synchronisation). Restored on return.
+    workers: batches stepped concurrently (threads) on the CPU; None: one per CPU core. Runs are split into at
+        least that many batches (at most chunk_size each). Workers never wait for each other, unlike intra-op
+        threads, whose per-operation synchronisation is costly on these tiny per-replicate matrices (and
+        collapses when other processes share the cores).
+    threads: intra-op threads per worker; None: 1 on the CPU (torch's setting on other devices). The global
+        torch setting is restored on return.
 
     Raises TorchinsError for inconsistent inputs and when a replicate diverges (naming the replicate and time).
     """
@@ -174,11 +181,7 @@ def monte_carlo(
 
     ids_all = list(range(first_run, first_run + n_runs))
     bar = Progress(n_runs, progress, float(n_runs) * K * ekf.n ** 2)
-    parts = []
-    for b0 in range(0, n_runs, chunk_size):
-        ids = ids_all[b0 : b0 + chunk_size]
-        with _threads(threads, len(ids), device):
-            parts.append(_run_batch(ctx, ids, lambda frac, done=b0, nb=len(ids): bar(done + frac * nb)))
+    parts = _run_all(ctx, ids_all, chunk_size, workers, threads, bar)
     out = {k: torch.cat([p[k] for p in parts], 0) for k in parts[0]}
 
     meta = dict(
@@ -201,9 +204,6 @@ def monte_carlo(
     )
 
 
-THREADED_BATCH = 128
-
-
 @contextlib.contextmanager
 def intra_op_threads(n: int):
     """Run the block with `n` intra-op CPU threads (torch.set_num_threads), restoring the setting after."""
@@ -215,10 +215,32 @@ def intra_op_threads(n: int):
         torch.set_num_threads(before)
 
 
-def _threads(threads, batch: int, device: torch.device):
-    if threads is None:
-        threads = torch.get_num_threads() if batch >= THREADED_BATCH or device.type != "cpu" else 1
-    return intra_op_threads(threads)
+def _run_all(ctx: "_Context", ids_all: list, chunk_size: int, workers, threads, bar: "Progress") -> list:
+    """Outputs of every batch, in replicate order; batches run on `workers` threads."""
+    cpu = ctx.device.type == "cpu"
+    if workers is None:
+        workers = (os.cpu_count() or 1) if cpu else 1
+    workers = _count("workers", workers, 1)
+    threads = (1 if cpu else torch.get_num_threads()) if threads is None else _count("threads", threads, 1)
+    n = len(ids_all)
+    size = min(chunk_size, -(-n // workers))
+    batches = [ids_all[i : i + size] for i in range(0, n, size)]
+    done = [0.0] * len(batches)
+    lock = threading.Lock()
+
+    def one(j):
+        def report(frac):
+            with lock:
+                done[j] = frac * len(batches[j])
+                bar(sum(done))
+
+        return _run_batch(ctx, batches[j], report)
+
+    with intra_op_threads(threads):
+        if workers == 1 or len(batches) == 1:
+            return [one(j) for j in range(len(batches))]
+        with concurrent.futures.ThreadPoolExecutor(max_workers=min(workers, len(batches))) as pool:
+            return list(pool.map(one, range(len(batches))))
 
 
 def _count(name, v, lo):
@@ -255,7 +277,7 @@ def _record(ctx: _Context, st: FilterState, k: int) -> dict:
         position_error=st.p - ctx.p_ref[k],
         velocity_error=st.v - ctx.v_ref[k],
         orientation_error=so3.log(st.R.mT @ ctx.R_ref[k]),
-        covariance=output_covariance(st.Pnn),
+        covariance=output_covariance(st.nav_covariance()),
         sensor_states=st.x,
         sensor_variances=st.sensor_variances(),
     )
@@ -308,9 +330,7 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
 
 def _check_finite(ctx: _Context, st: FilterState, ids, records, n_rec0: int, k_end: int) -> None:
     """Raise naming the first replicate whose state or covariance is no longer finite (one sync per chunk)."""
-    ok = torch.isfinite(st.Pnn).flatten(1).all(1) & torch.isfinite(st.Pss_ref).flatten(1).all(1)
-    ok = ok & torch.isfinite(st.Pns).flatten(1).all(1) & torch.isfinite(st.p).all(1) & torch.isfinite(st.v).all(1)
-    ok = ok & torch.isfinite(st.R).flatten(1).all(1) & torch.isfinite(st.x).all(1)
+    ok = st.finite()
     if bool(ok.all()):
         return
     b = int((~ok).nonzero()[0])

@@ -1,0 +1,66 @@
+"""Statistical consistency: a filter given the true sensor model passes the NEES and coverage checks (paper IV-E,
+IV-F) before, during and after a GNSS outage; a white-noise-only filter is flagged overconfident by both.
+
+Per epoch, the average NEES lies inside its 95% chi-square bounds with probability 0.95 and the coverage inside
+its binomial band with probability ~0.95 when the filter is consistent; epochs are correlated in time, so the
+tests ask for 90% of the epochs rather than a tight binomial count.
+"""
+import math
+
+import pytest
+
+from torchins import metrics
+from torchins.aiding import GNSS
+from torchins.data import load_trajectory
+from torchins.generators import fixed_wing_survey
+from torchins.montecarlo import monte_carlo
+from torchins.noise import ModelNoise
+from torchins.processes import AR1, WN
+from torchins.statespace import ImuModel
+
+FREQ = 100.0
+
+
+def gauss_markov(tau: float, sd: float) -> AR1:
+    """AR1 at the IMU rate with correlation time tau (s) and stationary standard deviation sd."""
+    phi = math.exp(-1.0 / (tau * FREQ))
+    return AR1(phi, sd * sd * (1 - phi * phi))
+
+
+# MEMS-like: ~0.6 deg/s per-sample gyro noise at 100 Hz (ARW ~0.3 deg/sqrt(h)), bias instability ~10-20 deg/h;
+# accelerometer ~1 mg per sample, ~0.5 mg bias instability.
+GYRO = WN(1e-3**2) + gauss_markov(5.0, 5e-5) + gauss_markov(200.0, 1e-4)
+ACCEL = WN(1e-2**2) + gauss_markov(100.0, 5e-3)
+TRUE_MODEL = ImuModel(gyro=GYRO, accel=ACCEL)
+WHITE_ONLY = ImuModel(gyro=WN(1e-3**2), accel=WN(1e-2**2))
+
+
+def check(traj, outage, n_runs, seed):
+    truth = ModelNoise(gyro=GYRO, accel=ACCEL)
+    gnss = GNSS(rate=1.0, sigma_h=1.0, sigma_v=2.0, outages=[outage])
+    good = monte_carlo(traj, truth, TRUE_MODEL, gnss, n_runs=n_runs, seed=seed, chunk_size=n_runs)
+    nees, cov = metrics.average_nees(good, alpha=0.05), metrics.coverage(good, level=0.7)
+    assert nees.fraction_inside >= 0.9, nees
+    assert cov.fraction_inside >= 0.9, cov
+    during = (good.times.numpy() >= outage[0]) & (good.times.numpy() < outage[1])
+    assert nees.inside[during].mean() >= 0.75 and cov.inside[during].mean() >= 0.75
+
+    bad = monte_carlo(traj, truth, WHITE_ONLY, gnss, n_runs=n_runs, seed=seed, chunk_size=n_runs)
+    nees_b, cov_b = metrics.average_nees(bad, alpha=0.05), metrics.coverage(bad, level=0.7)
+    assert nees_b.overconfident >= 0.5 and nees_b.fraction_inside < 0.5
+    assert cov_b.overconfident >= 0.5 and cov_b.fraction_inside < 0.5
+    # the mismatch shows most during the outage
+    assert nees_b.mean[during].mean() > 2 * nees_b.upper
+
+
+def test_consistency_on_a_survey_flight():
+    traj = fixed_wing_survey(duration=120.0, freq=FREQ)
+    check(traj, outage=(50.0, 80.0), n_runs=200, seed=3)
+
+
+@pytest.mark.slow
+def test_consistency_on_the_real_uav_flight(shared_data):
+    """Smoothed 600 s real flight, 1 Hz GNSS with a 60 s outage, N = 500 (30 M replicate-steps per model)."""
+    traj = load_trajectory(shared_data / "trajectories" / "uav_flight_600s.csv", smooth=True)
+    assert traj.freq == pytest.approx(FREQ)
+    check(traj, outage=(300.0, 360.0), n_runs=500, seed=7)
