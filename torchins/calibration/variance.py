@@ -9,8 +9,10 @@ Definitions (the conventions of the R packages wv and avar):
   ``J = floor(log2 T) - 1`` by default.
 * 100(1 - alpha)% confidence interval from ``eta nu_hat / nu ~ chi2(eta)`` with Percival's
   ``eta3 = max(M_j / tau_j, 1)`` equivalent degrees of freedom. eta3 approximates the degrees of freedom of a
-  process with a locally flat spectrum in each octave band; for pure white noise the true value is close to
-  ``3 M_j / tau_j``, so there the interval is wider than needed (coverage ~99.9% instead of 95%).
+  process with a locally flat spectrum in each octave band. For white noise, random walk and AR1 the
+  interval is conservative: the exact coverage of the nominal 95% interval (from the law of the quadratic
+  form, checked by simulation in the tests) is ~97.7% at tau = 2 for white noise and above 99% at larger
+  scales, where the true degrees of freedom approach ``3 M_j / tau_j``.
 * Allan variance at cluster size m: ``AVAR(m) = 0.5 mean((abar_{t+m} - abar_t)^2)`` over the
   ``T - 2m + 1`` fully overlapping pairs of adjacent cluster means, hence ``AVAR(m) = 2 WV(2m)`` exactly.
 
