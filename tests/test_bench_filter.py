@@ -3,7 +3,8 @@
 Run with `python -m pytest tests/test_bench_filter.py --benchmark-enable`; each benchmark stores its
 replicate-steps/s in `extra_info`. Without --benchmark-enable every case runs once as a plain test.
 The model: gyro WN + 2 AR1 and accel WN + 3 AR1 per axis, 9 + 6 + 9 = 24 states; GNSS position at 1 Hz;
-10 s figure-eight at 100 Hz (999 IMU samples). End to end: noise sampling, filter, outputs.
+10 s figure-eight at 100 Hz (999 IMU samples; 2 s without --benchmark-enable). End to end: noise sampling,
+filter, outputs.
 """
 import math
 
@@ -30,9 +31,10 @@ MODEL = ImuModel(gyro=GYRO, accel=ACCEL)
 GNSS_1HZ = GNSS(rate=1.0)
 
 
-@pytest.fixture(scope="module")
-def traj():
-    return figure_eight(duration=10.0, freq=100.0)
+@pytest.fixture
+def traj(benchmark):
+    """10 s when benchmarking; 2 s when the benchmarks only run once as tests (--benchmark-disable)."""
+    return figure_eight(duration=2.0 if benchmark.disabled else 10.0, freq=100.0)
 
 
 def steps(traj):
@@ -51,7 +53,7 @@ def test_bench_batched_filter(benchmark, traj, B, workers):
         return monte_carlo(traj, truth, MODEL, GNSS_1HZ, n_runs=B, seed=0, chunk_size=B, workers=workers)
 
     r = benchmark.pedantic(go, rounds=1 if B < 1024 else 2, iterations=1, warmup_rounds=0)
-    assert r.position_error.shape == (B, 10, 3) and bool(torch.isfinite(r.covariance).all())
+    assert r.position_error.shape == (B, len(r.times), 3) and len(r.times) == int(traj.duration) and bool(torch.isfinite(r.covariance).all())
     if benchmark.stats is not None:
         benchmark.extra_info["replicate_steps_per_s"] = B * steps(traj) / benchmark.stats.stats.min
 
@@ -62,6 +64,6 @@ def test_bench_numpy_oracle(benchmark, traj):
 
     r = benchmark.pedantic(lambda: oracle_monte_carlo(traj, truth, MODEL, GNSS_1HZ, n_runs=n, seed=0),
                            rounds=1, iterations=1, warmup_rounds=0)
-    assert r.position_error.shape == (n, 10, 3) and bool(torch.isfinite(r.covariance).all())
+    assert r.position_error.shape == (n, len(r.times), 3) and len(r.times) == int(traj.duration) and bool(torch.isfinite(r.covariance).all())
     if benchmark.stats is not None:
         benchmark.extra_info["replicate_steps_per_s"] = n * steps(traj) / benchmark.stats.stats.min

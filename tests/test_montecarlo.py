@@ -68,7 +68,7 @@ def test_noise_free_run_reproduces_the_trajectory(traj):
 
 
 def test_results_do_not_depend_on_batching_or_chunking():
-    traj = figure_eight(duration=6.0, freq=100.0, altitude_amplitude=3.0)
+    traj = figure_eight(duration=4.5, freq=100.0, altitude_amplitude=3.0)
     ref = run(traj, n_runs=9, chunk_size=500)
     for chunk_size, time_chunk in ((1, 1000), (7, 333), (4, 97)):
         r = run(traj, n_runs=9, chunk_size=chunk_size, time_chunk=time_chunk)

@@ -77,7 +77,7 @@ def test_state_recursion_reproduces_sample_paths(proc):
     rng = np.random.default_rng(3)
     u, x_m1 = rng.standard_normal(N), rng.standard_normal()
     # x_{-1}: AR1 from its stationary law, u_{-1} for QN, zero for RW and DR
-    init = np.sqrt(proc.sigma2 / (1 - proc.phi**2)) * x_m1 if isinstance(proc, AR1) else (x_m1 if isinstance(proc, QN) else 0.0)
+    init = {AR1: lambda: np.sqrt(proc.sigma2 / (1 - proc.phi**2)) * x_m1, QN: lambda: x_m1}.get(type(proc), float)()
     want = simulate_process(proc, u, init)
     ss = build_state_space(ImuModel(gyro=proc, accel=WN(1.0)))
     phi, c, drift = float(ss.phi[0]), float(ss.c[0]), float(ss.drift[0])

@@ -33,10 +33,23 @@ class Outage:
             raise bad_input("Outage", "end", self.end, f"a time after start = {self.start:g} s")
 
 
-def _positive(where, name, v, allow_zero=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise bad_input(where, name, v, "a finite number >= 0" if allow_zero else "a finite number > 0")
+def _positive(where, name, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        raise bad_input(where, name, v, "a finite number > 0")
     return float(v)
+
+
+def integer_ratio(where: str, field: str, rate, freq: float) -> int:
+    """freq / rate as an integer m >= 1 (a rate `rate` Hz on the grid of the IMU rate `freq` Hz), or raise."""
+    _positive(where, field, rate)
+    if rate > freq * (1 + 1e-12):
+        raise bad_input(where, field, rate, f"at most the IMU rate {freq:g} Hz")
+    ratio = freq / rate
+    m = int(round(ratio))
+    if abs(ratio - m) > 1e-9 * ratio:
+        raise bad_input(where, field, rate,
+                        f"a rate dividing the IMU rate {freq:g} Hz (IMU rate / rate = {ratio:.6g} is not an integer)")
+    return m
 
 
 @dataclass(frozen=True)
@@ -117,13 +130,7 @@ class GNSS:
         `span` = (t_start, t_end) s, the trajectory's time span (default: that of `t`)."""
         t = np.asarray(t, dtype=np.float64)
         lo, hi = (float(t[0]), float(t[-1])) if span is None else (float(span[0]), float(span[1]))
-        if self.rate > freq * (1 + 1e-12):
-            raise bad_input("GNSS", "rate", self.rate, f"at most the IMU rate {freq:g} Hz")
-        ratio = freq / self.rate
-        m = int(round(ratio))
-        if abs(ratio - m) > 1e-9 * ratio:
-            raise bad_input("GNSS", "rate", self.rate,
-                            f"a rate dividing the IMU rate {freq:g} Hz (IMU rate / GNSS rate = {ratio:.6g} is not an integer)")
+        m = integer_ratio("GNSS", "rate", self.rate, freq)
         for o in self.outages:
             if o.start < lo - 1e-9 or o.end > hi + 1e-9:
                 raise bad_input("GNSS", "outages", (o.start, o.end),
@@ -143,7 +150,7 @@ class GNSS:
         """
         index = np.asarray(index, dtype=np.int64)
         B, J = len(ids), len(index)
-        parts = [("position", 3)] + ([("velocity", 3)] if self.velocity else []) + ([("baro", 1)] if self.baro is not None else [])
+        parts = [("position", 3)] + [("velocity", 3)] * self.velocity + [("baro", 1)] * (self.baro is not None)
         sig = torch.tensor(self.sigmas(), dtype=dtype, device=device)
         if J == 0:
             return torch.zeros(B, 0, len(sig), dtype=dtype, device=device)

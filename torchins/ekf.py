@@ -18,8 +18,9 @@ with e_hat = C x_hat, then
     dx' = phi dx + eta,        de = C dx + w,
 
 so P' = F P F^T + Q with F and Q sparse: propagation works on covariance blocks and never forms F densely
-(see `ErrorStateEKF.propagate`). Updates: Joseph form, symmetrised, gain from Cholesky solves; the estimated error is fed back into
-the nominal state (R_hat <- R_hat Exp(dtheta_hat)) and reset to zero (the reset Jacobian is taken as I).
+(see `ErrorStateEKF.propagate`). Updates: Joseph form, symmetrised, gain from Cholesky solves; the estimated
+error is fed back into the nominal state (R_hat <- R_hat Exp(dtheta_hat)) and reset to zero (the reset
+Jacobian is taken as I).
 """
 from __future__ import annotations
 
@@ -57,8 +58,9 @@ class InitialError:
         """(9, 9) diagonal covariance of [dp, dv, dtheta] (m^2, m^2/s^2, rad^2)."""
         d = []
         for k in ("position", "velocity", "attitude"):
-            v = np.broadcast_to(np.asarray(getattr(self, k), dtype=np.float64), (3,)) if np.ndim(getattr(self, k)) <= 1 else None
-            if v is None or v.shape != (3,) or not np.all(np.isfinite(v)) or np.any(v < 0):
+            v = np.asarray(getattr(self, k), dtype=np.float64)
+            v = np.broadcast_to(v, (3,)) if v.shape in ((), (1,), (3,)) else None
+            if v is None or not np.all(np.isfinite(v)) or np.any(v < 0):
                 raise bad_input("InitialError", k, getattr(self, k), "a standard deviation >= 0, or 3 of them")
             d.append(v**2)
         return np.diag(np.concatenate(d))
@@ -122,8 +124,9 @@ class FilterState(NamedTuple):
 
     Nominal state, batch first: p (B, 3) m; v (B, 3) m/s; R (B, 3, 3); x (B, S) sensor-error estimates.
     Covariance of [dp, dv, dtheta | dx], in blocks stored batch last (the per-replicate matrices are tiny, so
-    the batch is the contiguous, vectorised dimension): Pnn (9, 9, B), Pns (9, S, B), and the sensor block in
-    the lazy form Pss = D Pss_ref D + diag(qacc), D = diag(decay), with Pss_ref (S, S, B): between two updates
+    the batch is the contiguous, vectorised dimension): Pn (9, 9 + S, B), the navigation rows [Pnn | Pns], and
+    the sensor block in the lazy form Pss = D Pss_ref D + diag(qacc), D = diag(decay), with Pss_ref (S, S, B):
+    between two updates
     the sensor block evolves on its own (Pss' = Phi Pss Phi + diag(q), Phi diagonal), so only the
     replicate-independent vectors decay (S,) and qacc (S,) are stepped; Pss_ref is read, never rewritten.
     """
@@ -132,15 +135,14 @@ class FilterState(NamedTuple):
     v: torch.Tensor
     R: torch.Tensor
     x: torch.Tensor
-    Pnn: torch.Tensor
-    Pns: torch.Tensor
+    Pn: torch.Tensor
     Pss_ref: torch.Tensor
     decay: torch.Tensor
     qacc: torch.Tensor
 
     def nav_covariance(self) -> torch.Tensor:
         """Covariance of [dp, dv, dtheta] (B, 9, 9)."""
-        return _batch_first(self.Pnn)
+        return _batch_first(self.Pn[:, :NAV])
 
     def sensor_variances(self) -> torch.Tensor:
         """diag(Pss) (B, S)."""
@@ -153,16 +155,15 @@ class FilterState(NamedTuple):
     def finite(self) -> torch.Tensor:
         """(B,) bool: whether every state and covariance entry of each replicate is finite."""
         ok = torch.isfinite(self.p).all(1) & torch.isfinite(self.v).all(1) & torch.isfinite(self.R).flatten(1).all(1)
-        ok = ok & torch.isfinite(self.x).all(1) & torch.isfinite(self.Pnn).flatten(0, 1).all(0)
-        return ok & torch.isfinite(self.Pns).flatten(0, 1).all(0) & torch.isfinite(self.Pss_ref).flatten(0, 1).all(0)
+        ok = ok & torch.isfinite(self.x).all(1) & torch.isfinite(self.Pn).flatten(0, 1).all(0)
+        return ok & torch.isfinite(self.Pss_ref).flatten(0, 1).all(0)
 
     def covariance(self) -> torch.Tensor:
         """Full covariance (B, 9 + S, 9 + S)."""
         d = self.decay
         Pss = self.Pss_ref * (d[:, None] * d[None, :])[:, :, None] + torch.diag(self.qacc)[:, :, None]
-        top = torch.cat([self.Pnn, self.Pns], 1)
-        bottom = torch.cat([self.Pns.permute(1, 0, 2), Pss], 1)
-        return _batch_first(torch.cat([top, bottom], 0)).contiguous()
+        bottom = torch.cat([self.Pn[:, NAV:].permute(1, 0, 2), Pss], 1)
+        return _batch_first(torch.cat([self.Pn, bottom], 0)).contiguous()
 
 
 def make_state(p, v, R, x, P: torch.Tensor, symmetrise: bool = False) -> FilterState:
@@ -172,8 +173,7 @@ def make_state(p, v, R, x, P: torch.Tensor, symmetrise: bool = False) -> FilterS
     Pl = _batch_last(P)
     if symmetrise:
         Pl = 0.5 * (Pl + Pl.permute(1, 0, 2))
-    return FilterState(p, v, R, x, Pl[:NAV, :NAV].contiguous(), Pl[:NAV, NAV:].contiguous(),
-                       Pl[NAV:, NAV:].contiguous(), one, 0 * one)
+    return FilterState(p, v, R, x, Pl[:NAV].contiguous(), Pl[NAV:, NAV:].contiguous(), one, 0 * one)
 
 
 class ErrorStateEKF:
@@ -215,8 +215,8 @@ class ErrorStateEKF:
         ss = self.ss
         kw = dict(dtype=p.dtype, device=p.device)
         one = torch.ones(self.S, **kw)
-        return FilterState(p, v, R, ss.x0.expand(B, self.S), P0nav[:, :, None].expand(NAV, NAV, B),
-                           torch.zeros(NAV, self.S, B, **kw),
+        Pn = torch.cat([P0nav, torch.zeros(NAV, self.S, **kw)], 1)[:, :, None].expand(NAV, self.n, B)
+        return FilterState(p, v, R, ss.x0.expand(B, self.S), Pn.contiguous(),
                            torch.diag(ss.p0)[:, :, None].expand(self.S, self.S, B).contiguous(), one, 0 * one)
 
     def corrected(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor):
@@ -271,8 +271,8 @@ class ErrorStateEKF:
             Qvv = _mul3(Rc, (self.wa[:, None, None] * Rl.permute(1, 0, 2)).unbind(0))
             Q = Q + torch.nn.functional.pad(Qvv, (0, 0, 3, 3, 3, 3))
         if not self.S:
-            G1 = self._rows(st.Pnn, None, M, Rc, dRt)
-            return st._replace(p=p1, v=v1, R=R1, Pnn=self._rows(G1.permute(1, 0, 2), None, M, Rc, dRt) + Q)
+            G = self._rows(st.Pn, None, M, Rc, dRt)
+            return st._replace(p=p1, v=v1, R=R1, Pn=self._rows(G.permute(1, 0, 2), None, M, Rc, dRt) + Q)
         # F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
         #   G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
         #   Pnn' = G1 Fnn^T + G2 Fns^T + Qnn = (Fnn G1^T + Fns G2^T)^T,  Pns' = G2 Phi + Qns,
@@ -282,22 +282,23 @@ class ErrorStateEKF:
         # asymmetry is removed at updates and outputs).
         d = st.decay
         S = self.S
-        E_sn = self._sens(st.Pns)
+        E_sn = self._sens(st.Pn[:, NAV:])  # (-dt C) Psn
         # (-dt C) Pss with Pss = D Pss_ref D + diag(qacc)
-        E_ss = (torch.matmul(self.Cdt * d, st.Pss_ref.reshape(S, -1)).reshape(6, S, -1) * d[:, None]
-                + (self.Cdt * st.qacc)[:, :, None])
-        G1 = self._rows(st.Pnn, E_sn, M, Rc, dRt)
-        G2 = self._rows(st.Pns, E_ss, M, Rc, dRt)
-        Pnn1 = self._rows(G1.permute(1, 0, 2), self._sens(G2), M, Rc, dRt) + Q
-        Pns1 = G2 * self.phi[:, None]
+        E_ss = torch.matmul(self.Cdt * d, st.Pss_ref.reshape(S, -1)).reshape(6, S, -1)
+        E_ss = torch.addcmul((self.Cdt * st.qacc)[:, :, None], E_ss, d[:, None])
+        G = self._rows(st.Pn, torch.cat([E_sn, E_ss], 1), M, Rc, dRt)  # (9, n, B)
+        G2 = G[:, NAV:]
+        Pn1 = torch.cat([self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt) + Q,
+                         G2 * self.phi[:, None]], 1)
         if self.Qns_g is not None:
-            Pns1 = Pns1 + torch.cat([torch.zeros_like(self.Qns_g).expand(3, S, Rl.shape[-1]),
-                                     _mul3(Rc, self.Qns_a.expand(3, S, Rl.shape[-1]).unbind(0)),
-                                     self.Qns_g.expand(3, S, Rl.shape[-1])], 0)
+            B = Rl.shape[-1]
+            Qns = torch.cat([torch.zeros_like(self.Qns_g).expand(3, S, B),
+                             _mul3(Rc, self.Qns_a.expand(3, S, B).unbind(0)), self.Qns_g.expand(3, S, B)], 0)
+            Pn1 = Pn1 + torch.nn.functional.pad(Qns, (0, 0, NAV, 0))
         x = st.x * self.phi
         if self.ss.has_drift:
             x = x + self.ss.drift
-        return FilterState(p1, v1, R1, x, Pnn1, Pns1, st.Pss_ref, d * self.phi, st.qacc * self.phi2 + self.ss.q)
+        return FilterState(p1, v1, R1, x, Pn1, st.Pss_ref, d * self.phi, st.qacc * self.phi2 + self.ss.q)
 
     # ---------------------------------------------------------------------------------------------------
     def measurement_matrix(self, rows: Sequence[str]) -> torch.Tensor:

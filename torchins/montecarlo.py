@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from . import so3
-from .aiding import GNSS, as_gnss
+from .aiding import GNSS, as_gnss, integer_ratio
 from .ekf import ErrorStateEKF, FilterState, covariance_sqrt, initial_covariance, output_covariance
 from .errors import TorchinsError, bad_input
 from .results import MonteCarloResult
@@ -60,18 +60,6 @@ def measurement_truth(rows, p_ref: torch.Tensor, v_ref: torch.Tensor) -> torch.T
     cols = {"pn": p_ref[:, 0], "pe": p_ref[:, 1], "pd": p_ref[:, 2], "vn": v_ref[:, 0], "ve": v_ref[:, 1],
             "vd": v_ref[:, 2], "alt": -p_ref[:, 2]}
     return torch.stack([cols[r] for r in rows], -1)
-
-
-def _integer_ratio(where: str, field: str, rate, freq: float) -> int:
-    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
-        raise bad_input(where, field, rate, "a rate > 0 in Hz")
-    if rate > freq * (1 + 1e-12):
-        raise bad_input(where, field, rate, f"at most the IMU rate {freq:g} Hz")
-    ratio = freq / rate
-    m = int(round(ratio))
-    if abs(ratio - m) > 1e-9 * ratio:
-        raise bad_input(where, field, rate, f"a rate dividing the IMU rate {freq:g} Hz (ratio {ratio:.6g})")
-    return m
 
 
 class Progress:
@@ -169,7 +157,7 @@ def monte_carlo(
     t_all = np.asarray(torch.as_tensor(trajectory.t).detach().cpu(), dtype=np.float64)
     K = p_ref.shape[0]  # epochs 0..K-1; IMU sample k takes epoch k to k + 1
     t_ep = t_all[:K]
-    m_out = _integer_ratio("monte_carlo", "output_rate", output_rate, freq)
+    m_out = integer_ratio("monte_carlo", "output_rate", output_rate, freq)
     out_epochs = np.arange(0, K, m_out)
     plan = gnss.plan(t_ep, freq, span=(t_all[0], t_all[-1]))
     P0 = initial_covariance(p0)
@@ -269,6 +257,7 @@ class _Context:
         self.fix_at = {int(k): j for j, k in enumerate(plan.epochs)}  # epoch -> fix number in the plan
         self.out_at = {int(k): e for e, k in enumerate(self.out_epochs)}
         self.P0_t = torch.as_tensor(self.P0, dtype=self.dtype, device=self.device)
+        self.imu = torch.cat([self.gyro, self.accel], 1)  # (K - 1, 6) noise-free readings
 
 
 def _record(ctx: _Context, st: FilterState, k: int) -> dict:
@@ -308,15 +297,15 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
     for t0 in range(0, n_samples, ctx.time_chunk):
         Tc = min(ctx.time_chunk, n_samples - t0)
         gn, an = stream.next(Tc)
-        gyro = ctx.gyro[t0 : t0 + Tc] + gn  # (B, Tc, 3)
-        accel = ctx.accel[t0 : t0 + Tc] + an
+        # measured IMU samples (Tc, B, 6), time first so that each step reads one contiguous block
+        meas = (torch.cat([gn, an], 2).transpose(0, 1) + ctx.imu[t0 : t0 + Tc, None]).contiguous()
         # fixes at epochs t0 + 1 .. t0 + Tc
         lo, hi = np.searchsorted(epochs, [t0 + 1, t0 + Tc + 1])
         noise = ctx.gnss.noise(ctx.seed, ids, ctx.plan.index[lo:hi], ctx.dtype, ctx.device)
         n_rec0 = len(records)
         for i in range(Tc):
             k = t0 + i + 1
-            st = ekf.propagate(st, gyro[:, i], accel[:, i])
+            st = ekf.propagate(st, meas[i, :, :3], meas[i, :, 3:])
             if k in ctx.fix_at:
                 st = fix(st, k, noise, lo)
             if k in ctx.out_at:

@@ -13,7 +13,7 @@ import scipy.linalg
 import torch
 from scipy.spatial.transform import Rotation
 
-from .aiding import as_gnss
+from .aiding import as_gnss, integer_ratio
 from .ekf import initial_covariance
 from .processes import AR1, DR, QN, RC, RW, WN
 from .results import MonteCarloResult
@@ -134,7 +134,7 @@ def oracle_monte_carlo(trajectory, truth, filter_model, gnss, n_runs, seed, outp
                        gravity=None, first_run=0) -> MonteCarloResult:
     """Same inputs and outputs as `torchins.monte_carlo` (float64, CPU), one replicate after another."""
     from . import imu
-    from .montecarlo import _integer_ratio, as_noise_source, initial_errors, measurement_truth, perturbed_start
+    from .montecarlo import as_noise_source, initial_errors, measurement_truth, perturbed_start
 
     gnss = as_gnss(gnss)
     model = DenseModel(filter_model)
@@ -145,7 +145,7 @@ def oracle_monte_carlo(trajectory, truth, filter_model, gnss, n_runs, seed, outp
     K = p_ref.shape[0]
     t_all = np.asarray(torch.as_tensor(trajectory.t, dtype=torch.float64))
     t = t_all[:K]
-    out_epochs = np.arange(0, K, _integer_ratio("oracle", "output_rate", output_rate, freq))
+    out_epochs = np.arange(0, K, integer_ratio("oracle", "output_rate", output_rate, freq))
     plan = gnss.plan(t, freq, span=(t_all[0], t_all[-1]))
     P0 = initial_covariance(p0)
     n = 9 + model.S

@@ -52,8 +52,8 @@ class MonteCarloResult:
         return int(self.times.shape[0])
 
     def __repr__(self):
-        return (f"MonteCarloResult(n_runs={self.n_runs}, n_epochs={self.n_epochs}, "
-                f"t=[{float(self.times[0]) if self.n_epochs else 0:g}, {float(self.times[-1]) if self.n_epochs else 0:g}] s, "
+        span = f"[{float(self.times[0]):g}, {float(self.times[-1]):g}] s" if self.n_epochs else "[]"
+        return (f"MonteCarloResult(n_runs={self.n_runs}, n_epochs={self.n_epochs}, t={span}, "
                 f"states={len(self.state_labels)})")
 
     def select(self, runs) -> "MonteCarloResult":
@@ -83,7 +83,8 @@ class MonteCarloResult:
         with z:
             missing = [k for k in ARRAYS + ("metadata",) if k not in z.files]
             if missing:
-                raise TorchinsError(f"{path}: missing entries {missing}: expected a file written by MonteCarloResult.save")
+                raise TorchinsError(f"{path}: missing entries {missing}: "
+                                    "expected a file written by MonteCarloResult.save")
             meta = json.loads(str(z["metadata"]))
             if meta.get("format") != FORMAT:
                 raise TorchinsError(f"{path}: format = {meta.get('format')!r}: expected {FORMAT!r}")
