@@ -11,7 +11,7 @@ from torchins.ekf import InitialError
 from torchins.errors import TorchinsError
 from torchins.generators import figure_eight
 from torchins.montecarlo import intra_op_threads, monte_carlo
-from torchins.noise import ModelNoise
+from torchins.noise import StaticNoise
 from torchins.processes import AR1, DR, QN, RC, RW, WN
 from torchins.results import MonteCarloResult
 from torchins.statespace import ImuModel
@@ -141,6 +141,15 @@ def test_bad_input(traj):
         GNSS(sigma_h=0.0)
     with pytest.raises(TorchinsError, match="filter_model"):
         run(traj, model="WN")
+
+
+def test_real_static_noise_source_and_its_rate(shared_data):
+    src = StaticNoise.from_npz(shared_data / "static" / "adis16405_imu2.npz")
+    model = ImuModel(gyro=WN(1e-5) + AR1(0.999, 1e-10), accel=WN(1e-3) + AR1(0.999, 1e-8))
+    r = monte_carlo(figure_eight(duration=5.0, freq=100.0), src, model, GNSS(), n_runs=3, seed=0)
+    assert bool(torch.isfinite(r.covariance).all()) and float(r.orientation_error.abs().max()) > 0
+    with pytest.raises(TorchinsError, match="truth.freq"):
+        monte_carlo(figure_eight(duration=5.0, freq=200.0), src, model, GNSS(), n_runs=3, seed=0)
 
 
 def test_gnss_plan_and_noise_streams():

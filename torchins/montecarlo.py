@@ -97,7 +97,7 @@ def monte_carlo(
     device: str | torch.device = "cpu",
     dtype: torch.dtype = torch.float64,
     output_rate: float = 1.0,
-    chunk_size: int = 512,
+    chunk_size: int = 256,
     p0=None,
     gravity: float | None = None,
     time_chunk: int = 1000,
