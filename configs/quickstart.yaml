@@ -1,0 +1,1 @@
+../torchins/scenarios/quickstart.yaml

@@ -1,0 +1,100 @@
+"""The command line end to end: every shipped config at reduced size, report, bad input as one-line errors."""
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from torchins.cli import build_parser, main
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "configs"
+# a 12 s stretch of the real flight around a 4 s outage, 2 instances, 4 runs, a 10 min calibration recording
+SMALL_FLIGHT = ["--set", "trajectory.start=288", "--set", "trajectory.duration=12", "--set", "gnss.outages=[[294, 298]]"]
+SMALL_SWEEP = SMALL_FLIGHT + ["--runs", "4", "--instances", "2", "--set", "calibration.duration=600",
+                              "--set", "calibration.gmwm.n_starts=20"]
+
+
+def run(capsys, *args):
+    code = main(["run", *map(str, args), "--quiet"])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_shipped_configs_are_the_expected_ones():
+    assert {p.name for p in CONFIGS.glob("*.yaml")} >= {"quickstart.yaml", "paper_model1_large.yaml",
+                                                         "paper_model1_small.yaml", "paper_model2.yaml",
+                                                         "real_adis16405.yaml"}
+    assert build_parser().parse_args(["run"]).config == "quickstart"
+
+
+def test_quickstart_runs_and_resumes(capsys, tmp_path):
+    args = [CONFIGS / "quickstart.yaml", "--out", tmp_path / "q", "--runs", "4", "--set", "trajectory.duration=20",
+            "--set", "gnss.outages=[[8, 14]]"]
+    code, out, err = run(capsys, *args)
+    assert code == 0, err
+    assert "| true model |" in out and "| white noise only |" in out
+    assert (tmp_path / "q" / "navigation.png").is_file() and (tmp_path / "q" / "report.html").is_file()
+    stamp = (tmp_path / "q" / "cells" / "true_model.npz").stat().st_mtime_ns
+    code, out2, _ = run(capsys, *args)
+    assert code == 0 and (tmp_path / "q" / "cells" / "true_model.npz").stat().st_mtime_ns == stamp
+    code = main(["report", str(tmp_path / "q")])
+    assert code == 0 and "| true model |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["paper_model1_large", "paper_model1_small", "paper_model2"])
+def test_paper_sweeps_at_reduced_size(capsys, tmp_path, shared_data, name):
+    out = tmp_path / name
+    code, text, err = run(capsys, CONFIGS / f"{name}.yaml", "--out", out, *SMALL_SWEEP)
+    assert code == 0, err
+    study = json.loads((out / "study.json").read_text())
+    assert sorted(study["cells"]) == ["i000-AVLR", "i000-GMWM", "i011-AVLR", "i011-GMWM"]
+    for f in ("wv_instances.png", "relative_error.png", "coverage_error.png", "nees.png", "report.md"):
+        assert (out / f).is_file(), f
+    assert "Error of AVLR relative to GMWM" in text
+    z = np.load(out / "cells" / "i011-GMWM.npz")
+    assert z["position_mean"].shape == (12,) and np.isfinite(z["position_mean"]).all()
+    assert z["wv_truth"].shape == z["wv_filter"].shape == (6, z["wv_tau"].size)
+
+
+def test_real_sensor_at_reduced_size(capsys, tmp_path, shared_data):
+    out = tmp_path / "real"
+    code, text, err = run(capsys, CONFIGS / "real_adis16405.yaml", "--out", out, "--runs", "4", "--set",
+                          "calibration.gmwm={gyro: WN + AR1, accel: WN + AR1, n_starts: 20}", *SMALL_FLIGHT)
+    assert code == 0, err
+    for f in ("navigation.png", "relative_error.png", "calibration_wv.png"):
+        assert (out / f).is_file(), f
+    meta = json.loads((out / "cells" / "GMWM.json").read_text())
+    assert meta["truth"] == {"static": [f"adis16405_imu{k}" for k in range(2, 7)]}
+    assert meta["calibration"]["data"].startswith("static recording adis16405_imu1 (1000000 samples")
+    assert "AVLR / GMWM: position error" in text
+
+
+def test_bad_input_is_one_line_before_any_work(capsys, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((CONFIGS / "quickstart.yaml").read_text().replace("n_runs: 200", "n_rusn: 200"))
+    code, out, err = run(capsys, bad, "--out", tmp_path / "x")
+    assert code == 2 and out == ""
+    assert err.startswith("torchins: error: ") and "n_rusn: unknown key; did you mean 'n_runs'?" in err
+    assert err.count("\n") == 1 and not (tmp_path / "x").exists()
+    code, _, err = run(capsys, CONFIGS / "quickstart.yaml", "--set", "trajectory.freq=abc", "--out", tmp_path / "x")
+    assert code == 2 and "trajectory.freq: got 'abc': expected a number" in err
+    code, _, err = run(capsys, CONFIGS / "quickstart.yaml", "--set", "gnss.outages=[[100, 130]]", "--set",
+                       "trajectory.duration=110", "--out", tmp_path / "x")
+    assert code == 2 and "outside the trajectory [0, 110] s" in err
+    code, _, err = run(capsys, "no_such_scenario", "--out", tmp_path / "x")
+    assert code == 2 and "no such scenario file or built-in scenario" in err
+    code = main(["report", str(tmp_path / "nothing")])
+    assert code == 2 and "no such folder" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_folder_of_another_study_is_refused(capsys, tmp_path):
+    q = [CONFIGS / "quickstart.yaml", "--out", tmp_path / "q", "--runs", "2", "--set", "trajectory.duration=10",
+         "--set", "gnss.outages=[[4, 6]]"]
+    assert run(capsys, *q)[0] == 0
+    code, _, err = run(capsys, *q[:-4], "--set", "trajectory.duration=11", "--set", "gnss.outages=[[4, 6]]")
+    assert code == 2 and "holds the results of another study ('quickstart'" in err
+    code, _, err = run(capsys, *q[:-4], "--set", "trajectory.duration=11", "--set", "gnss.outages=[[4, 6]]",
+                       "--overwrite")
+    assert code == 0, err

@@ -1,0 +1,216 @@
+"""Scenario and study files: validation before any work, instances, model templates, digests, recording pools."""
+import math
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from torchins.errors import TorchinsError
+from torchins.noise import StaticNoise
+from torchins.scenario import RecordingPool, apply_overrides, builtin_scenarios, load_scenario
+
+BASE = {
+    "name": "t",
+    "trajectory": {"generator": "figure_eight", "duration": 20, "freq": 100},
+    "gnss": {"rate": 1, "outages": [[8, 12]]},
+    "truth": {"gyro": "WN(sigma2=1e-6)", "accel": "WN(sigma2=1e-4)"},
+    "filters": {"wn": {"gyro": "WN(sigma2=1e-6)", "accel": "WN(sigma2=1e-4)"}},
+    "n_runs": 4,
+}
+
+
+def write(tmp_path, data, name="s.yaml"):
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def merged(**changes):
+    d = yaml.safe_load(yaml.safe_dump(BASE))
+    for k, v in changes.items():
+        if v is None:
+            d.pop(k, None)
+        else:
+            d[k] = v
+    return d
+
+
+def sweep(**changes):
+    d = merged(
+        instances={"parameters": {"tau_c": {"logspace": [0, 3], "count": 4}}, "unit": "s"},
+        truth={"gyro": "WN(sigma2=1e-6) + GM(tau_c={tau_c}, variance=1e-8)", "accel": "WN(sigma2=1e-4)"},
+        calibration={"methods": "both", "duration": 100, "gmwm": {"gyro": "WN + AR1", "accel": "WN"}},
+        filters={"true": "truth"},
+    )
+    d.update(changes)
+    return d
+
+
+def error(tmp_path, data, match, **kw):
+    with pytest.raises(TorchinsError, match=match):
+        load_scenario(write(tmp_path, data), **kw)
+
+
+# ------------------------------------------------------------------------------------------ bad input
+def test_unknown_keys_name_the_path_and_suggest(tmp_path):
+    error(tmp_path, merged(n_run=3), r"s.yaml: n_run: unknown key; did you mean 'n_runs'\?")
+    error(tmp_path, merged(gnss={"rate": 1, "outage": [[1, 2]]}), r"gnss.outage: unknown key; did you mean 'outages'")
+    d = sweep()
+    d["calibration"]["gmwn"] = {}
+    error(tmp_path, d, r"calibration.gmwn: unknown key; did you mean 'gmwm'")
+    d = sweep()
+    d["instances"]["parameters"]["tau_c"]["cuont"] = 3
+    error(tmp_path, d, r"instances.parameters.tau_c.cuont: unknown key; did you mean 'count'")
+
+
+def test_wrong_types_and_ranges(tmp_path):
+    error(tmp_path, merged(n_runs="ten"), r"n_runs: got 'ten': expected an integer")
+    error(tmp_path, merged(n_runs=0), r"n_runs: got 0: expected an integer in \[1, inf\]")
+    error(tmp_path, merged(output_rate=3), r"output_rate: got 3: expected a rate dividing the IMU rate 100 Hz")
+    error(tmp_path, merged(gnss={"rate": 3}), r"gnss.rate: got 3: expected a rate dividing")
+    error(tmp_path, merged(gnss={"outages": [8, 12]}), r"gnss.outages: got \[8, 12\]: expected a list of \[t_start")
+    error(tmp_path, merged(truth={"gyro": 3, "accel": "WN(sigma2=1)"}), r"truth.gyro: got 3: expected a model string")
+    error(tmp_path, merged(truth={"gyro": "WN", "accel": "WN(sigma2=1)"}), r"truth.gyro: 'WN' has unset parameters")
+    error(tmp_path, merged(truth={"gyro": "XX(1)", "accel": "WN(sigma2=1)"}), r"truth.gyro: .*process = 'XX'")
+    error(tmp_path, merged(device="gpu"), r"device: got 'gpu': expected cpu, cuda")
+    error(tmp_path, sweep(calibration={"methods": "gmvm", "duration": 100}), r"did you mean 'gmwm'")
+
+
+def test_missing_files_and_outages_outside_the_flight(tmp_path):
+    error(tmp_path, merged(trajectory={"file": "nope.csv"}), r"trajectory.file: file 'nope.csv' does not exist")
+    error(tmp_path, merged(gnss={"outages": [[15, 25]]}), r"gnss.outages: window \[15, 25\] lies outside the trajectory "
+                                                            r"\[0, 20\] s")
+    d = merged(truth={"static": "missing.npz"})
+    error(tmp_path, d, r"truth.static: file 'missing.npz' does not exist")
+
+
+def test_static_recording_shorter_than_the_flight_is_refused(tmp_path):
+    rng = np.random.default_rng(0)
+    np.savez(tmp_path / "short.npz", gyro=rng.normal(size=(1000, 3)), accel=rng.normal(size=(1000, 3)), freq=100.0)
+    d = merged(truth={"static": "short.npz"}, filters={"wn": BASE["filters"]["wn"]})
+    error(tmp_path, d, r"truth.static: recording short.npz holds 1000 samples \(10 s\): expected at least the "
+                       r"flight's 2000 IMU samples")
+    np.savez(tmp_path / "slow.npz", gyro=rng.normal(size=(5000, 3)), accel=rng.normal(size=(5000, 3)), freq=50.0)
+    error(tmp_path, merged(truth={"static": "slow.npz"}), r"slow.npz is sampled at 50 Hz: expected the IMU rate 100")
+    # a true model is needed for a 'truth' filter or a synthetic calibration recording
+    np.savez(tmp_path / "long.npz", gyro=rng.normal(size=(3000, 3)), accel=rng.normal(size=(3000, 3)), freq=100.0)
+    error(tmp_path, merged(truth={"static": "long.npz"}, filters={"t": "truth"}), r"filters.t: 'truth' needs a true")
+    error(tmp_path, merged(truth={"static": "long.npz"}, calibration={"methods": "avlr", "duration": 10}),
+          r"calibration.static: the truth is static recordings")
+
+
+def test_placeholders_and_calibration_keys(tmp_path):
+    d = sweep(truth={"gyro": "WN(sigma2=1e-6) + GM(tau_c={tauc}, variance=1e-8)", "accel": "WN(sigma2=1e-4)"})
+    error(tmp_path, d, r"truth.gyro: placeholder \{tauc\} is not an instance parameter; did you mean \{tau_c\}")
+    error(tmp_path, merged(truth={"gyro": "GM(tau_c={x}, variance=1)", "accel": "WN(sigma2=1)"}),
+          r"parameters: none; add an instances section")
+    error(tmp_path, merged(truth={"gyro": "GM(tau_c=1, sigma2=1)", "accel": "WN(sigma2=1)"}),
+          r"expected tau_c \(s\) and one of variance")
+    d = sweep()
+    del d["calibration"]["duration"]
+    error(tmp_path, d, r"calibration.duration: missing: expected the length in s")
+    d = sweep()
+    del d["calibration"]["gmwm"]["accel"]
+    error(tmp_path, d, r"calibration.gmwm.accel: missing: expected the model structure")
+    error(tmp_path, sweep(filters={"GMWM": BASE["filters"]["wn"]}), r"filters.GMWM: the name 'GMWM' is taken")
+    error(tmp_path, sweep(filters={True: "truth"}), r"filters.True: filter name True is read as bool: expected a "
+                                                    r"string \(quote it")
+    error(tmp_path, sweep(outputs={"compare": ["AVLR", "GMVM"]}), r"outputs.compare: 'GMVM' is not a filter "
+                                                                  r"\(did you mean 'GMWM'\?\)")
+    error(tmp_path, sweep(calibration={"methods": "avlr", "duration": 10, "max_tau_c": "data"}),
+          r"calibration.max_tau_c: got 'data': expected a time in s, 'recording' or null")
+    assert load_scenario(write(tmp_path, sweep(calibration={"methods": "avlr", "duration": 10, "max_tau_c": 5}))
+                         ).calibration.max_tau_c == 5.0
+    d = sweep()
+    d["calibration"]["avlr"] = {"gyro": {"wn": [1, 0.1]}}
+    error(tmp_path, d, r"calibration.avlr.gyro.wn: got \[1, 0.1\]: expected a region")
+
+
+# ------------------------------------------------------------------------------------------ what it builds
+def test_continuous_gauss_markov_is_the_discrete_ar1():
+    from torchins.config import Section
+    from torchins.processes import parse_model
+    from torchins.scenario import _continuous
+
+    text = _continuous("WN(sigma2=1e-6) + GM(tau_c=100, variance=1e-8)", 100.0, Section({}, "x"), "gyro")
+    ar = [t for t in parse_model(text) if t.name == "AR1"][0]
+    phi = math.exp(-1 / (100 * 100))
+    assert float(ar.phi) == pytest.approx(phi, rel=1e-15)
+    assert float(ar.sigma2) == pytest.approx(1e-8 * (1 - phi**2), rel=1e-12)  # stationary variance kept
+    assert float(ar.variance) == pytest.approx(1e-8, rel=1e-12)
+
+
+def test_sweep_instances_filters_and_selection(tmp_path):
+    sc = load_scenario(write(tmp_path, sweep()))
+    assert sc.is_sweep and sc.axis == "tau_c" and sc.unit == "s"
+    np.testing.assert_allclose([p["tau_c"] for p in sc.instances], [1, 10, 100, 1000])
+    assert list(sc.filters) == ["GMWM", "AVLR", "true"]
+    assert [f.kind for f in sc.filters.values()] == ["gmwm", "avlr", "truth"]
+    assert sc.outputs["compare"] == ["AVLR", "GMWM"]
+    assert sc.calibration.n_samples == 100 * 100
+    for m, p in zip(sc.truth_models, sc.instances):
+        ar = m.gyro.axes[0].terms[1]
+        assert float(ar.tau_c(100.0)) == pytest.approx(p["tau_c"], rel=1e-12)
+    assert sc.cells()[:3] == [(0, "GMWM"), (0, "AVLR"), (0, "true")]
+    assert sc.cell_id(2, "AVLR") == "i002-AVLR"
+    assert load_scenario(write(tmp_path, sweep()), instances=2).selected == [0, 3]
+    assert load_scenario(write(tmp_path, sweep()), instances=[3, 1]).selected == [1, 3]
+    error(tmp_path, sweep(), r"instances.select: indices \[7\] out of range", instances=[7])
+    error(tmp_path, merged(), r"no instances section", instances=2)
+
+
+def test_digest_tracks_what_changes_results(tmp_path):
+    p = write(tmp_path, sweep())
+    d0 = load_scenario(p).digest
+    assert load_scenario(p, instances=2).digest == d0  # a selection reuses the same study's cells
+    assert load_scenario(p, overrides=["chunk_size=7", "threads=2", "name=other"]).digest == d0
+    assert load_scenario(p, n_runs=5).digest != d0
+    assert load_scenario(p, overrides=["calibration.duration=50"]).digest != d0
+    # a data file is hashed by content
+    rng = np.random.default_rng(1)
+    np.savez(tmp_path / "rec.npz", gyro=rng.normal(size=(2500, 3)), accel=rng.normal(size=(2500, 3)), freq=100.0)
+    q = write(tmp_path, merged(truth={"static": "rec.npz"}), "r.yaml")
+    d1 = load_scenario(q).digest
+    np.savez(tmp_path / "rec.npz", gyro=rng.normal(size=(2500, 3)), accel=rng.normal(size=(2500, 3)), freq=100.0)
+    assert load_scenario(q).digest != d1
+
+
+def test_overrides():
+    d = apply_overrides({"a": {"b": 1}}, ["a.c=[1, 2]", "x.y.z=true", "a.b=3.5"], "f")
+    assert d == {"a": {"b": 3.5, "c": [1, 2]}, "x": {"y": {"z": True}}}
+    with pytest.raises(TorchinsError, match=r"f: override 'a.b.c=1': a.b is 3.5, not a mapping"):
+        apply_overrides(d, ["a.b.c=1"], "f")
+    with pytest.raises(TorchinsError, match="expected KEY.PATH=VALUE"):
+        apply_overrides(d, ["n_runs"], "f")
+
+
+def test_builtin_quickstart_validates():
+    assert "quickstart" in builtin_scenarios()
+    sc = load_scenario("quickstart")
+    assert not sc.is_sweep and list(sc.filters) == ["true model", "white noise only"]
+    assert sc.cells() == [(0, "true model"), (0, "white noise only")]
+    assert sc.gnss.outages[0].start == 60.0
+
+
+# ------------------------------------------------------------------------------------------ recording pools
+def test_recording_pool_draws_each_run_from_one_recording():
+    rng = np.random.default_rng(3)
+    recs = [StaticNoise(rng.normal(size=(400, 3)) + k, rng.normal(size=(400, 3)) - k, 100.0, name=f"r{k}")
+            for k in range(3)]
+    pool = RecordingPool(recs)
+    ids = list(range(12))
+    which = pool.assignment(ids, seed=5)
+    assert len(set(which)) > 1
+    g, a = pool.open(ids, 5, 50).next(50)
+    assert g.shape == (12, 50, 3) and a.shape == (12, 50, 3)
+    for j, i in enumerate(ids):
+        # brute force: the same run read from its recording alone
+        gi, ai = recs[which[j]].open([i], 5, 50).next(50)
+        torch.testing.assert_close(g[j], gi[0], rtol=0, atol=0)
+        torch.testing.assert_close(a[j], ai[0], rtol=0, atol=0)
+    # batch composition does not matter
+    g2, _ = pool.open([7, 2], 5, 50).next(50)
+    torch.testing.assert_close(g2, g[[7, 2]], rtol=0, atol=0)
+    with pytest.raises(TorchinsError, match="different rates"):
+        RecordingPool([recs[0], StaticNoise(np.zeros((400, 3)), np.zeros((400, 3)), 50.0)])

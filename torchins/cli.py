@@ -1,0 +1,124 @@
+"""Command-line entry point `torchins`.
+
+    torchins run [CONFIG] [--out DIR] [--runs N] [--instances K] [--set KEY=VALUE ...] [--workers W]
+    torchins report DIR
+    torchins calibrate DATA [--model M] [--method gmwm|avlr|both]
+
+`run` validates the whole file first, then runs every cell (instance x filter) the output folder does not hold
+yet and writes the report; rerunning resumes. Bad input is reported as one line `torchins: error: ...` on
+stderr with exit status 2, without a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import __version__
+from .errors import TorchinsError
+
+
+def _run(args) -> int:
+    from .scenario import run_scenario
+
+    executor = None
+    if args.workers > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        from .study import FuturesExecutor
+
+        # spawn: forking a process whose torch thread pool is running can deadlock the child
+        executor = FuturesExecutor(ProcessPoolExecutor(max_workers=args.workers,
+                                                       mp_context=multiprocessing.get_context("spawn")))
+    summary = run_scenario(args.config, out=args.out, n_runs=args.runs, seed=args.seed, device=args.device,
+                           progress=not args.quiet, overrides=args.set, instances=args.instances,
+                           executor=executor, overwrite=args.overwrite)
+    print(summary)
+    return 0
+
+
+def _report(args) -> int:
+    from .study import report
+
+    text = report(args.dir)
+    print(text)
+    print(f"wrote {args.dir}/report.md, {args.dir}/report.html and figures", file=sys.stderr)
+    return 0
+
+
+def _calibrate(args) -> int:
+    from .calibration.command import calibrate_command
+
+    summary = calibrate_command(args.data, freq=args.freq, model=args.model, method=args.method, out=args.out,
+                                seed=args.seed)
+    print(summary)
+    return 0
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} is not >= 1")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="torchins",
+        description="Monte-Carlo evaluation of inertial navigation systems and stochastic calibration of IMUs.",
+    )
+    p.add_argument("--version", action="version", version=f"torchins {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run a scenario or a study (instances x filter models), write its report",
+                       description="Run a scenario or study file: validate it, run every cell the output folder "
+                                   "does not hold yet (a rerun resumes), write report.md / report.html.")
+    r.add_argument("config", nargs="?", default="quickstart",
+                   help="YAML scenario file, or the name of a built-in scenario (default: quickstart)")
+    r.add_argument("--out", default=None, help="output folder (default: torchins-out/<scenario name>)")
+    r.add_argument("--runs", type=_positive, default=None, help="override the number of Monte-Carlo runs")
+    r.add_argument("--instances", type=_positive, default=None,
+                   help="run only K instances of a sweep, spread evenly over it")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key of the file, e.g. --set trajectory.duration=120 --set 'gnss.outages=[[30, 60]]' "
+                        "(value parsed as YAML; repeatable)")
+    r.add_argument("--seed", type=int, default=None, help="override the seed")
+    r.add_argument("--device", default=None, help="override the device (cpu, cuda)")
+    r.add_argument("--workers", type=_positive, default=1,
+                   help="cells run in parallel on this many local processes (default 1)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="discard results of another study found in the output folder")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.set_defaults(func=_run)
+
+    rep = sub.add_parser("report", help="figures and summary tables of a study folder (Markdown and HTML)")
+    rep.add_argument("dir", help="output folder of torchins run")
+    rep.set_defaults(func=_report)
+
+    c = sub.add_parser("calibrate", help="fit sensor noise models to a static recording (GMWM and/or AVLR)")
+    c.add_argument("data", help="static recording: .npz with gyro/accel (N, 3) and freq, or .npy/.csv (N, channels)")
+    c.add_argument("--freq", type=float, default=None, help="sampling rate in Hz (default: read from the file)")
+    c.add_argument("--model", default="WN + 2*AR1", help="model to fit, e.g. 'WN + 2*AR1' or 'WN + QN + RW'")
+    c.add_argument("--method", choices=["gmwm", "avlr", "both"], default="both")
+    c.add_argument("--out", default="torchins-out/calibration", help="output folder")
+    c.add_argument("--seed", type=int, default=0, help="seed of the GMWM random starts")
+    c.set_defaults(func=_calibrate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except TorchinsError as e:
+        print(f"torchins: error: {e}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, PermissionError, IsADirectoryError) as e:
+        print(f"torchins: error: {e.filename or ''}: {e.strerror}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("torchins: interrupted (finished cells are saved; rerun to resume)", file=sys.stderr)
+        return 130

@@ -1,0 +1,288 @@
+"""Figures of Monte-Carlo results and studies (the paper's Figs. 4-13): errors, NEES with its bounds, coverage
+with its band, heatmaps over time and an instance parameter, wavelet variances.
+
+Every function takes plain numpy arrays (the summaries of `torchins.study.store`) or results, returns the
+matplotlib Figure, and writes it to `path` when given (format from the suffix). Times are in s, errors in m
+and deg, wavelet variances in the channel unit squared.
+"""
+from __future__ import annotations
+
+import math
+import pathlib
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")  # figures are written to files; no display is needed or assumed
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import matplotlib.ticker  # noqa: E402
+from matplotlib import colors  # noqa: E402
+
+DEG = 180.0 / math.pi
+HIGHLIGHT = ("tab:purple", "tab:red", "tab:green", "tab:cyan")
+
+
+def _save(fig, path):
+    if path is not None:
+        path = pathlib.Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+    return fig
+
+
+def _shade(ax, outages: Sequence[tuple[float, float]], label=True):
+    for i, (a, b) in enumerate(outages):
+        ax.axvspan(a, b, color="0.88", zorder=0, label="GNSS outage" if (i == 0 and label) else None)
+
+
+def summary_of(result, level: float = 0.7, alpha: float = 0.05) -> dict:
+    """The summary arrays (as stored per study cell) of a `MonteCarloResult`."""
+    from .study.pipeline import summarise
+
+    return summarise(result, level, alpha, ())
+
+
+def navigation_figure(results: Mapping, outages: Sequence[tuple[float, float]] = (), path=None, level: float = 0.7,
+                      alpha: float = 0.05, title: str | None = None, time_key: str = "times"):
+    """Four panels for labelled results sharing their epochs: mean position error (m, mean over axes and runs),
+    mean orientation error (deg), average NEES (log axis) with its two-sided (1 - alpha) chi-square bounds, and
+    coverage of the `level` ellipsoids with its binomial band.
+
+    results: {label: MonteCarloResult or summary dict (see `torchins.study.store`)}. time_key: "times"
+    (absolute) or "t_rel" (relative to the outage start; give `outages` on that axis too).
+    """
+    sums = {k: (v if isinstance(v, Mapping) else summary_of(v, level, alpha)) for k, v in results.items()}
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), sharex=True)
+    (ax_p, ax_o), (ax_n, ax_c) = axes
+    for ax in axes.flat:
+        _shade(ax, outages)
+    for k, (label, s) in enumerate(sums.items()):
+        t, c = s[time_key], f"C{k}"
+        ax_p.plot(t, s["position_mean"], color=c, label=label)
+        ax_o.plot(t, s["orientation_mean"] * DEG, color=c, label=label)
+        ax_n.plot(t, s["nees_mean"], color=c, label=label)
+        ax_c.plot(t, s["coverage"] * 100, color=c, label=label)
+    first = next(iter(sums.values()))
+    lo, hi = first["nees_bounds"]
+    n = int(first["n_runs"])
+    ax_n.axhline(lo, color="k", ls="--", lw=0.8, label=f"{100 * (1 - alpha):.0f}% bounds (N={n})")
+    ax_n.axhline(hi, color="k", ls="--", lw=0.8)
+    ax_n.set_yscale("log")
+    clo, chi = first["coverage_band"]
+    ax_c.axhspan(clo * 100, chi * 100, color="k", alpha=0.12, label=f"{level:.0%} +- MC band")
+    ax_c.axhline(level * 100, color="k", lw=0.8)
+    ax_c.set_ylim(0, 100)
+    ax_p.set_ylabel("mean position error [m]")
+    ax_o.set_ylabel("mean orientation error [deg]")
+    ax_n.set_ylabel("average NEES (6 dof)")
+    ax_c.set_ylabel(f"coverage of the {level:.0%} ellipsoid [%]")
+    xl = "time from outage start [s]" if time_key == "t_rel" else "time [s]"
+    for ax in (ax_n, ax_c):
+        ax.set_xlabel(xl)
+    for ax in axes.flat:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------------------------------------ heatmaps
+def _edges(values: np.ndarray, log: bool) -> np.ndarray:
+    """Cell edges around sorted centres (geometric midpoints on a log axis)."""
+    v = np.log10(values) if log else np.asarray(values, dtype=float)
+    if v.size == 1:
+        mid = np.array([v[0] - 0.5, v[0] + 0.5])
+    else:
+        inner = (v[1:] + v[:-1]) / 2
+        mid = np.concatenate([[v[0] - (inner[0] - v[0])], inner, [v[-1] + (v[-1] - inner[-1])]])
+    return 10**mid if log else mid
+
+
+def heatmaps(t: np.ndarray, params: np.ndarray, panels: Mapping[str, np.ndarray], cbar_label: str, norm,
+             ylabel: str, outage: tuple[float, float] | None = None, cmap: str = "RdBu_r", path=None,
+             title: str | None = None, note: str | None = None):
+    """One heatmap per panel: x = time `t (E,)` s, y = instance parameter `params (n,)` (log axis when all
+    positive and spanning more than a decade), colour = `panels[label] (n, E)` with the shared `norm`."""
+    order = np.argsort(params)
+    p = np.asarray(params, dtype=float)[order]
+    log = bool((p > 0).all() and p.size > 1 and p.max() / p.min() > 10)
+    xe, ye = _edges(np.asarray(t, dtype=float), False), _edges(p, log)
+    k = len(panels)
+    fig, axes = plt.subplots(1, k, figsize=(5.6 * k + 0.8, 4.4), squeeze=False, sharey=True)
+    mesh = None
+    for ax, (label, v) in zip(axes[0], panels.items()):
+        mesh = ax.pcolormesh(xe, ye, np.asarray(v)[order], norm=norm, cmap=cmap, shading="flat")
+        if log:
+            ax.set_yscale("log")
+        if outage is not None:
+            for x in outage:
+                ax.axvline(x, color="k", ls="--", lw=0.8)
+        ax.set_title(label)
+        ax.set_xlabel("time from outage start [s]" if outage is not None else "time [s]")
+    axes[0][0].set_ylabel(ylabel)
+    cb = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.95, pad=0.02)
+    cb.set_label(cbar_label)
+    if isinstance(norm, colors.LogNorm):
+        ticks = [t for t in _RATIO_TICKS[norm.vmax > 130] if norm.vmin <= t <= norm.vmax]
+        cb.ax.yaxis.set_major_locator(matplotlib.ticker.FixedLocator(ticks))
+        cb.ax.yaxis.set_major_formatter(matplotlib.ticker.FixedFormatter([f"{t:g}" for t in ticks]))
+        cb.ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+    if title:
+        fig.suptitle(title)
+    if note:
+        fig.text(0.01, 0.01, note, fontsize=7, color="0.3")
+    return _save(fig, path)
+
+
+def ratio_norm(values: Sequence[np.ndarray], center: float = 100.0) -> colors.Normalize:
+    """A logarithmic norm symmetric about `center` (%): a ratio r and its inverse get the same intensity."""
+    finite = np.concatenate([np.asarray(v, float)[np.isfinite(v)].ravel() for v in values] + [np.array([center])])
+    finite = finite[finite > 0]
+    k = max(float(np.max(np.abs(np.log(finite / center)))), math.log(1.05))
+    return colors.LogNorm(vmin=center * math.exp(-k), vmax=center * math.exp(k))
+
+
+_RATIO_TICKS = ((80, 90, 95, 100, 105, 110, 125), (10, 20, 25, 33, 50, 67, 80, 100, 125, 150, 200, 300, 400, 500, 1000))
+
+
+def coverage_norm(level: float) -> colors.Normalize:
+    """Coverage error (percentage points) lies in [-100 level, 100 (1 - level)]: symmetric about 0 so that
+    equal colour intensity means equal error either way."""
+    d = 100 * max(level, 1 - level)
+    return colors.Normalize(vmin=-d, vmax=d)
+
+
+# ------------------------------------------------------------------------------------------------ lines
+def nees_figure(t: np.ndarray, curves: Mapping[str, np.ndarray], params: np.ndarray, bounds: tuple[float, float],
+                ylabel_param: str, outage: tuple[float, float] | None = None, path=None, title: str | None = None,
+                alpha: float = 0.05, n_runs: int | None = None):
+    """Average NEES over time, one panel per filter, one line per instance coloured by its parameter, with the
+    chi-square bounds. curves: {filter: (n, E)}."""
+    p = np.asarray(params, dtype=float)
+    log = bool((p > 0).all() and p.size > 1 and p.max() / p.min() > 10)
+    norm = colors.LogNorm(p.min(), p.max()) if log else colors.Normalize(p.min(), p.max() if p.max() > p.min() else p.min() + 1)
+    cmap = plt.get_cmap("viridis")
+    k = len(curves)
+    fig, axes = plt.subplots(1, k, figsize=(5.6 * k + 0.8, 4.2), squeeze=False, sharey=True)
+    for ax, (label, v) in zip(axes[0], curves.items()):
+        if outage is not None:
+            _shade(ax, [outage])
+        for i in range(len(p)):
+            ax.plot(t, v[i], color=cmap(norm(p[i])), lw=1)
+        ax.axhline(bounds[0], color="k", ls="--", lw=0.8,
+                   label=f"{100 * (1 - alpha):.0f}% bounds" + (f" (N={n_runs})" if n_runs else ""))
+        ax.axhline(bounds[1], color="k", ls="--", lw=0.8)
+        ax.set_yscale("log")
+        ax.set_title(label)
+        ax.set_xlabel("time from outage start [s]" if outage is not None else "time [s]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left")
+    axes[0][0].set_ylabel("average NEES (6 dof)")
+    sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
+    cb = fig.colorbar(sm, ax=axes[0].tolist(), shrink=0.95, pad=0.02)
+    cb.set_label(ylabel_param)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def relative_error_figure(t: np.ndarray, position: np.ndarray, orientation: np.ndarray,
+                          orientation_axes: np.ndarray | None, label: str, outage: tuple[float, float] | None = None,
+                          path=None, title: str | None = None):
+    """Relative errors over time (%) of one comparison (the paper's Fig. 13): position (E,), orientation (E,)
+    and optionally orientation per body axis (E, 3)."""
+    fig, (ax_p, ax_o) = plt.subplots(1, 2, figsize=(12, 4.2), sharex=True)
+    for ax in (ax_p, ax_o):
+        if outage is not None:
+            _shade(ax, [outage])
+        ax.axhline(100, color="k", lw=0.8)
+    ax_p.plot(t, position * 100, color="C0", label="mean over axes")
+    ax_o.plot(t, orientation * 100, color="C0", lw=2, label="mean over axes")
+    if orientation_axes is not None:
+        for j, name in enumerate(("body x", "body y", "body z")):
+            ax_o.plot(t, orientation_axes[:, j] * 100, lw=1, color=f"C{j + 1}", label=name)
+    ax_p.set_ylabel(f"relative position error {label} [%]")
+    ax_o.set_ylabel(f"relative orientation error {label} [%]")
+    for ax in (ax_p, ax_o):
+        ax.set_xlabel("time from outage start [s]" if outage is not None else "time [s]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------------------------------------ variances
+def wv_instances_figure(tau: np.ndarray, truth: np.ndarray, params: np.ndarray, param_label: str,
+                        fitted: Mapping[str, np.ndarray] | None = None, highlight: Sequence[int] | None = None,
+                        unit: str = "rad/s", path=None, title: str | None = None):
+    """Theoretical WVs of the instances' true models (grey, a few highlighted in colour; the paper's Figs. 4
+    and 9) and, when `fitted` is given ({method: (n, J)}), the fitted models' WVs of the highlighted instances.
+
+    tau (J,) s; truth (n, J) unit^2; params (n,) the instance parameter.
+    """
+    n = len(params)
+    if highlight is None:
+        highlight = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(4, n))})
+    k = 2 if fitted else 1
+    fig, axes = plt.subplots(1, k, figsize=(6.2 * k, 4.6), squeeze=False)
+    ax = axes[0][0]
+    for i in range(n):
+        if i not in highlight:
+            ax.loglog(tau, truth[i], color="0.7", lw=1)
+    for c, i in zip(HIGHLIGHT, highlight):
+        ax.loglog(tau, truth[i], color=c, lw=2, label=f"{param_label} = {params[i]:.3g}")
+    ax.set_title("true models")
+    if fitted:
+        ax2 = axes[0][1]
+        styles = ["--", ":", "-."]
+        for c, i in zip(HIGHLIGHT, highlight):
+            ax2.loglog(tau, truth[i], color=c, lw=2)
+            for s, (m, v) in zip(styles, fitted.items()):
+                ax2.loglog(tau, v[i], color=c, lw=1.3, ls=s)
+        for s, m in zip(styles, fitted):
+            ax2.plot([], [], color="k", ls=s, label=m)
+        ax2.plot([], [], color="k", lw=2, label="true")
+        ax2.set_title("fitted models of the highlighted instances")
+    for a in axes[0]:
+        a.set_xlabel("scale tau [s]")
+        a.set_ylabel(f"wavelet variance [({unit})^2]")
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def wv_channels_figure(tau: np.ndarray, empirical: np.ndarray, ci: tuple[np.ndarray, np.ndarray],
+                       models: Mapping[str, np.ndarray], channels: Sequence[str], units: Sequence[str], path=None,
+                       title: str | None = None):
+    """Empirical WV of a calibration recording per channel (red, with its interval) against model WVs
+    ({label: (C, J)}), one panel per channel (the paper's Fig. 12)."""
+    C = len(channels)
+    cols = 3 if C % 3 == 0 else C
+    rows = math.ceil(C / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.8 * rows), squeeze=False)
+    for i, ax in enumerate(axes.flat):
+        if i >= C:
+            ax.axis("off")
+            continue
+        ax.fill_between(tau, ci[0][i], ci[1][i], color="tab:red", alpha=0.2, lw=0)
+        ax.loglog(tau, empirical[i], "o-", color="tab:red", ms=3, lw=1, label="empirical WV")
+        for k, (label, v) in enumerate(models.items()):
+            ax.loglog(tau, v[i], lw=1.6, color=["saddlebrown", "tab:green", "black", "tab:blue"][k % 4], label=label)
+        ax.set_title(channels[i])
+        ax.set_xlabel("scale tau [s]")
+        ax.set_ylabel(f"wavelet variance [({units[i]})^2]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)

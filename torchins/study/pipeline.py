@@ -1,0 +1,294 @@
+"""One cell of a study: (instance, filter) -> calibration if the filter is fitted -> Monte-Carlo -> statistics.
+
+For a fitted filter the cell draws the instance's calibration recording (the real one, or a synthetic static
+series of `calibration.duration` s sampled from the true model with `calibration.seed` and tag "calibration",
+replicate id 0, hence the same underlying normals for every instance), fits its method to the 6 channels, and
+runs the Monte-Carlo with that model as the filter model. Every filter of an instance runs on the same noise
+(the top-level seed names the IMU noise, GNSS noise and initial errors of each replicate: common random
+numbers), so differences between filters are not Monte-Carlo noise.
+
+`execute(task)` is what an executor runs: a module-level function of a small picklable `CellTask`, which writes
+its cell into the store itself and returns the cell's metadata.
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import math
+import platform
+import time
+import traceback
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..errors import TorchinsError
+from .store import Store
+
+CALIBRATION_TAG = "calibration"
+CHANNELS = ("gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z")
+
+
+# ------------------------------------------------------------------------------------------ calibration data
+@dataclasses.dataclass(frozen=True)
+class CalibrationData:
+    """A static recording of the 6 channels and its variances.
+
+    x: (6, T) float64 (gyro x, y, z in rad/s, accel x, y, z in m/s^2); wv: `WaveletVariance` of batch (6,);
+    av: `AllanVariance` of batch (6,); source: description.
+    """
+
+    x: np.ndarray
+    wv: object
+    av: object
+    source: str
+
+
+_CAL_CACHE: dict = {}
+
+
+def calibration_data(sc, instance: int) -> CalibrationData:
+    """The calibration recording of `instance` (cached: the filters of one instance share it)."""
+    from ..calibration import allan_variance, wavelet_variance
+
+    cal = sc.calibration
+    key = (sc.digest, instance if cal.static is None else -1)
+    hit = _CAL_CACHE.get(key)
+    if hit is not None:
+        return hit
+    freq = float(sc.trajectory.freq)
+    n = cal.n_samples
+    if cal.static is not None:
+        x = torch.cat([cal.static.gyro[:n].T, cal.static.accel[:n].T], 0).numpy()
+        source = f"static recording {cal.static.name} ({n} samples, {n / freq:g} s)"
+    else:
+        m = sc.truth_models[instance]
+        parts = [getattr(m, s).sample([0], n, seed=cal.seed, tag=f"{CALIBRATION_TAG}/{s}")[0].T
+                 for s in ("gyro", "accel")]
+        x = torch.cat(parts, 0).numpy()
+        source = f"synthetic static series sampled from the true model ({n} samples, {n / freq:g} s)"
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    robust = bool(cal.gmwm.get("robust", False))
+    wv = wavelet_variance(x, freq, robust=robust)
+    av = allan_variance(x, freq)
+    data = CalibrationData(x=x, wv=wv, av=av, source=source)
+    _CAL_CACHE.clear()  # one instance at a time: recordings are large
+    _CAL_CACHE[key] = data
+    return data
+
+
+def fit_gmwm(sc, data: CalibrationData):
+    """GMWM fit of the configured structures to the 6 channels -> (ImuModel, info)."""
+    from ..calibration import gmwm
+    from ..statespace import ImuModel
+
+    g = sc.calibration.gmwm
+    structures = list(g["gyro"].axes) + list(g["accel"].axes)
+    res = gmwm(data.wv, structures, n_starts=g["n_starts"], weights=g["weights"], seed=sc.calibration.seed)
+    model = ImuModel(gyro=list(res.models[:3]), accel=list(res.models[3:]))
+    info = dict(method="gmwm", structures=[s.to_string() for s in structures],
+                objective=[float(v) for v in res.objective.reshape(-1)],
+                n_distinct_optima=[int(v) for v in res.n_distinct_optima.reshape(-1)])
+    return model, info
+
+
+def fit_avlr(sc, data: CalibrationData):
+    """AVLR fit per channel (automatic white noise + random walk regions, or the configured ones)."""
+    from ..calibration import avlr, avlr_auto
+    from ..statespace import ImuModel
+
+    fits = []
+    for i in range(6):
+        setting = sc.calibration.avlr["gyro" if i < 3 else "accel"]
+        try:
+            fits.append(avlr_auto(data.av[i]) if setting == "auto" else avlr(data.av[i], **setting))
+        except TorchinsError as e:
+            raise TorchinsError(f"AVLR of {CHANNELS[i]}: {e}") from None
+    model = ImuModel(gyro=[f.model for f in fits[:3]], accel=[f.model for f in fits[3:]])
+    info = dict(method="avlr", coefficients=[f.coefficients for f in fits],
+                regions=[{k: list(v) for k, v in f.regions.items()} for f in fits], notes=[list(f.notes) for f in fits])
+    return model, info
+
+
+FITS = {"gmwm": fit_gmwm, "avlr": fit_avlr}
+
+
+def bound_correlation_times(model, max_tau_c: float, freq: float):
+    """Replace fitted AR1 terms with tau_c > max_tau_c (s) by AR1(phi at max_tau_c, same innovation variance)
+    -> (ImuModel, notes). At scales well below both correlation times the two have the same wavelet variance
+    (both look like a random walk of that innovation variance); the bound keeps the stationary variance, which
+    the filter takes as the state's initial uncertainty, finite and set by the data instead of extrapolated."""
+    from ..processes import AR1, SensorModel, Sum
+    from ..statespace import ImuModel
+
+    phi_max = math.exp(-1.0 / (max_tau_c * freq))
+    notes, axes = [], []
+    for i, ax in enumerate(list(model.gyro.axes) + list(model.accel.axes)):
+        terms = []
+        for t in ax:
+            if t.name == "AR1" and float(t.phi) > phi_max:
+                notes.append(f"{CHANNELS[i]}: AR1 tau_c {float(t.tau_c(freq)):.3g} s bounded to {max_tau_c:.3g} s")
+                t = AR1(phi=phi_max, sigma2=float(t.sigma2))
+            terms.append(t)
+        axes.append(Sum(terms))
+    return ImuModel(gyro=SensorModel(axes[:3]), accel=SensorModel(axes[3:])), notes
+
+
+def long_memory_warnings(model, n_samples: int, freq: float) -> list[str]:
+    """Fitted AR1 terms whose correlation time exceeds the calibration recording: the recording does not
+    identify their stationary variance, which is also the filter's initial uncertainty of that state."""
+    out = []
+    length = n_samples / freq
+    for i, ax in enumerate(list(model.gyro.axes) + list(model.accel.axes)):
+        for t in ax:
+            if t.name == "AR1" and float(t.phi) > 0:
+                tau = float(t.tau_c(freq))
+                if tau > length * (1 + 1e-9):  # a bound at the length itself is no warning
+                    out.append(f"{CHANNELS[i]}: AR1 with tau_c = {tau:.3g} s > recording {length:.3g} s "
+                               f"(stationary sd {math.sqrt(float(t.variance)):.3g}); calibration.max_tau_c "
+                               "bounds it")
+    return out
+
+
+def filter_model(sc, instance: int, name: str):
+    """(filter ImuModel, calibration info or None, CalibrationData or None) of a cell."""
+    spec = sc.filters[name]
+    if spec.kind == "model":
+        return spec.model, None, None
+    if spec.kind == "truth":
+        return sc.truth_models[instance], None, None
+    data = calibration_data(sc, instance)
+    model, info = FITS[spec.kind](sc, data)
+    info["data"] = data.source
+    freq = float(sc.trajectory.freq)
+    cap = sc.calibration.max_tau_c
+    if cap is not None:
+        model, info["bounded"] = bound_correlation_times(model, data.x.shape[1] / freq if cap == "recording" else cap,
+                                                         freq)
+    info["warnings"] = long_memory_warnings(model, data.x.shape[1], freq)
+    return model, info, data
+
+
+# ------------------------------------------------------------------------------------------ statistics
+def summarise(result, level: float, alpha: float, outages) -> dict:
+    """Summary arrays of a `MonteCarloResult` (see `torchins.study.store` for names, shapes and units)."""
+    from .. import metrics
+
+    err = metrics.mean_error(result)
+    ns = metrics.average_nees(result, alpha=alpha)
+    cs = metrics.coverage(result, level=level)
+    cov = result.covariance.detach()
+    sd = torch.sqrt(torch.diagonal(cov, dim1=-2, dim2=-1).clamp_min(0)).mean(0).cpu().numpy()  # (E, 6)
+    t = result.times.numpy().astype(np.float64)
+    t0 = min((o.start for o in outages), default=0.0)
+    return dict(times=t, t_rel=t - t0, position_mean=err.position_mean, orientation_mean=err.orientation_mean,
+                position_axis=err.position_axis, orientation_axis=err.orientation_axis,
+                position_norm=err.position_norm, position_rms=err.position_rms,
+                orientation_norm=err.orientation_norm, orientation_rms=err.orientation_rms, predicted_sd=sd,
+                nees_mean=ns.mean, nees_bounds=np.array([ns.lower, ns.upper]), coverage=cs.coverage,
+                coverage_band=np.array([cs.lower, cs.upper]), level=np.array(level), alpha=np.array(alpha),
+                n_runs=np.array(result.n_runs))
+
+
+def _variances(sc, instance: int, model, data: CalibrationData | None) -> dict:
+    """Theoretical WVs (6, J) of the filter and true models at the calibration scales, and the empirical ones."""
+    if data is None:
+        return {}
+    tau = data.wv.tau.to(torch.float64)
+    nan = np.full((6, tau.numel()), np.nan)
+
+    def wv_of(m):
+        return nan if m is None else torch.cat([m.gyro.haar_wv(tau), m.accel.haar_wv(tau)]).detach().numpy()
+
+    return dict(wv_tau=data.wv.scales.numpy(), wv_empirical=data.wv.variance.numpy(), wv_ci_low=data.wv.ci_low.numpy(),
+                wv_ci_high=data.wv.ci_high.numpy(), wv_filter=wv_of(model), wv_truth=wv_of(sc.truth_models[instance]),
+                av_tau=data.av.taus.numpy(), av_empirical=data.av.variance.numpy())
+
+
+def run_cell(sc, instance: int, name: str, progress: Callable | None = None):
+    """Run one cell -> (arrays, metadata, MonteCarloResult)."""
+    from ..montecarlo import monte_carlo
+
+    t_start = time.perf_counter()
+    model, info, data = filter_model(sc, instance, name)
+    t_cal = time.perf_counter() - t_start
+    t1 = time.perf_counter()
+    res = monte_carlo(sc.trajectory, sc.noise[instance], model, sc.gnss, n_runs=sc.n_runs, seed=sc.seed,
+                      device=sc.device, dtype=sc.dtype, output_rate=sc.output_rate, chunk_size=sc.chunk_size,
+                      p0=sc.initial, progress=progress if progress is not None else False, threads=sc.threads)
+    t_mc = time.perf_counter() - t1
+    arrays = summarise(res, sc.outputs["level"], sc.outputs["alpha"], sc.gnss.outages)
+    arrays.update(_variances(sc, instance, model, data))
+    steps = sc.n_runs * (len(sc.trajectory) - 1)
+    meta = dict(
+        status="ok", digest=sc.digest, instance=instance, parameters=sc.instances[instance], filter=name,
+        kind=sc.filters[name].kind,
+        filter_model={"gyro": model.gyro.to_string(), "accel": model.accel.to_string()},
+        truth=sc.truth_text[instance], calibration=info, n_runs=sc.n_runs, seed=sc.seed,
+        wall_s=dict(calibration=t_cal, monte_carlo=t_mc, total=time.perf_counter() - t_start),
+        replicate_steps_per_s=steps / t_mc if t_mc > 0 else math.nan, device=str(sc.device),
+        finished=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        versions=_versions(),
+    )
+    return arrays, meta, res
+
+
+def _versions() -> dict:
+    from .. import __version__
+
+    return dict(torchins=__version__, torch=torch.__version__, numpy=np.__version__,
+                python=platform.python_version())
+
+
+# ------------------------------------------------------------------------------------------ tasks
+@dataclasses.dataclass(frozen=True)
+class CellTask:
+    """What a worker needs to run one cell: the validated file data, where it came from, the cell, the folder."""
+
+    source: str
+    config: dict
+    digest: str
+    instance: int
+    filter: str
+    cell: str
+    out: str
+
+
+_SCENARIOS: dict = {}
+
+
+def remember(sc) -> None:
+    """Make `sc` available to `execute` in this process (so local runs do not re-validate the file)."""
+    _SCENARIOS.clear()
+    _SCENARIOS[sc.digest] = sc
+
+
+def _scenario(task: CellTask):
+    sc = _SCENARIOS.get(task.digest)  # one lookup: safe when a thread pool runs the cells
+    if sc is None:
+        from ..scenario import build_scenario
+
+        sc = build_scenario(task.config, task.source)
+        if sc.digest != task.digest:
+            raise TorchinsError(f"{task.source}: its data files changed since the study started (digest "
+                                f"{sc.digest}, expected {task.digest})")
+        remember(sc)
+    return sc
+
+
+def execute(task: CellTask, progress: Callable | None = None) -> dict:
+    """Run a cell and write it into the store; a failure is written as a failed cell, not raised."""
+    store = Store(task.out)
+    t0 = time.perf_counter()
+    try:
+        sc = _scenario(task)
+        arrays, meta, res = run_cell(sc, task.instance, task.filter, progress)
+        store.write_cell(task.cell, arrays, meta, result=res if sc.outputs["runs"] else None)
+        return meta
+    except (TorchinsError, RuntimeError, ValueError, FloatingPointError, torch.linalg.LinAlgError) as e:
+        meta = dict(status="failed", digest=task.digest, instance=task.instance, filter=task.filter,
+                    error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=8),
+                    wall_s=dict(total=time.perf_counter() - t0))
+        store.write_cell(task.cell, None, meta)
+        return meta

@@ -1,0 +1,435 @@
+"""Study report: figures and summary tables from a study folder, as Markdown and a self-contained HTML page.
+
+`report(out)` reads only the store (`torchins.study.store`), so it can be rerun at any time, also while or
+after a study runs elsewhere; it writes the figures `out/*.png` (names in `FIGURES`), `out/report.md` and
+`out/report.html` (the same content, figures embedded as PNG data) and returns the Markdown text.
+
+Windows used by the tables (times relative to the start of the first GNSS outage, of length L): "GNSS" are
+the epochs outside every outage, "outage" those in [0, L), "after" those in [L, 2L).
+"""
+from __future__ import annotations
+
+import base64
+import dataclasses
+import html
+import math
+import pathlib
+import re
+
+import numpy as np
+
+from ..errors import TorchinsError
+from .store import Store
+
+DEG = 180.0 / math.pi
+CHANNELS = ("gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z")
+UNITS = ("rad/s",) * 3 + ("m/s^2",) * 3
+FIGURES = ("navigation.png", "relative_error.png", "calibration_wv.png", "wv_instances.png", "coverage_error.png",
+           "nees.png")
+
+
+# ------------------------------------------------------------------------------------------------ loading
+@dataclasses.dataclass
+class StudyData:
+    """A study folder loaded: `study` (study.json), `cells` {cell: metadata} of finished cells, `failed`
+    {cell: error}; `arrays(cell)` reads a cell's summary arrays."""
+
+    root: pathlib.Path
+    study: dict
+    cells: dict
+    failed: dict
+    _cache: dict = dataclasses.field(default_factory=dict)
+
+    def arrays(self, cell: str) -> dict:
+        if cell not in self._cache:
+            self._cache[cell] = Store(self.root).arrays(cell)
+        return self._cache[cell]
+
+    @property
+    def filters(self) -> list[str]:
+        present = {m["filter"] for m in self.cells.values()}
+        return [f for f in self.study["filters"] if f in present]
+
+    @property
+    def instances(self) -> list[int]:
+        return sorted({m["instance"] for m in self.cells.values()})
+
+    @property
+    def is_sweep(self) -> bool:
+        return self.study.get("axis") is not None
+
+    def param(self, i: int) -> float:
+        return float(self.study["instances"][i][self.study["axis"]]) if self.is_sweep else float(i)
+
+    def cell(self, i: int, f: str) -> str | None:
+        for c, m in self.cells.items():
+            if m["instance"] == i and m["filter"] == f:
+                return c
+        return None
+
+    def stack(self, f: str, key: str, instances=None) -> np.ndarray:
+        """(n, ...) array of `key` of filter `f` over instances (NaN where a cell is missing)."""
+        instances = self.instances if instances is None else instances
+        rows, shape = [], None
+        for i in instances:
+            c = self.cell(i, f)
+            rows.append(None if c is None else np.asarray(self.arrays(c)[key], dtype=float))
+            shape = shape or (None if rows[-1] is None else rows[-1].shape)
+        return np.stack([r if r is not None else np.full(shape, np.nan) for r in rows])
+
+    @property
+    def outage(self) -> tuple[float, float] | None:
+        """(0, L): the first outage on the relative time axis, None without outages."""
+        o = self.study.get("outages") or []
+        return (0.0, float(o[0][1] - o[0][0])) if o else None
+
+    def t_rel(self) -> np.ndarray:
+        return self.arrays(next(iter(self.cells)))["t_rel"]
+
+    def times(self) -> np.ndarray:
+        return self.arrays(next(iter(self.cells)))["times"]
+
+
+def load_study(out) -> StudyData:
+    store = Store(out)
+    if not store.root.is_dir():
+        raise TorchinsError(f"{store.root}: no such folder: expected a study output folder (torchins run --out)")
+    study = store.study()
+    if study is None:
+        raise TorchinsError(f"{store.root}: holds no study.json: expected a folder written by torchins run")
+    cells, failed = {}, {}
+    for m in store.cells():
+        if m.get("digest") != study.get("digest"):
+            continue
+        if m.get("status") == "ok" and store.arrays_path(m["cell"]).is_file():
+            cells[m["cell"]] = m
+        else:
+            failed[m["cell"]] = m.get("error", "unfinished")
+    return StudyData(store.root, study, cells, failed)
+
+
+# ------------------------------------------------------------------------------------------------ statistics
+def windows(data: StudyData) -> dict:
+    """Boolean masks (E,) of the GNSS, outage and after windows (module docstring)."""
+    t, times = data.t_rel(), data.times()
+    gnss = np.ones_like(t, dtype=bool)
+    for a, b in data.study.get("outages") or []:
+        gnss &= ~((times >= a) & (times < b))
+    out = {"GNSS": gnss}
+    if data.outage is not None:
+        L = data.outage[1]
+        out["outage"] = (t >= 0) & (t < L)
+        out["after"] = (t >= L) & (t < 2 * L)
+    return out
+
+
+def _mean(x: np.ndarray, mask: np.ndarray) -> float:
+    return float(np.nanmean(x[..., mask])) if mask.any() else math.nan
+
+
+def cell_stats(data: StudyData, cell: str) -> dict:
+    """Window means of one cell: position error (m), orientation error (deg), coverage error (coverage -
+    level, percentage points; negative = over-confident) and the share of epochs whose NEES is in bounds."""
+    a, w = data.arrays(cell), windows(data)
+    out = {}
+    for name, mask in w.items():
+        out[f"pos_{name}"] = _mean(a["position_mean"], mask)
+        out[f"att_{name}"] = _mean(a["orientation_mean"] * DEG, mask)
+        out[f"cov_{name}"] = _mean((a["coverage"] - a["level"]) * 100, mask)
+    lo, hi = a["nees_bounds"]
+    inside = (a["nees_mean"] >= lo) & (a["nees_mean"] <= hi)
+    out["nees_inside"] = float(inside.mean())
+    out["nees_over"] = float((a["nees_mean"] > hi).mean())
+    clo, chi = a["coverage_band"]
+    out["cov_inside"] = float(((a["coverage"] >= clo) & (a["coverage"] <= chi)).mean())
+    return out
+
+
+def relative(data: StudyData, a: str, b: str, key: str = "position_mean") -> np.ndarray:
+    """Ratio (n_instances, E, ...) of filter a's `key` to filter b's (1.1 = a's error is 10% larger)."""
+    return data.stack(a, key) / data.stack(b, key)
+
+
+def relative_stats(data: StudyData, a: str, b: str) -> list[dict]:
+    """Per instance: mean and max of the position and orientation error ratios a / b in each window (%)."""
+    w = windows(data)
+    rp, ro = relative(data, a, b, "position_mean"), relative(data, a, b, "orientation_mean")
+    rows = []
+    for k, i in enumerate(data.instances):
+        r = {"instance": i, "param": data.param(i)}
+        for name, mask in w.items():
+            for q, v in (("pos", rp[k]), ("att", ro[k])):
+                r[f"{q}_{name}_mean"] = 100 * _mean(v, mask)
+                r[f"{q}_{name}_max"] = 100 * float(np.nanmax(v[mask])) if mask.any() else math.nan
+        r["pos_max"] = 100 * float(np.nanmax(rp[k]))
+        r["att_max"] = 100 * float(np.nanmax(ro[k]))
+        rows.append(r)
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------ document
+class Doc:
+    """Blocks of a report, rendered as Markdown or as one HTML page with embedded figures."""
+
+    def __init__(self):
+        self.blocks = []
+
+    def h(self, level: int, text: str):
+        self.blocks.append(("h", level, text))
+
+    def p(self, text: str):
+        self.blocks.append(("p", text))
+
+    def table(self, header: list, rows: list):
+        self.blocks.append(("table", header, rows))
+
+    def fig(self, path: pathlib.Path, caption: str):
+        self.blocks.append(("fig", path, caption))
+
+    def markdown(self, root: pathlib.Path) -> str:
+        out = []
+        for b in self.blocks:
+            if b[0] == "h":
+                out.append("#" * b[1] + " " + b[2])
+            elif b[0] == "p":
+                out.append(b[1])
+            elif b[0] == "table":
+                out.append("| " + " | ".join(b[1]) + " |\n|" + "---|" * len(b[1]))
+                out[-1] += "".join("\n| " + " | ".join(str(c) for c in r) + " |" for r in b[2])
+            else:
+                out.append(f"![{b[2]}]({b[1].relative_to(root).as_posix()})\n\n*{b[2]}*")
+        return "\n\n".join(out) + "\n"
+
+    def html(self, title: str) -> str:
+        body = []
+        for b in self.blocks:
+            if b[0] == "h":
+                body.append(f"<h{b[1]}>{html.escape(b[2])}</h{b[1]}>")
+            elif b[0] == "p":
+                body.append(f"<p>{html.escape(b[1])}</p>")
+            elif b[0] == "table":
+                head = "".join(f"<th>{html.escape(str(c))}</th>" for c in b[1])
+                rows = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in b[2])
+                body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
+            else:
+                data = base64.b64encode(pathlib.Path(b[1]).read_bytes()).decode()
+                body.append(f'<figure><img alt="{html.escape(b[2])}" src="data:image/png;base64,{data}">'
+                            f"<figcaption>{html.escape(b[2])}</figcaption></figure>")
+        style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
+                 "table{border-collapse:collapse;margin:1em 0;font-size:0.9em}td,th{border:1px solid #bbb;"
+                 "padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%}"
+                 "figcaption{font-size:0.9em;color:#555}")
+        return (f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+                f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
+
+
+def _f(x, fmt=".3g") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+# ------------------------------------------------------------------------------------------------ report
+def report(out) -> str:
+    """Write the report of the study in `out` (module docstring); return its Markdown text."""
+    from .. import plots
+
+    data = load_study(out)
+    root = data.root
+    figdir = root
+    st = data.study
+    doc = Doc()
+    doc.h(1, f"{st['name']}: study report")
+    traj = st["trajectory"]
+    n_cells = len(st.get("cells", {}))
+    outs = ", ".join(f"[{a:g}, {b:g})" for a, b in st.get("outages") or []) or "none"
+    size = (f"{len(data.instances)} instance(s) x {len(data.filters)} filter(s) ({', '.join(data.filters)}), "
+            f"{st['n_runs']} Monte-Carlo runs each, seed {st['seed']}")
+    doc.p(f"{size}. Trajectory {traj['name']}: {traj['t1'] - traj['t0']:g} s at {traj['freq']:g} Hz; GNSS outages "
+          f"{outs} s. Cells finished: {len(data.cells)} of {n_cells} planned"
+          + (f", {len(data.failed)} failed" if data.failed else "") + f". Study digest {st['digest']}, "
+          f"from {st['source']}.")
+    if not data.cells:
+        doc.p("No finished cell yet.")
+        return _write(doc, root, st["name"])
+    walls = [m["wall_s"]["total"] for m in data.cells.values()]
+    rates = [m.get("replicate_steps_per_s", math.nan) for m in data.cells.values()]
+    doc.p(f"Cell wall time: {sum(walls):.1f} s in total ({np.mean(walls):.1f} s per cell), Monte-Carlo throughput "
+          f"{np.nanmean(rates) / 1e3:.1f} k replicate-steps/s on {next(iter(data.cells.values())).get('device')}.")
+    if data.is_sweep:
+        _sweep(doc, data, figdir, plots)
+    else:
+        _single(doc, data, figdir, plots)
+    warn = [[c, w] for c, m in data.cells.items() for w in ((m.get("calibration") or {}).get("warnings") or [])]
+    if warn:
+        doc.h(2, "Calibration warnings")
+        doc.p("Fitted Gauss-Markov terms whose correlation time exceeds the calibration recording: their "
+              "stationary variance, which the filter also takes as that state's initial uncertainty, is "
+              "extrapolated beyond the data.")
+        doc.table(["cell", "warning"], warn)
+    if data.failed:
+        doc.h(2, "Failed cells")
+        doc.table(["cell", "error"], [[c, e] for c, e in data.failed.items()])
+    return _write(doc, root, st["name"])
+
+
+def _write(doc: Doc, root: pathlib.Path, name: str) -> str:
+    text = doc.markdown(root)
+    (root / "report.md").write_text(text)
+    (root / "report.html").write_text(doc.html(f"{name}: study report"))
+    return text
+
+
+def _axis_label(st: dict) -> str:
+    return f"{st['axis']} [{st['unit']}]" if st.get("unit") else st["axis"]
+
+
+def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
+    st, inst = data.study, data.instances
+    params = np.array([data.param(i) for i in inst])
+    t, outage = data.t_rel(), data.outage
+    level, alpha = st["level"], st["alpha"]
+    filters = data.filters
+    doc.h(2, "Figures")
+    # wavelet variances of the true models (and fitted ones) on the gyro x channel
+    fitted_cells = [f for f in filters if st["filters"][f] in ("gmwm", "avlr")]
+    if fitted_cells:
+        tau = data.arrays(data.cell(inst[0], fitted_cells[0]) or next(iter(data.cells)))["wv_tau"]
+        truth = data.stack(fitted_cells[0], "wv_truth")[:, 0]
+        if np.isfinite(truth).all():
+            fitted = {f: data.stack(f, "wv_filter")[:, 0] for f in fitted_cells}
+            plots.wv_instances_figure(tau, truth, params, st["axis"], fitted=fitted, unit="rad/s",
+                                          path=figdir / "wv_instances.png",
+                                          title=f"{st['name']}: Haar WV of the gyro x models")
+            doc.fig(figdir / "wv_instances.png", "Wavelet variances of the true gyro models of the instances "
+                    "(left; highlighted ones in colour) and of the models fitted to their calibration recordings "
+                    "(right), as in the paper's Figs. 4 and 9.")
+    comp = st.get("compare")
+    if comp and all(c in filters for c in comp):
+        a, b = comp
+        rp = relative(data, a, b, "position_mean") * 100
+        ro = relative(data, a, b, "orientation_mean") * 100
+        norm = plots.ratio_norm([rp, ro])
+        plots.heatmaps(t, params, {"mean position error": rp, "mean orientation error": ro},
+                       f"error of {a} relative to {b} [%]", norm, _axis_label(st), outage=outage,
+                       path=figdir / "relative_error.png",
+                       title=f"{st['name']}: {a} / {b} mean error ({st['n_runs']} runs)")
+        doc.fig(figdir / "relative_error.png", f"Mean position and orientation error of {a} relative to {b} "
+                "(100% = equal; above = worse), over time from the outage start (dashed lines: outage) and the "
+                "instance parameter, as in the paper's Figs. 5, 6 and 10.")
+    cov = {f: (data.stack(f, "coverage") - level) * 100 for f in filters}
+    band = data.arrays(next(iter(data.cells)))["coverage_band"]
+    half = 100 * (band[1] - band[0]) / 2
+    plots.heatmaps(t, params, cov, "coverage error [percentage points]",
+                   plots.coverage_norm(level), _axis_label(st), outage=outage, path=figdir / "coverage_error.png",
+                   title=f"{st['name']}: coverage error of the {level:.0%} ellipsoid (negative: over-confident)",
+                   note=f"Monte-Carlo band: +-{half:.1f} points at N = {st['n_runs']}")
+    doc.fig(figdir / "coverage_error.png", f"Coverage error (empirical coverage of the filter's {level:.0%} "
+            f"confidence ellipsoid of position and orientation minus {level:.0%}; negative = over-confident; "
+            f"+-{half:.1f} points is Monte-Carlo noise), as in the paper's Figs. 7, 8 and 11.")
+    nees = {f: data.stack(f, "nees_mean") for f in filters}
+    a0 = data.arrays(next(iter(data.cells)))
+    plots.nees_figure(t, nees, params, tuple(a0["nees_bounds"]), _axis_label(st), outage=outage,
+                      path=figdir / "nees.png", title=f"{st['name']}: average NEES", alpha=alpha,
+                      n_runs=int(a0["n_runs"]))
+    doc.fig(figdir / "nees.png", f"Average NEES over the runs per filter, one line per instance (colour: "
+            f"{st['axis']}), with its two-sided {100 * (1 - alpha):.0f}% chi-square bounds.")
+
+    doc.h(2, "Tables")
+    if comp and all(c in filters for c in comp):
+        a, b = comp
+        rows = relative_stats(data, a, b)
+        wn = [k for k in ("outage", "after") if f"pos_{k}_mean" in rows[0]]
+        header = [_axis_label(st), "pos. GNSS mean"] + [f"pos. {k} mean / max" for k in wn] + \
+                 ["att. GNSS mean"] + [f"att. {k} mean / max" for k in wn]
+        body = []
+        for r in rows:
+            body.append([_f(r["param"])] + [_f(r["pos_GNSS_mean"], ".0f")]
+                        + [f"{_f(r[f'pos_{k}_mean'], '.0f')} / {_f(r[f'pos_{k}_max'], '.0f')}" for k in wn]
+                        + [_f(r["att_GNSS_mean"], ".0f")]
+                        + [f"{_f(r[f'att_{k}_mean'], '.0f')} / {_f(r[f'att_{k}_max'], '.0f')}" for k in wn])
+        doc.p(f"Error of {a} relative to {b} in % (mean over the window's epochs / maximum):")
+        doc.table(header, body)
+    header = [_axis_label(st), "filter", "pos. err. GNSS / outage [m]", "att. err. GNSS / outage [deg]",
+              "coverage err. GNSS / outage [pts]", "NEES in bounds", "filter gyro model (x axis)"]
+    body = []
+    for i in inst:
+        for f in filters:
+            c = data.cell(i, f)
+            if c is None:
+                continue
+            s = cell_stats(data, c)
+            body.append([_f(data.param(i)), f, f"{_f(s['pos_GNSS'])} / {_f(s.get('pos_outage'))}",
+                         f"{_f(s['att_GNSS'])} / {_f(s.get('att_outage'))}",
+                         f"{_f(s['cov_GNSS'], '+.1f')} / {_f(s.get('cov_outage'), '+.1f')}",
+                         f"{s['nees_inside']:.0%}", _axis_model(data.cells[c]["filter_model"]["gyro"])])
+    doc.table(header, body)
+
+
+def short_model(text: str) -> str:
+    """A model string with its parameter values to 4 significant digits (the store keeps them exact)."""
+    def fmt(m):
+        v = float(m.group(2))
+        if m.group(1) == "phi" and v > 0.999:
+            return f"phi=1-{1 - v:.3g}"  # keeps correlation times apart that 4 digits of phi would merge
+        return f"{m.group(1)}={v:.4g}"
+
+    return re.sub(r"(\w+)=([-+]?\d[\d.]*(?:e[-+]?\d+)?)", fmt, text)
+
+
+def _axis_model(text: str) -> str:
+    return short_model(text.split(";")[0].strip())
+
+
+def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
+    st, filters = data.study, data.filters
+    i = data.instances[0]
+    level, alpha = st["level"], st["alpha"]
+    sums = {f: data.arrays(data.cell(i, f)) for f in filters if data.cell(i, f)}
+    doc.h(2, "Figures")
+    plots.navigation_figure(sums, outages=[tuple(o) for o in st.get("outages") or []], path=figdir / "navigation.png",
+                            level=level, alpha=alpha, title=f"{st['name']}: {st['n_runs']} runs")
+    doc.fig(figdir / "navigation.png", "Mean position and orientation error, average NEES with its "
+            f"{100 * (1 - alpha):.0f}% bounds, and coverage of the {level:.0%} ellipsoid with its Monte-Carlo band.")
+    comp = st.get("compare")
+    if comp and all(c in sums for c in comp):
+        a, b = comp
+        sa, sb = sums[a], sums[b]
+        plots.relative_error_figure(sa["t_rel"], sa["position_mean"] / sb["position_mean"],
+                                    sa["orientation_mean"] / sb["orientation_mean"],
+                                    sa["orientation_axis"] / sb["orientation_axis"], f"{a} / {b}",
+                                    outage=data.outage, path=figdir / "relative_error.png",
+                                    title=f"{st['name']}: error of {a} relative to {b}")
+        doc.fig(figdir / "relative_error.png", f"Position and orientation error of {a} relative to {b} "
+                "(100% = equal), orientation also per body axis, as in the paper's Fig. 13.")
+    fitted = [f for f in filters if st["filters"][f] in ("gmwm", "avlr")]
+    if fitted:
+        a0 = sums[fitted[0]]
+        models = {f: sums[f]["wv_filter"] for f in fitted}
+        if np.isfinite(a0["wv_truth"]).all():
+            models = {"true model": a0["wv_truth"], **models}
+        plots.wv_channels_figure(a0["wv_tau"], a0["wv_empirical"], (a0["wv_ci_low"], a0["wv_ci_high"]), models,
+                                 CHANNELS, UNITS, path=figdir / "calibration_wv.png",
+                                 title=f"{st['name']}: calibration recording and fitted models")
+        doc.fig(figdir / "calibration_wv.png", "Haar wavelet variance of the calibration recording (red, "
+                "95% interval shaded) and of the fitted models, per channel, as in the paper's Fig. 12.")
+    doc.h(2, "Summary")
+    header = ["filter", "pos. err. GNSS / outage [m]", "att. err. GNSS / outage [deg]", "NEES in bounds (above)",
+              f"{level:.0%} coverage in band", "coverage err. outage [pts]"]
+    body = []
+    for f, s in ((f, cell_stats(data, data.cell(i, f))) for f in sums):
+        body.append([f, f"{_f(s['pos_GNSS'])} / {_f(s.get('pos_outage'))}",
+                     f"{_f(s['att_GNSS'])} / {_f(s.get('att_outage'))}",
+                     f"{s['nees_inside']:.0%} ({s['nees_over']:.0%})", f"{s['cov_inside']:.0%}",
+                     _f(s.get("cov_outage"), "+.1f")])
+    doc.table(header, body)
+    if comp and all(c in sums for c in comp):
+        r = relative_stats(data, *comp)[0]
+        doc.p(f"{comp[0]} / {comp[1]}: position error {_f(r['pos_GNSS_mean'], '.0f')}% with GNSS"
+              + (f", {_f(r['pos_outage_mean'], '.0f')}% in the outage (max {_f(r['pos_outage_max'], '.0f')}%)"
+                 if "pos_outage_mean" in r else "")
+              + f"; orientation error {_f(r['att_GNSS_mean'], '.0f')}% with GNSS"
+              + (f", {_f(r['att_outage_mean'], '.0f')}% in the outage (max {_f(r['att_max'], '.0f')}% overall)."
+                 if "att_outage_mean" in r else "."))
+    doc.h(2, "Filter models")
+    doc.table(["filter", "gyro (x; y; z)", "accel (x; y; z)"],
+              [[f] + [short_model(data.cells[data.cell(i, f)]["filter_model"][s]) for s in ("gyro", "accel")]
+               for f in sums])

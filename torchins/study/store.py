@@ -1,0 +1,226 @@
+"""The study folder: one file pair per finished cell, written atomically, readable without torchins.
+
+Layout of an output folder `OUT`:
+
+    OUT/study.json          what the study is: digest, name, source file, validated config, filters,
+                            instances (parameter values), outages, the planned cells
+    OUT/cells.csv           one row per cell present: cell, instance, filter, kind, status, wall_s, then one
+                            column per instance parameter (rebuilt after every cell)
+    OUT/cells/<cell>.json   metadata of a cell: status ("ok" or "failed" with the error), digest, instance and
+                            its parameters, filter, fitted or given model strings, true model, calibration notes,
+                            timings, versions
+    OUT/cells/<cell>.npz    summary statistics of a cell (plain numpy arrays, no pickles; E output epochs):
+        times (E,) s;  t_rel (E,) s from the start of the first GNSS outage (= times without outages)
+        position_mean, orientation_mean (E,) m, rad: mean |error| over runs and the 3 axes (the paper's)
+        position_axis, orientation_axis (E, 3): per axis;  position_norm, position_rms, orientation_norm,
+        orientation_rms (E,): mean and RMS of the error norm
+        predicted_sd (E, 6): filter standard deviation of [position (m), orientation (rad)], mean over runs
+        nees_mean (E,): average NEES over runs; nees_bounds (2,): its two-sided (1 - alpha) chi-square bounds
+        coverage (E,): fraction of runs whose NEES <= chi2_6(level); coverage_band (2,): level -+ 1.96 sd
+        level, alpha, n_runs (0-d)
+        wv_tau (J,) s; wv_empirical, wv_ci_low, wv_ci_high (6, J): Haar wavelet variance of the calibration
+        recording (channels gyro x, y, z, accel x, y, z; (rad/s)^2, (m/s^2)^2); wv_filter (6, J): the filter
+        model's; wv_truth (6, J): the true model's (NaN where unknown); av_tau, av_empirical: Allan variance
+    OUT/cells/<cell>.result.npz   with outputs.runs: the full `torchins.MonteCarloResult`
+    OUT/report.md, OUT/report.html, OUT/*.png    the report (`torchins.study.report`)
+
+    import json, numpy as np, pandas as pd
+    cells = pd.read_csv("OUT/cells.csv")
+    z = np.load("OUT/cells/i003-GMWM.npz"); meta = json.load(open("OUT/cells/i003-GMWM.json"))
+
+A cell is finished when its `.json` says status "ok" with the study's digest and its `.npz` exists: the
+`.npz` is replaced into place first, the `.json` last, each through a temporary file and `os.replace`, so a
+killed run leaves either a whole cell or none.
+"""
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import os
+import pathlib
+import shutil
+import tempfile
+
+import numpy as np
+
+from ..errors import TorchinsError
+
+STUDY_FORMAT = "torchins.study/1"
+CELL_FORMAT = "torchins.study.cell/1"
+INDEX_COLUMNS = ("cell", "instance", "filter", "kind", "status", "wall_s")
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp files are private (0600)
+
+
+def atomic_write(path: pathlib.Path, write) -> None:
+    """Call `write(file_object)` on a temporary file beside `path`, then rename it over `path`."""
+    path = pathlib.Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.fchmod(fd, _MODE)
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_json(path: pathlib.Path, obj) -> None:
+    text = json.dumps(obj, indent=1, sort_keys=False, default=_jsonable).encode()
+    atomic_write(path, lambda f: f.write(text))
+
+
+def _jsonable(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (pathlib.Path, tuple)):
+        return str(x) if isinstance(x, pathlib.Path) else list(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def write_npz(path: pathlib.Path, arrays: dict) -> None:
+    def write(f):
+        np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
+
+    atomic_write(path, write)
+
+
+class Store:
+    """An output folder of a study (module docstring); `root` need not exist yet."""
+
+    def __init__(self, root):
+        self.root = pathlib.Path(root)
+        self.cells_dir = self.root / "cells"
+
+    # -------------------------------------------------------------------------------------- the study
+    @property
+    def study_file(self) -> pathlib.Path:
+        return self.root / "study.json"
+
+    def study(self) -> dict | None:
+        """The study description, or None when the folder holds none."""
+        if not self.study_file.is_file():
+            return None
+        try:
+            d = json.loads(self.study_file.read_text())
+        except (OSError, ValueError) as e:
+            raise TorchinsError(f"{self.study_file}: unreadable study description ({e}): expected JSON written by "
+                                "torchins") from None
+        if not isinstance(d, dict) or d.get("format") != STUDY_FORMAT:
+            raise TorchinsError(f"{self.study_file}: format = {d.get('format') if isinstance(d, dict) else d!r}: "
+                                f"expected {STUDY_FORMAT!r}")
+        return d
+
+    def check(self, digest: str, name: str, overwrite: bool = False) -> None:
+        """Raise before any work when the folder holds another study's results (or other files)."""
+        if overwrite or not self.root.exists():
+            return
+        if not self.root.is_dir():
+            raise TorchinsError(f"{self.root}: exists and is not a folder: expected an output folder")
+        old = self.study()
+        if old is None:
+            if any(self.root.iterdir()):
+                raise TorchinsError(f"{self.root}: not empty and holds no study (no study.json): expected a new or "
+                                    "empty folder, or one written by a previous run of this study")
+            return
+        if old.get("digest") != digest:
+            raise TorchinsError(
+                f"{self.root}: holds the results of another study ({old.get('name')!r}, digest {old.get('digest')}, "
+                f"from {old.get('source')}); this one ({name!r}) has digest {digest}: its configuration, data files "
+                "or sizes differ. Expected a new folder (--out DIR) or --overwrite to discard the old results")
+
+    def clear(self) -> None:
+        """Remove what a study writes here (and nothing else)."""
+        from .report import FIGURES
+
+        if self.cells_dir.is_dir():
+            shutil.rmtree(self.cells_dir)
+        for name in ("study.json", "cells.csv", "report.md", "report.html") + FIGURES:
+            p = self.root / name
+            if p.is_file():
+                p.unlink()
+
+    def init(self, study: dict) -> None:
+        self.cells_dir.mkdir(parents=True, exist_ok=True)
+        write_json(self.study_file, dict(study, format=STUDY_FORMAT))
+
+    # -------------------------------------------------------------------------------------- cells
+    def meta_path(self, cell: str) -> pathlib.Path:
+        return self.cells_dir / f"{cell}.json"
+
+    def arrays_path(self, cell: str) -> pathlib.Path:
+        return self.cells_dir / f"{cell}.npz"
+
+    def finished(self, cell: str, digest: str) -> bool:
+        meta = self.meta(cell)
+        return (meta is not None and meta.get("status") == "ok" and meta.get("digest") == digest
+                and self.arrays_path(cell).is_file())
+
+    def meta(self, cell: str) -> dict | None:
+        p = self.meta_path(cell)
+        if not p.is_file():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except (OSError, ValueError):
+            return None  # a foreign or damaged file: the cell counts as not done and is rewritten
+
+    def write_cell(self, cell: str, arrays: dict | None, meta: dict, result=None) -> None:
+        """Write a cell: its full result (optional) and arrays first, its metadata (the completion mark) last."""
+        self.cells_dir.mkdir(parents=True, exist_ok=True)
+        if result is not None:
+            result.save(self.cells_dir / f"{cell}.result.npz")
+        if arrays is not None:
+            write_npz(self.arrays_path(cell), arrays)
+        write_json(self.meta_path(cell), dict(meta, format=CELL_FORMAT, cell=cell))
+
+    def cells(self) -> list[dict]:
+        """Metadata of every cell present (sorted by name)."""
+        if not self.cells_dir.is_dir():
+            return []
+        out = []
+        for p in sorted(self.cells_dir.glob("*.json")):
+            m = self.meta(p.stem)
+            if m is not None and m.get("format") == CELL_FORMAT:
+                out.append(m)
+        return out
+
+    def arrays(self, cell: str) -> dict:
+        with np.load(self.arrays_path(cell), allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+
+    def write_index(self) -> pathlib.Path:
+        """Rebuild cells.csv from the cells' metadata."""
+        cells = self.cells()
+        params = []
+        for m in cells:
+            for k in m.get("parameters", {}):
+                if k not in params:
+                    params.append(k)
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(list(INDEX_COLUMNS) + params)
+        for m in cells:
+            w.writerow([m.get("cell"), m.get("instance"), m.get("filter"), m.get("kind"), m.get("status"),
+                        f"{m.get('wall_s', {}).get('total', float('nan')):.3f}"]
+                       + [repr(m.get("parameters", {}).get(k, "")) if k in m.get("parameters", {}) else ""
+                          for k in params])
+        path = self.root / "cells.csv"
+        data = buf.getvalue().encode()
+        atomic_write(path, lambda f: f.write(data))
+        return path
