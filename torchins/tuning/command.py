@@ -1,0 +1,185 @@
+"""`torchins tune CONFIG` (experimental): tune a filter sensor model from a YAML file.
+
+The file is a scenario file (see `torchins.scenario`: trajectory, gnss, truth, calibration, initial, ...)
+with one more section, `tuning`:
+
+    tuning:
+      instance: 0                 # instance of a sweep to tune for
+      init: avlr                  # avlr | gmwm (fitted as the scenario's calibration says) | truth | {gyro, accel}
+      structure: {gyro: "WN + 2*AR1", accel: "WN"}   # optional: the filter's structure (default: init's)
+      learn: ["gyro.*"]           # parameter name patterns (default all); freeze: [...] removes some
+      tie_axes: true              # the three axes of a sensor share their parameters
+      losses: [nll]               # nll, nll@outage, mse:orientation@outage, innovation, or {kind, where, ...}
+      train: {runs: 32, seed: 1}          # + static: [recordings] to train on real noise
+      validation: {runs: 32, seed: 2}     # + static: [other recordings]
+      start: 0                    # s, burn-in without gradient before the losses count
+      window: null                # s, truncated back-propagation window (null: exact gradient)
+      checkpoint: 100             # samples per checkpointed segment (0: off)
+      iterations: 20
+      lr: 0.1
+      clip: 1.0
+      patience: 5
+
+Writes `tuned_model.yaml` (the tuned filter model, as a scenario filter entry, plus the starting model and
+the validation losses), `history.json` and `learning_curve.png` into the output folder.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+
+from ..config import Section, load_yaml
+from ..errors import TorchinsError, describe
+from .engine import TuningProblem, as_losses
+from .params import LearnableModel, model_yaml
+from .train import plot_learning_curve, train
+
+TUNING_KEYS = ("instance", "init", "structure", "learn", "freeze", "tie_axes", "losses", "train", "validation",
+               "start", "window", "checkpoint", "iterations", "lr", "clip", "patience")
+
+
+def _model_section(sec: Section, key: str, freq: float):
+    from ..processes import SensorModel
+    from ..statespace import ImuModel
+
+    s = sec.section(key)
+    s.check_keys(["gyro", "accel"], required=["gyro", "accel"])
+    try:
+        return ImuModel(gyro=SensorModel(s.string("gyro")), accel=SensorModel(s.string("accel")))
+    except TorchinsError as e:
+        raise s.error(None, str(e)) from None
+
+
+def _patterns(sec: Section, key: str, default):
+    v = sec.get(key, default)
+    if not (isinstance(v, list) and all(isinstance(p, str) for p in v)):
+        raise sec.error(key, f"got {describe(v)}: expected a list of parameter name patterns, e.g. ['gyro.*']")
+    return v
+
+
+def _noise(sec: Section, default, freq: float):
+    """The truth noise of a replicate set: the scenario's, or a pool of the listed static recordings."""
+    from ..data import load_static
+    from ..noise import StaticNoise
+    from ..scenario import RecordingPool
+
+    sec.check_keys(["runs", "seed", "static"])
+    if "static" not in sec:
+        return default, None
+    names = sec.get("static")
+    if isinstance(names, str):
+        names = [names]
+    if not (isinstance(names, list) and names and all(isinstance(n, str) for n in names)):
+        raise sec.error("static", f"got {describe(names)}: expected a list of static recordings")
+    recs = []
+    for n in names:
+        try:
+            r = load_static(n)
+        except TorchinsError as e:
+            raise sec.error("static", str(e)) from None
+        if abs(r.freq - freq) > 1e-9 * freq:
+            raise sec.error("static", f"{n} is recorded at {r.freq:g} Hz: expected the flight's {freq:g} Hz")
+        recs.append(StaticNoise(r.gyro, r.accel, r.freq, name=r.name))
+    return (recs[0] if len(recs) == 1 else RecordingPool(recs)), [r.gyro.name for r in recs]
+
+
+def _init_model(sc, instance: int, spec, tsec: Section):
+    from ..study import pipeline
+
+    if isinstance(spec, dict):
+        return _model_section(tsec, "init", float(sc.trajectory.freq)), "given"
+    if spec == "truth":
+        m = sc.truth_models[instance]
+        if m is None:
+            raise tsec.error("init", "truth: the truth is static recordings, which have no model")
+        return m, "truth"
+    if spec in ("avlr", "gmwm"):
+        if sc.calibration is None or spec not in sc.calibration.methods:
+            raise tsec.error("init", f"{spec}: expected calibration.methods to include {spec}")
+        data = pipeline.calibration_data(sc, instance)
+        model, _ = pipeline.FITS[spec](sc, data)
+        return model, f"{spec} ({data.source})"
+    raise tsec.error("init", f"got {describe(spec)}: expected avlr, gmwm, truth or {{gyro: ..., accel: ...}}")
+
+
+def tune_command(config_path, out=None, iterations: int | None = None, progress: bool = True,
+                 overrides=()) -> str:
+    """Tune the filter model of `config_path` (module docstring); write its outputs into `out` (default
+    torchins-out/tune/<name>); return a summary. iterations: replaces tuning.iterations; overrides:
+    `key.path=value` strings applied to the file first (YAML values)."""
+    from ..scenario import apply_overrides, build_scenario
+
+    path = pathlib.Path(config_path)
+    raw = load_yaml(path)
+    data = apply_overrides(raw.data, list(overrides), str(path))
+    if "tuning" not in data:
+        raise TorchinsError(f"{path}: tuning: missing required section (see `torchins.tuning.command`)")
+    tdata = data.pop("tuning")
+    sc = build_scenario(data, path)
+    t = Section(tdata, str(path), "tuning")
+    t.check_keys(TUNING_KEYS, required=["init"])
+    freq = float(sc.trajectory.freq)
+    instance = t.number("instance", 0, lo=0, integer=True)
+    if instance >= len(sc.truth_models):
+        raise t.error("instance", f"got {instance}: the scenario has {len(sc.truth_models)} instance(s)")
+    init, init_text = _init_model(sc, instance, t.get("init"), t)
+    structure = _model_section(t, "structure", freq) if "structure" in t else None
+    try:
+        losses = as_losses(t.get("losses", ["nll"]))
+    except TorchinsError as e:
+        raise t.error("losses", str(e)) from None
+    tr, va = t.section("train"), t.section("validation")
+    tr_noise, tr_static = _noise(tr, sc.noise[instance], freq)
+    va_noise, va_static = _noise(va, sc.noise[instance], freq)
+    if tr_static and va_static and set(tr_static) & set(va_static):
+        raise t.error("validation.static", f"shares {sorted(set(tr_static) & set(va_static))} with train.static: "
+                                           "expected disjoint recordings")
+    window = t.get("window")
+    if window is not None:
+        window = t.number("window", None, lo=0, lo_open=True)
+    n_iter = iterations if iterations is not None else t.number("iterations", 20, lo=0, integer=True)
+    try:
+        model = LearnableModel.from_model(init, structure, learn=_patterns(t, "learn", ["*"]),
+                                          freeze=_patterns(t, "freeze", []), tie_axes=t.boolean("tie_axes", False))
+        kw = dict(p0=sc.initial, output_rate=sc.output_rate, dtype=sc.dtype, device=sc.device)
+        start_model = model.export()
+        problem = TuningProblem(sc.trajectory, sc.gnss, tr_noise, **kw)
+        val_problem = TuningProblem(sc.trajectory, sc.gnss, va_noise, **kw)
+        res = train(model, problem, losses, val_problem=val_problem,
+                    train_runs=tr.number("runs", 32, lo=1, integer=True), train_seed=tr.number("seed", 1, lo=0, integer=True),
+                    val_runs=va.number("runs", 32, lo=1, integer=True), val_seed=va.number("seed", 2, lo=0, integer=True),
+                    iterations=n_iter, lr=t.number("lr", 0.1, lo=0, lo_open=True),
+                    clip=t.number("clip", 1.0, lo=0, lo_open=True) if t.get("clip", 1.0) is not None else None,
+                    patience=t.number("patience", 5, lo=1, integer=True), start=t.number("start", 0.0, lo=0),
+                    window=window, checkpoint=t.number("checkpoint", 100, lo=0, integer=True), progress=progress)
+    except TorchinsError as e:
+        raise TorchinsError(f"{path}: tuning: {e}") from None
+
+    outdir = pathlib.Path(out) if out is not None else pathlib.Path("torchins-out") / "tune" / sc.name
+    outdir.mkdir(parents=True, exist_ok=True)
+    h0, hb = res.history[0], res.history[res.best_iteration]
+    doc = {"name": sc.name, "experimental": True, "tuned": model_yaml(res.model.export()),
+           "start": model_yaml(start_model), "init": init_text,
+           "learned": list(res.model.names), "losses": [x.name for x in res.losses],
+           "validation": {"start": h0["val"], "tuned": hb["val"]},
+           "best_iteration": res.best_iteration, "iterations": len(res.history) - 1}
+    _write_text(outdir / "tuned_model.yaml", _yaml(doc))
+    _write_text(outdir / "history.json", json.dumps(res.history, indent=1))
+    plot_learning_curve(res.history, outdir / "learning_curve.png", title=f"{sc.name}: {', '.join(doc['losses'])}")
+    return "\n".join([f"tuned {sc.name} (experimental) from {init_text}", res.summary(),
+                      f"gyro: {doc['tuned']['gyro']}", f"accel: {doc['tuned']['accel']}",
+                      f"wrote {outdir}/tuned_model.yaml, history.json, learning_curve.png"])
+
+
+def _yaml(doc: dict) -> str:
+    import yaml
+
+    return yaml.safe_dump(doc, sort_keys=False, width=120)
+
+
+def _write_text(path: pathlib.Path, text: str) -> None:
+    """Write atomically (a partial file never replaces a good one)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

@@ -1,0 +1,187 @@
+"""Training loop for `LearnableModel`s (experimental): Adam on the unconstrained parameters, train / validation
+replicates with disjoint seeds, gradient clipping, skipped non-finite steps, early stopping, learning curves."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+from typing import Callable, Sequence
+
+import torch
+
+from ..errors import bad_input
+from .engine import TuningProblem, as_losses, objective_value, run_losses
+from .params import LearnableModel
+
+
+@dataclass
+class TrainResult:
+    """Outcome of `train`.
+
+    model: the `LearnableModel`, left at its best validation objective; losses: the terms with the scales
+    used; history: one dict per iteration (0 = the starting model) with iteration, train / val (dicts of loss
+    values), train_objective / val_objective, grad_norm, skipped (bool), lr, seconds, theta (list);
+    best_iteration, best_objective; stopped_early; n_skipped: steps skipped for non-finite values.
+    """
+
+    model: LearnableModel
+    losses: tuple
+    history: list
+    best_iteration: int
+    best_objective: float
+    stopped_early: bool
+    n_skipped: int
+
+    def summary(self) -> str:
+        h0, hb = self.history[0], self.history[self.best_iteration]
+        lines = [f"iterations: {len(self.history) - 1} (best {self.best_iteration}"
+                 f"{', stopped early' if self.stopped_early else ''}, {self.n_skipped} skipped steps)",
+                 f"validation objective: {h0['val_objective']:.6g} -> {hb['val_objective']:.6g}"]
+        for x in self.losses:
+            lines.append(f"  {x.name}: {h0['val'][x.name]:.6g} -> {hb['val'][x.name]:.6g}")
+        return "\n".join(lines)
+
+
+def apply_gradients(model: LearnableModel, optimizer: torch.optim.Optimizer, clip: float | None) -> tuple[bool, float]:
+    """Clip the gradient norm to `clip` and step; a non-finite gradient is discarded (no step).
+
+    Returns (stepped, gradient norm before clipping).
+    """
+    g = model.theta.grad
+    if g is None:
+        return False, 0.0
+    norm = float(g.norm())
+    if not math.isfinite(norm):
+        optimizer.zero_grad(set_to_none=True)
+        return False, norm
+    if clip is not None:
+        torch.nn.utils.clip_grad_norm_([model.theta], clip)
+    optimizer.step()
+    optimizer.zero_grad(set_to_none=True)
+    return True, norm
+
+
+def _progress(entry: dict, total: int) -> None:
+    it = entry["iteration"]
+    tr = "-" if entry["train_objective"] is None else f"{entry['train_objective']:.5g}"
+    sys.stderr.write(f"tune: iteration {it}/{total}  train {tr}  val {entry['val_objective']:.5g}"
+                     f"{'  (skipped)' if entry['skipped'] else ''}  {entry['seconds']:.0f} s\n")
+    sys.stderr.flush()
+
+
+def train(model: LearnableModel, problem: TuningProblem, losses: Sequence = ("nll",),
+          val_problem: TuningProblem | None = None, train_runs: int = 32, val_runs: int = 32, train_seed: int = 1,
+          val_seed: int = 2, iterations: int = 20, lr: float = 0.1, clip: float | None = 1.0, patience: int = 5,
+          min_delta: float = 0.0, start: float = 0.0, window: float | None = None, checkpoint: int | None = 100,
+          resample: bool = True, progress: bool | Callable | None = None) -> TrainResult:
+    """Fit `model`'s learnable parameters to minimise the objective of `losses` (experimental).
+
+    problem / val_problem: the flights and truth noise of the training and validation replicates (the same
+    problem by default; give the validation one its own static recordings for real-noise tuning). Replicates:
+    training ids `it * train_runs ...` with `train_seed` (fresh ones every iteration when `resample`, else the
+    same `train_runs`), validation ids 0..val_runs-1 with `val_seed`; the seeds must differ.
+    Iteration: one gradient of the training objective (`run_losses` with `start`, `window`, `checkpoint`),
+    its norm clipped to `clip`, one Adam step of size `lr` on the unconstrained parameters; then the
+    validation objective. A non-finite gradient is skipped; a step that makes the validation objective
+    non-finite is undone and the step size halved. Stops after `patience` iterations without a validation
+    improvement larger than `min_delta`, and leaves the model at its best validation objective.
+    mse terms without a scale are scaled by their validation value for the starting model.
+    progress: True prints one line per iteration on stderr; a callable gets each history entry.
+    """
+    losses = as_losses(losses)
+    val_problem = problem if val_problem is None else val_problem
+    for name, v, lo in (("train_runs", train_runs, 1), ("val_runs", val_runs, 1), ("iterations", iterations, 0),
+                        ("patience", patience, 1)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise bad_input("train", name, v, f"an integer >= {lo}")
+    if train_seed == val_seed:
+        raise bad_input("train", "val_seed", val_seed, f"a seed other than train_seed = {train_seed} (disjoint replicates)")
+    if not (isinstance(lr, (int, float)) and lr > 0):
+        raise bad_input("train", "lr", lr, "a step size > 0")
+    if clip is not None and not (isinstance(clip, (int, float)) and clip > 0):
+        raise bad_input("train", "clip", clip, "None or a gradient norm > 0")
+    if len(model.names) == 0:
+        raise bad_input("train", "model", model, "a model with at least one learnable parameter")
+    report = (lambda e: _progress(e, iterations)) if progress is True else (progress or None)
+    kw = dict(start=start, window=window, checkpoint=checkpoint)
+
+    def validate():
+        return run_losses(val_problem, model, range(val_runs), val_seed, losses, start=start)
+
+    t0 = time.perf_counter()
+    v0 = validate()
+    losses = tuple(replace(x, scale=v0.values[x.name]) if x.kind == "mse" and x.scale is None
+                   and v0.values[x.name] > 0 else x for x in losses)
+    val_obj = objective_value(v0.values, losses)
+    history = [dict(iteration=0, train=None, train_objective=None, val=v0.values, val_objective=val_obj,
+                    grad_norm=None, skipped=False, lr=lr, seconds=time.perf_counter() - t0,
+                    theta=model.theta.detach().tolist())]
+    if report:
+        report(history[0])
+    best_obj = val_obj if math.isfinite(val_obj) else math.inf
+    best_it, best_theta = 0, model.theta.detach().clone()
+    opt = torch.optim.Adam([model.theta], lr=lr)
+    stale, n_skipped, stopped = 0, 0, False
+    for it in range(1, iterations + 1):
+        before = model.theta.detach().clone()
+        ids = range((it - 1) * train_runs, it * train_runs) if resample else range(train_runs)
+        opt.zero_grad(set_to_none=True)
+        tr = run_losses(problem, model, ids, train_seed, losses, backward=True, **kw)
+        if not math.isfinite(tr.objective):
+            opt.zero_grad(set_to_none=True)
+            stepped, norm = False, float("nan")
+        else:
+            stepped, norm = apply_gradients(model, opt, clip)
+        v = validate() if stepped else None
+        if v is not None and not math.isfinite(v.objective):
+            model.set_theta(before)  # the step left the filter diverging: undo it, go more carefully
+            for gr in opt.param_groups:
+                gr["lr"] *= 0.5
+            stepped, v = False, None
+        if not stepped:
+            n_skipped += 1
+            v_values, v_obj = history[-1]["val"], history[-1]["val_objective"]
+        else:
+            v_values, v_obj = v.values, objective_value(v.values, losses)
+        history.append(dict(iteration=it, train=tr.values, train_objective=tr.objective, val=v_values,
+                            val_objective=v_obj, grad_norm=norm, skipped=not stepped,
+                            lr=opt.param_groups[0]["lr"], seconds=time.perf_counter() - t0,
+                            theta=model.theta.detach().tolist()))
+        if report:
+            report(history[-1])
+        if stepped and v_obj < best_obj - min_delta:
+            best_obj, best_it, best_theta, stale = v_obj, it, model.theta.detach().clone(), 0
+        else:
+            stale += 1
+            if stale >= patience:
+                stopped = it < iterations
+                break
+    model.set_theta(best_theta)
+    return TrainResult(model=model, losses=losses, history=history, best_iteration=best_it,
+                       best_objective=best_obj, stopped_early=stopped, n_skipped=n_skipped)
+
+
+def plot_learning_curve(history: list, path, title: str = "tuning") -> None:
+    """Training and validation objective per iteration (PNG at `path`); the best iteration is marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    its = [h["iteration"] for h in history]
+    val = [h["val_objective"] for h in history]
+    tr = [(h["iteration"], h["train_objective"]) for h in history if h["train_objective"] is not None]
+    fig, ax = plt.subplots(figsize=(6, 3.6), constrained_layout=True)
+    if tr:
+        ax.plot(*zip(*tr), "o-", color="0.6", ms=3, label="train (fresh replicates)")
+    ax.plot(its, val, "o-", color="C0", ms=3, label="validation")
+    b = min(range(len(val)), key=lambda i: val[i] if math.isfinite(val[i]) else math.inf)
+    ax.plot([its[b]], [val[b]], "*", color="C3", ms=12, label=f"best (iteration {its[b]})")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("objective")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
