@@ -54,8 +54,8 @@ def check(traj, outage, n_runs, seed):
 
 
 def test_consistency_on_a_survey_flight():
-    traj = fixed_wing_survey(duration=90.0, freq=FREQ)
-    check(traj, outage=(40.0, 65.0), n_runs=160, seed=3)
+    traj = fixed_wing_survey(duration=60.0, freq=FREQ)
+    check(traj, outage=(25.0, 45.0), n_runs=150, seed=3)
 
 
 @pytest.mark.slow

@@ -59,7 +59,7 @@ def test_noise_free_run_reproduces_the_trajectory(traj):
     """No IMU noise, no initial error, no fix: the filter follows the truth while its covariance grows."""
     model = ImuModel(gyro=WN(1e-6) + AR1(0.999, 1e-10), accel=WN(1e-4) + RW(1e-12) + QN(1e-7))  # zero-mean
     r = run(traj, truth=InjectedNoise(), model=model, gnss=GNSS(outages=[(0.0, 12.0)]), n_runs=2,
-            p0=InitialError(position=0.0, velocity=0.0, attitude=0.0))
+            p0=InitialError(position=0.0, velocity=0.0, attitude=0.0), gravity=9.7)  # any g, used consistently
     assert float(r.position_error.abs().max()) < 1e-8
     assert float(r.orientation_error.abs().max()) < 1e-11
     var = torch.diagonal(r.covariance, dim1=-2, dim2=-1)

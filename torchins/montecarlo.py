@@ -150,7 +150,7 @@ def monte_carlo(
         as_imu_model(filter_model, "monte_carlo", "filter_model"), dtype, device)
     model_repr = repr(filter_model)
 
-    gyro, accel = imu.imu_from_trajectory(trajectory)
+    gyro, accel = imu.imu_from_trajectory(trajectory, g)
     p_ref, v_ref, R_ref = imu.reference_states(trajectory)
     gyro, accel, p_ref, v_ref, R_ref = (torch.as_tensor(a).to(dtype=dtype, device=device)
                                         for a in (gyro, accel, p_ref, v_ref, R_ref))

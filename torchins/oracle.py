@@ -140,7 +140,8 @@ def oracle_monte_carlo(trajectory, truth, filter_model, gnss, n_runs, seed, outp
     model = DenseModel(filter_model)
     g = float(imu.GRAVITY if gravity is None else gravity)
     freq, dt = float(trajectory.freq), float(trajectory.dt)
-    gyro, accel = (np.asarray(torch.as_tensor(a, dtype=torch.float64)) for a in imu.imu_from_trajectory(trajectory))
+    gyro, accel = (np.asarray(torch.as_tensor(a, dtype=torch.float64))
+                   for a in imu.imu_from_trajectory(trajectory, g))
     p_ref, v_ref, R_ref = (torch.as_tensor(a, dtype=torch.float64) for a in imu.reference_states(trajectory))
     K = p_ref.shape[0]
     t_all = np.asarray(torch.as_tensor(trajectory.t, dtype=torch.float64))
