@@ -18,9 +18,22 @@ _LAZY = {
     "monte_carlo": "montecarlo",
     "MonteCarloResult": "results",
     "TorchinsError": "errors",
+    "ImuModel": "statespace",
+    "InitialError": "ekf",
+    "ImuNoise": "noise",
+    "ModelNoise": "noise",
+    "StaticNoise": "noise",
+    "WN": "processes",
+    "QN": "processes",
+    "RW": "processes",
+    "DR": "processes",
+    "AR1": "processes",
+    "RC": "processes",
+    "run_scenario": "scenario",
 }
 _MODULES = {"so3", "processes", "trajectory", "generators", "imu", "data", "rng", "metrics", "calibration",
-            "aiding", "noise", "ekf", "montecarlo", "results", "oracle", "cli", "errors", "plots"}
+            "aiding", "noise", "ekf", "montecarlo", "results", "oracle", "cli", "errors", "plots",
+            "statespace", "scenario", "study", "tuning", "config"}
 
 
 def __getattr__(name: str):
