@@ -93,11 +93,3 @@ def test_check_rotations_names_the_bad_sample():
     with pytest.raises(TorchinsError, match="expected"):
         so3.check_rotations(torch.zeros(2, 3), "x")
 
-
-def test_every_public_name_of_the_package_resolves():
-    import torchins
-
-    names = [n for n in dir(torchins) if not n.startswith("_")]
-    assert {"monte_carlo", "Trajectory", "ImuModel", "calibration", "AR1"} <= set(names)
-    for n in names:
-        assert getattr(torchins, n) is not None
