@@ -2,7 +2,8 @@
 
 - Haar WV (and the octave Allan variance) of 10 M samples x 6 channels, against allantools' `oadev` on the
   same data when allantools is installed;
-- GMWM fit of WN + 2 AR1 (one series, and six channels at once).
+- GMWM fit of WN + 2 AR1 (one series, and six channels at once);
+- a whole WN + 3 AR1 calibration of 1 M samples: WV and multi-start GMWM.
 """
 from __future__ import annotations
 
@@ -60,3 +61,22 @@ def test_bench_gmwm_wn_2ar1_six_channels(benchmark):
     wv = wavelet_variance(simulate(true, 6, 2**18, seed=4), 100.0)
     res = benchmark.pedantic(gmwm, args=(wv, "WN + 2*AR1"), rounds=1, iterations=1)
     assert res.objective.shape == (6,)
+
+
+def test_bench_gmwm_wn_3ar1_1M_with_wv(benchmark):
+    """The whole calibration of one channel: Haar WV of 1 M samples, multi-start GMWM of WN + 3 AR1."""
+    true = parse_model("WN(sigma2=1e-4) + AR1(phi=0.9, sigma2=1e-6) + AR1(phi=0.999, sigma2=4e-9) "
+                       "+ AR1(phi=0.99995, sigma2=2e-11)")
+    x = torch.from_numpy(simulate(true, 1, 1_000_000, seed=3)[0])
+
+    def fit():
+        return gmwm(wavelet_variance(x, 100.0), "WN + 3*AR1")
+
+    res = benchmark.pedantic(fit, rounds=3, iterations=1)
+    assert [t.name for t in res.model] == ["WN", "AR1", "AR1", "AR1"]
+    phis = [float(t.phi) for t in res.model.terms[1:]]
+    assert phis == sorted(phis)
+    # the fit is never worse than the truth on the objective it minimises
+    from torchins.calibration import objective_at
+
+    assert float(res.objective.reshape(-1)[0]) <= float(objective_at(res, [true]).reshape(-1)[0]) * (1 + 1e-9)
