@@ -459,3 +459,32 @@ def test_empirical_wavelet_variance_within_chi_square_bounds():
         eta = max(M / tau, 1.0)  # conservative equivalent degrees of freedom (eta_3)
         lo, hi = stats.chi2.ppf([1e-5, 1 - 1e-5], eta) / eta
         assert lo < est / nu < hi, (tau, est, nu)
+
+
+@pytest.mark.parametrize("Bg, n", [(1, 1), (2, 3)])
+def test_numpy_and_torch_recursion_scans_agree_bitwise(Bg, n):
+    # (1, 1) is the case where a transposed block is already contiguous: the scan must still work on a copy
+    R, C = 5, 7
+    rng = np.random.default_rng(0)
+    z = torch.from_numpy(rng.standard_normal((Bg, n * P.BLOCK, C)))
+    phi = torch.tensor([0.0, 0.3, 0.99, 0.99999, 1.0], dtype=torch.float64)
+    p1 = P._powers(phi, P._K1)
+    psub = P._powers(p1[P._K1], P._K2)
+    xi = torch.from_numpy(rng.standard_normal((Bg, R)))
+    zt, zn = z.clone(), z.clone()
+    st = P._ar_scan(zt, R, p1, psub, xi.clone())
+    sn = P._ar_scan(zn.numpy(), R, p1.numpy(), psub.numpy(), xi.numpy().copy())
+    assert torch.equal(zt, zn) and torch.equal(st, torch.from_numpy(np.ascontiguousarray(sn)))
+    assert torch.equal(zt[..., R:], z[..., R:])  # the other channels are left alone
+    # independent check: the plain sequential recursion, to rounding
+    ref = scipy.signal.lfilter([1.0], [1.0, -0.99], z[:, :, 2].numpy(), axis=-1, zi=0.99 * xi[:, 2:3].numpy())[0]
+    assert np.abs(zt[:, :, 2].numpy() - ref).max() < 1e-12 * np.abs(ref).max()
+
+
+def test_torch_operations_give_the_same_samples_as_numpy_on_cpu(monkeypatch):
+    # non-CPU devices run the same steps with torch operations; on CPU both must agree bit for bit
+    sm = SensorModel([FULL, Sum([RW(1e-8), WN(1.0), AR1(0.5, 1.0)]), FULL])
+    T = 2 * P.BLOCK + 77
+    ref = sm.sample([2, 0], T, seed=4, tag="ops")
+    monkeypatch.setattr(P, "_ops_for", lambda device: P._TORCH_OPS)
+    assert torch.equal(sm.sample([2, 0], T, seed=4, tag="ops"), ref)

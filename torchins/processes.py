@@ -38,6 +38,7 @@ import operator
 from dataclasses import dataclass
 from typing import ClassVar, Iterable, Sequence
 
+import numpy as np
 import torch
 
 from .errors import TorchinsError, bad_input
@@ -706,40 +707,97 @@ def _powers(base: torch.Tensor, n: int) -> torch.Tensor:
     return p
 
 
-def _ar_scan(z: torch.Tensor, R: int, p1: torch.Tensor, psub: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
+class _Ops:
+    """The few array operations of the sampler, for numpy arrays (CPU) or torch tensors (other devices).
+
+    numpy runs the CPU work on the calling thread: these are many medium-sized elementwise ops, which torch's
+    intra-op threads slow down badly when other processes share the cores. Both backends round each IEEE
+    multiply and add the same way, so the results are identical bit for bit.
+    """
+
+    def __init__(self, numpy_backend: bool):
+        self.np = numpy_backend
+        self.mul = np.multiply if numpy_backend else torch.mul
+        self.add = np.add if numpy_backend else torch.add
+        self.sub = np.subtract if numpy_backend else torch.sub
+        self.empty_like = np.empty_like if numpy_backend else torch.empty_like
+
+    def wrap(self, t: torch.Tensor):
+        """The backend's array for tensor `t`, sharing its memory (a numpy view of a CPU tensor, or `t`)."""
+        return t.numpy() if self.np else t
+
+    def cast(self, a, like):
+        """`a` in the dtype of `like`."""
+        return a.astype(like.dtype, copy=False) if self.np else a.to(like.dtype)
+
+    def tile(self, a, reps: int):
+        """(N, reps * M) copies of the rows of `a` (N, M) laid end to end."""
+        return np.tile(a, (1, reps)) if self.np else a.repeat(1, reps)
+
+    def permuted(self, a, dims):
+        """A contiguous copy of `a` with its axes in the order `dims` (a copy even where a view would do)."""
+        if self.np:
+            return np.array(a.transpose(dims), order="C", copy=True)
+        return a.permute(dims).clone(memory_format=torch.contiguous_format)
+
+    def permute(self, a, dims):
+        return a.transpose(dims) if self.np else a.permute(dims)
+
+    def view(self, a, shape):
+        """`a` reshaped without a copy (an error if that is impossible), so that writes reach `a`."""
+        return np.reshape(a, shape, copy=False) if self.np else a.view(shape)
+
+
+_NUMPY_OPS, _TORCH_OPS = _Ops(True), _Ops(False)
+
+
+def _ops_for(device: torch.device) -> _Ops:
+    return _NUMPY_OPS if device.type == "cpu" else _TORCH_OPS
+
+
+def _ar_scan(z, R: int, p1, psub, xi):
     """Run x_t = phi x_{t-1} + z_t in place on channels [0, R) of z (Bg, n*BLOCK, C), from states xi (Bg, R).
 
-    p1 (K1 + 1, R): phi^k; psub (K2 + 1, R): phi^(K1 j). Returns the state at the end (Bg, R). Time is cut into
-    BLOCK-aligned blocks of K2 inner blocks of K1 samples: (1) the zero-state recursion inside every inner
-    block, stepping k = 1..K1-1 over all inner blocks at once; (2) the same across inner blocks with phi^K1;
-    (3) block to block, sequentially, with phi^BLOCK; (4) each sample adds phi^(k+1) times the state entering
-    its inner block. Every step is an elementwise multiply or add, so each sample's result is independent of
-    how many blocks and replicates are processed together.
+    All arrays are numpy arrays or all torch tensors. p1 (K1 + 1, R): phi^k; psub (K2 + 1, R): phi^(K1 j).
+    Returns the state at the end (Bg, R). Time is cut into BLOCK-aligned blocks of K2 inner blocks of K1
+    samples: (1) the zero-state recursion inside every inner block, stepping k = 1..K1-1 over all inner blocks
+    at once; (2) the same across inner blocks with phi^K1; (3) block to block, sequentially, with phi^BLOCK;
+    (4) each sample adds phi^(k+1) times the state entering its inner block. Every step is an elementwise
+    multiply or add, so each sample's result is independent of how many blocks and replicates are processed
+    together. The lanes are first copied step-major, (K1, Bg * n, K2 * R), so that every step of (1) and (4)
+    runs over contiguous rows without broadcasting along short axes.
     """
+    ops = _NUMPY_OPS if isinstance(z, np.ndarray) else _TORCH_OPS
+    mul, add = ops.mul, ops.add
     Bg, nS, C = z.shape
     n = nS // BLOCK
-    e = z.view(Bg, n, _K2, _K1, C)[..., :R]
-    phi = p1[1]
-    tmp = torch.empty((Bg, n, _K2, R), dtype=z.dtype, device=z.device)
+    zv = ops.view(z, (Bg, n, _K2, _K1, C))[..., :R]
+    e = ops.view(ops.permuted(zv, (3, 0, 1, 2, 4)), (_K1, Bg * n, _K2 * R))  # rows: (K2, R) of one block
+    p1_rows = ops.tile(p1, _K2)  # (K1 + 1, K2 * R): phi^k laid out like a row of e
+    tmp = ops.empty_like(e[0])
     for k in range(1, _K1):
-        torch.mul(e[:, :, :, k - 1], phi, out=tmp)
-        e[:, :, :, k].add_(tmp)
-    v = e[:, :, :, _K1 - 1].permute(2, 0, 1, 3).contiguous()  # (K2, Bg, n, R) inner-block end values
-    tmp2 = torch.empty((Bg, n, R), dtype=z.dtype, device=z.device)
+        mul(e[k - 1], p1_rows[1], out=tmp)
+        add(e[k], tmp, out=e[k])
+    v = ops.permuted(ops.view(e[_K1 - 1], (Bg, n, _K2, R)), (2, 0, 1, 3))  # (K2, Bg, n, R) inner-block ends
+    tmp2 = ops.empty_like(v[0])
     for j in range(1, _K2):
-        torch.mul(v[j - 1], psub[1], out=tmp2)
-        v[j].add_(tmp2)
-    s_in = torch.empty((n, Bg, R), dtype=z.dtype, device=z.device)  # state entering each block
+        mul(v[j - 1], psub[1], out=tmp2)
+        add(v[j], tmp2, out=v[j])
+    s_in = ops.empty_like(v[0])  # (Bg, n, R) state entering each block
     s = xi
     for i in range(n):
-        s_in[i] = s
-        s = torch.mul(s, psub[_K2]).add_(v[_K2 - 1, :, i])
-    s_in = s_in.transpose(0, 1)  # (Bg, n, R)
-    g = torch.empty((_K2, Bg, n, R), dtype=z.dtype, device=z.device)  # state entering each inner block
+        s_in[:, i] = s
+        s = mul(s, psub[_K2])
+        add(s, v[_K2 - 1, :, i], out=s)
+    g = ops.empty_like(v)  # (K2, Bg, n, R) state entering each inner block
     g[0] = s_in
-    torch.mul(psub[1:_K2].view(_K2 - 1, 1, 1, R), s_in, out=g[1:])
-    g[1:].add_(v[:-1])
-    e.add_(torch.mul(p1[1:].view(_K1, R), g.permute(1, 2, 0, 3).unsqueeze(3)))
+    mul(psub[1:_K2].reshape(_K2 - 1, 1, 1, R), s_in, out=g[1:])
+    add(g[1:], v[:-1], out=g[1:])
+    g = ops.view(ops.permuted(g, (1, 2, 0, 3)), (Bg * n, _K2 * R))
+    tmp4, shape4 = ops.view(tmp, (Bg, n, _K2, R)), (Bg, n, _K2, R)
+    for k in range(_K1):  # the last step writes straight back into z
+        mul(g, p1_rows[k + 1], out=tmp)
+        add(ops.view(e[k], shape4), tmp4, out=zv[:, :, :, k])
     return s
 
 
@@ -909,34 +967,40 @@ class ProcessStream:
 
     def _compute(self, out: torch.Tensor, r0: int, t0: int):
         """Add samples [t0, t0 + nS) of replicates ids[r0:r0 + Bg] into `out` (Bg, nS, n_axes), zero on entry;
-        advances their states."""
-        plan, kw = self.plan, dict(dtype=self.dtype, device=self.device)
+        advances their states. On CPU the work runs in numpy on views of the same memory (see `_Ops`)."""
+        plan = self.plan
         Bg, nS = out.shape[0], out.shape[1]
         rows = slice(r0, r0 + Bg)
-        z = self._innov.normal(self.ids[rows], t0, nS, **kw) if self._innov is not None else None
+        z = self._innov.normal(self.ids[rows], t0, nS, dtype=self.dtype, device=self.device) if plan.n_innov else None
+        ops = _ops_for(self.device)
+        a = ops.wrap
+        out, xi, qn_prev, rc = a(out), a(self._xi), a(self._qn_prev), a(self._rc)
+        z = a(z) if z is not None else None
+        mul, add = ops.mul, ops.add
         R = plan.n_rec
         if R:
-            self._xi[rows] = _ar_scan(z, R, self._p1, self._psub, self._xi[rows])
-            z[..., :R].mul_(self._sig)
+            xi[rows] = _ar_scan(z, R, a(self._p1), a(self._psub), xi[rows])
+        sig, wn = a(self._sig), a(self._wn)
         for kind, runs in plan.groups:
             for a0, a1, i0 in runs:
                 i1 = i0 + a1 - a0
                 oa = out[:, :, a0:a1]
-                if kind == "rec":
-                    oa.add_(z[:, :, i0:i1])
-                elif kind == "wn":
-                    c0 = plan.wn_ch[i0]
-                    oa.add_(torch.mul(z[:, :, c0 : c0 + a1 - a0], self._wn[i0:i1]))
+                if kind in ("rec", "wn"):
+                    # one channel at a time: numpy runs each op along time instead of over a few channels
+                    c0, scale = (i0, sig) if kind == "rec" else (plan.wn_ch[i0], wn)
+                    for c in range(a1 - a0):
+                        add(oa[..., c], mul(z[:, :, c0 + c], scale[i0 + c]), out=oa[..., c])
                 elif kind == "qn":
                     c0 = plan.qn_ch[i0]
                     u = z[:, :, c0 : c0 + a1 - a0]
-                    d = torch.empty(Bg, nS, a1 - a0, **kw)
-                    torch.sub(u[:, :1], self._qn_prev[rows, None, i0:i1], out=d[:, :1])
-                    torch.sub(u[:, 1:], u[:, :-1], out=d[:, 1:])
-                    oa.add_(d.mul_(self._qn[i0:i1]))
-                    self._qn_prev[rows, i0:i1] = u[:, -1]
+                    d = ops.empty_like(oa)
+                    ops.sub(u[:, :1], qn_prev[rows, None, i0:i1], out=d[:, :1])
+                    ops.sub(u[:, 1:], u[:, :-1], out=d[:, 1:])
+                    mul(d, a(self._qn[i0:i1]), out=d)
+                    add(oa, d, out=oa)
+                    qn_prev[rows, i0:i1] = u[:, -1]
                 elif kind == "dr":
-                    steps = torch.arange(t0 + 1, t0 + nS + 1, dtype=torch.float64, device=self.device)
-                    oa.add_(torch.mul(steps[:, None], self._dr[i0:i1]).to(self.dtype))
+                    steps = a(torch.arange(t0 + 1, t0 + nS + 1, dtype=torch.float64, device=self.device))
+                    add(oa, ops.cast(mul(steps[:, None], a(self._dr[i0:i1])), oa), out=oa)
                 else:  # rc
-                    oa.add_(self._rc[rows, None, i0:i1])
+                    add(oa, rc[rows, None, i0:i1], out=oa)
