@@ -482,9 +482,10 @@ def test_numpy_and_torch_recursion_scans_agree_bitwise(Bg, n):
 
 
 def test_torch_operations_give_the_same_samples_as_numpy_on_cpu(monkeypatch):
-    # non-CPU devices run the same steps with torch operations; on CPU both must agree bit for bit
+    # the same steps run with numpy or torch operations (by device and thread count): they must agree
     sm = SensorModel([FULL, Sum([RW(1e-8), WN(1.0), AR1(0.5, 1.0)]), FULL])
     T = 2 * P.BLOCK + 77
+    monkeypatch.setattr(P, "_ops_for", lambda device: P._NUMPY_OPS)
     ref = sm.sample([2, 0], T, seed=4, tag="ops")
     monkeypatch.setattr(P, "_ops_for", lambda device: P._TORCH_OPS)
     assert torch.equal(sm.sample([2, 0], T, seed=4, tag="ops"), ref)

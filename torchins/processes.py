@@ -711,8 +711,8 @@ class _Ops:
     """The few array operations of the sampler, for numpy arrays (CPU) or torch tensors (other devices).
 
     numpy runs the CPU work on the calling thread: these are many medium-sized elementwise ops, which torch's
-    intra-op threads slow down badly when other processes share the cores. Both backends round each IEEE
-    multiply and add the same way, so the results are identical bit for bit.
+    intra-op threads slow down badly when other processes share the cores (`_ops_for` picks the backend). Both
+    backends round each IEEE multiply and add the same way, so the results are identical bit for bit.
     """
 
     def __init__(self, numpy_backend: bool):
@@ -740,8 +740,10 @@ class _Ops:
             return np.array(a.transpose(dims), order="C", copy=True)
         return a.permute(dims).clone(memory_format=torch.contiguous_format)
 
-    def permute(self, a, dims):
-        return a.transpose(dims) if self.np else a.permute(dims)
+    def step_major(self, zv):
+        """(K1, Bg, n, K2, R) lanes of the blocks zv (Bg, n, K2, K1, R): a contiguous copy for numpy, whose ops
+        are slow along short strided rows; a view for torch, which handles them well and saves the copy."""
+        return self.permuted(zv, (3, 0, 1, 2, 4)) if self.np else zv.permute(3, 0, 1, 2, 4)
 
     def view(self, a, shape):
         """`a` reshaped without a copy (an error if that is impossible), so that writes reach `a`."""
@@ -752,7 +754,9 @@ _NUMPY_OPS, _TORCH_OPS = _Ops(True), _Ops(False)
 
 
 def _ops_for(device: torch.device) -> _Ops:
-    return _NUMPY_OPS if device.type == "cpu" else _TORCH_OPS
+    # single-threaded torch is a little faster than numpy on these strided ops; with several intra-op threads
+    # it is much slower as soon as other processes compete for the cores
+    return _NUMPY_OPS if device.type == "cpu" and torch.get_num_threads() > 1 else _TORCH_OPS
 
 
 def _ar_scan(z, R: int, p1, psub, xi):
@@ -764,21 +768,21 @@ def _ar_scan(z, R: int, p1, psub, xi):
     at once; (2) the same across inner blocks with phi^K1; (3) block to block, sequentially, with phi^BLOCK;
     (4) each sample adds phi^(k+1) times the state entering its inner block. Every step is an elementwise
     multiply or add, so each sample's result is independent of how many blocks and replicates are processed
-    together. The lanes are first copied step-major, (K1, Bg * n, K2 * R), so that every step of (1) and (4)
-    runs over contiguous rows without broadcasting along short axes.
+    together. numpy works on a step-major copy of the lanes (`_Ops.step_major`) and multiplies by powers laid
+    out like its rows, so that its ops run along long contiguous rows.
     """
     ops = _NUMPY_OPS if isinstance(z, np.ndarray) else _TORCH_OPS
     mul, add = ops.mul, ops.add
     Bg, nS, C = z.shape
     n = nS // BLOCK
     zv = ops.view(z, (Bg, n, _K2, _K1, C))[..., :R]
-    e = ops.view(ops.permuted(zv, (3, 0, 1, 2, 4)), (_K1, Bg * n, _K2 * R))  # rows: (K2, R) of one block
-    p1_rows = ops.tile(p1, _K2)  # (K1 + 1, K2 * R): phi^k laid out like a row of e
-    tmp = ops.empty_like(e[0])
+    e = ops.step_major(zv)  # (K1, Bg, n, K2, R)
+    p1_rows = ops.tile(p1, _K2).reshape(_K1 + 1, _K2, R)  # phi^k for each sample of one step of (1) and (4)
+    tmp = ops.permuted(e[0], (0, 1, 2, 3))  # scratch (Bg, n, K2, R)
     for k in range(1, _K1):
         mul(e[k - 1], p1_rows[1], out=tmp)
         add(e[k], tmp, out=e[k])
-    v = ops.permuted(ops.view(e[_K1 - 1], (Bg, n, _K2, R)), (2, 0, 1, 3))  # (K2, Bg, n, R) inner-block ends
+    v = ops.permuted(e[_K1 - 1], (2, 0, 1, 3))  # (K2, Bg, n, R) inner-block end values
     tmp2 = ops.empty_like(v[0])
     for j in range(1, _K2):
         mul(v[j - 1], psub[1], out=tmp2)
@@ -793,11 +797,10 @@ def _ar_scan(z, R: int, p1, psub, xi):
     g[0] = s_in
     mul(psub[1:_K2].reshape(_K2 - 1, 1, 1, R), s_in, out=g[1:])
     add(g[1:], v[:-1], out=g[1:])
-    g = ops.view(ops.permuted(g, (1, 2, 0, 3)), (Bg * n, _K2 * R))
-    tmp4, shape4 = ops.view(tmp, (Bg, n, _K2, R)), (Bg, n, _K2, R)
-    for k in range(_K1):  # the last step writes straight back into z
+    g = ops.permuted(g, (1, 2, 0, 3))  # (Bg, n, K2, R)
+    for k in range(_K1):  # writes the results back into z (in place where e is a view of z)
         mul(g, p1_rows[k + 1], out=tmp)
-        add(ops.view(e[k], shape4), tmp4, out=zv[:, :, :, k])
+        add(e[k], tmp, out=zv[:, :, :, k])
     return s
 
 
@@ -967,7 +970,8 @@ class ProcessStream:
 
     def _compute(self, out: torch.Tensor, r0: int, t0: int):
         """Add samples [t0, t0 + nS) of replicates ids[r0:r0 + Bg] into `out` (Bg, nS, n_axes), zero on entry;
-        advances their states. On CPU the work runs in numpy on views of the same memory (see `_Ops`)."""
+        advances their states. With several torch threads on CPU the work runs in numpy on views of the same
+        memory (see `_Ops`)."""
         plan = self.plan
         Bg, nS = out.shape[0], out.shape[1]
         rows = slice(r0, r0 + Bg)
@@ -980,16 +984,16 @@ class ProcessStream:
         R = plan.n_rec
         if R:
             xi[rows] = _ar_scan(z, R, a(self._p1), a(self._psub), xi[rows])
-        sig, wn = a(self._sig), a(self._wn)
+            mul(z[..., :R], a(self._sig), out=z[..., :R])
         for kind, runs in plan.groups:
             for a0, a1, i0 in runs:
                 i1 = i0 + a1 - a0
                 oa = out[:, :, a0:a1]
-                if kind in ("rec", "wn"):
-                    # one channel at a time: numpy runs each op along time instead of over a few channels
-                    c0, scale = (i0, sig) if kind == "rec" else (plan.wn_ch[i0], wn)
-                    for c in range(a1 - a0):
-                        add(oa[..., c], mul(z[:, :, c0 + c], scale[i0 + c]), out=oa[..., c])
+                if kind == "rec":
+                    add(oa, z[:, :, i0:i1], out=oa)
+                elif kind == "wn":
+                    c0 = plan.wn_ch[i0]
+                    add(oa, mul(z[:, :, c0 : c0 + a1 - a0], a(self._wn[i0:i1])), out=oa)
                 elif kind == "qn":
                     c0 = plan.qn_ch[i0]
                     u = z[:, :, c0 : c0 + a1 - a0]
