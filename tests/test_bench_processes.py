@@ -31,7 +31,8 @@ class _Replay:
         self.z = z
 
     def normal(self, ids, t0, n, dtype, device):
-        return self.z[:, t0 : t0 + n].clone()  # the sampler works in place on what it gets
+        # a fresh copy, as NormalStream returns on CPU: the sampler works in place on what it gets
+        return torch.from_numpy(self.z[:, t0 : t0 + n].numpy().copy())
 
 
 def test_bench_sample_without_drawing_normals(benchmark):

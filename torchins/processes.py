@@ -962,7 +962,11 @@ class ProcessStream:
             want = max(need, self.horizon - self._computed)
         n = min(n_max, -(-want // BLOCK))
         rows = max(1, _UNIT // (n * BLOCK * C))  # replicates per work unit
-        buf = torch.zeros(B, n * BLOCK, self.n_axes, dtype=self.dtype, device=self.device)
+        shape = (B, n * BLOCK, self.n_axes)
+        if _ops_for(self.device) is _NUMPY_OPS:  # keeps torch's intra-op threads out of the CPU path
+            buf = torch.from_numpy(np.zeros(shape, dtype=np.float64 if self.dtype == torch.float64 else np.float32))
+        else:
+            buf = torch.zeros(shape, dtype=self.dtype, device=self.device)
         for r0 in range(0, B, rows):
             self._compute(buf[r0 : r0 + rows], r0, self._computed)
         self._computed += n * BLOCK
