@@ -472,13 +472,14 @@ def test_numpy_and_torch_recursion_scans_agree_bitwise(Bg, n):
     psub = P._powers(p1[P._K1], P._K2)
     xi = torch.from_numpy(rng.standard_normal((Bg, R)))
     zt, zn = z.clone(), z.clone()
-    st = P._ar_scan(zt, R, p1, psub, xi.clone())
-    sn = P._ar_scan(zn.numpy(), R, p1.numpy(), psub.numpy(), xi.numpy().copy())
+    scale = torch.tensor([1.0, 2.0, 0.5, 3.0, 1e-3], dtype=torch.float64)
+    st = P._ar_scan(zt, R, p1, psub, xi.clone(), scale)
+    sn = P._ar_scan(zn.numpy(), R, p1.numpy(), psub.numpy(), xi.numpy().copy(), scale.numpy())
     assert torch.equal(zt, zn) and torch.equal(st, torch.from_numpy(np.ascontiguousarray(sn)))
     assert torch.equal(zt[..., R:], z[..., R:])  # the other channels are left alone
     # independent check: the plain sequential recursion, to rounding
     ref = scipy.signal.lfilter([1.0], [1.0, -0.99], z[:, :, 2].numpy(), axis=-1, zi=0.99 * xi[:, 2:3].numpy())[0]
-    assert np.abs(zt[:, :, 2].numpy() - ref).max() < 1e-12 * np.abs(ref).max()
+    assert np.abs(zt[:, :, 2].numpy() / 0.5 - ref).max() < 1e-12 * np.abs(ref).max()
 
 
 def test_torch_operations_give_the_same_samples_as_numpy_on_cpu(monkeypatch):

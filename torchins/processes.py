@@ -759,11 +759,12 @@ def _ops_for(device: torch.device) -> _Ops:
     return _NUMPY_OPS if device.type == "cpu" and torch.get_num_threads() > 1 else _TORCH_OPS
 
 
-def _ar_scan(z, R: int, p1, psub, xi):
-    """Run x_t = phi x_{t-1} + z_t in place on channels [0, R) of z (Bg, n*BLOCK, C), from states xi (Bg, R).
+def _ar_scan(z, R: int, p1, psub, xi, scale):
+    """Run x_t = phi x_{t-1} + z_t on channels [0, R) of z (Bg, n*BLOCK, C), from states xi (Bg, R), and write
+    scale * x_t (scale: (R,)) in their place.
 
     All arrays are numpy arrays or all torch tensors. p1 (K1 + 1, R): phi^k; psub (K2 + 1, R): phi^(K1 j).
-    Returns the state at the end (Bg, R). Time is cut into BLOCK-aligned blocks of K2 inner blocks of K1
+    Returns the state x at the end (Bg, R). Time is cut into BLOCK-aligned blocks of K2 inner blocks of K1
     samples: (1) the zero-state recursion inside every inner block, stepping k = 1..K1-1 over all inner blocks
     at once; (2) the same across inner blocks with phi^K1; (3) block to block, sequentially, with phi^BLOCK;
     (4) each sample adds phi^(k+1) times the state entering its inner block. Every step is an elementwise
@@ -798,9 +799,11 @@ def _ar_scan(z, R: int, p1, psub, xi):
     mul(psub[1:_K2].reshape(_K2 - 1, 1, 1, R), s_in, out=g[1:])
     add(g[1:], v[:-1], out=g[1:])
     g = ops.permuted(g, (1, 2, 0, 3))  # (Bg, n, K2, R)
+    scale_rows = ops.tile(scale.reshape(1, R), _K2).reshape(_K2, R)
     for k in range(_K1):  # writes the results back into z (in place where e is a view of z)
         mul(g, p1_rows[k + 1], out=tmp)
-        add(e[k], tmp, out=zv[:, :, :, k])
+        add(e[k], tmp, out=tmp)
+        mul(tmp, scale_rows, out=zv[:, :, :, k])
     return s
 
 
@@ -987,8 +990,7 @@ class ProcessStream:
         mul, add = ops.mul, ops.add
         R = plan.n_rec
         if R:
-            xi[rows] = _ar_scan(z, R, a(self._p1), a(self._psub), xi[rows])
-            mul(z[..., :R], a(self._sig), out=z[..., :R])
+            xi[rows] = _ar_scan(z, R, a(self._p1), a(self._psub), xi[rows], a(self._sig))
         for kind, runs in plan.groups:
             for a0, a1, i0 in runs:
                 i1 = i0 + a1 - a0
