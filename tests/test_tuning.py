@@ -131,15 +131,28 @@ def test_checkpointing_is_exact_and_windows_truncate(small):
     assert a.objective != pytest.approx(run_losses(problem, model, [0, 1], 5, ["nll"]).objective, rel=1e-3)
 
 
-def test_learnable_model_round_trip_bounds_and_names():
-    m = LearnableModel(RICH)
+@pytest.mark.parametrize("ar1", ["variance", "sigma2"])
+def test_learnable_model_round_trip(ar1):
+    m = LearnableModel(RICH, ar1=ar1)
     back = m.export()
     for a, b in zip(back.channels(), RICH.channels()):
         for ta, tb in zip(a, b):
             assert type(ta) is type(tb)
             for k in ta.param_names:
                 assert float(getattr(ta, k)) == pytest.approx(float(getattr(tb, k)), rel=1e-12)
-    assert "gyro.y.AR1[0].phi" in m.names and "accel.z.WN[0].sigma2" in m.names
+    assert f"gyro.y.AR1[0].{ar1}" in m.names and "accel.z.WN[0].sigma2" in m.names
+    if ar1 == "variance":  # the stationary variance sigma2 / (1 - phi^2)
+        assert m.values()["gyro.x.AR1[0].variance"] == pytest.approx(3e-8 / (1 - 0.95**2), rel=1e-12)
+        i = m.names.index("gyro.x.AR1[0].phi")
+        t = m.theta.detach().clone()
+        t[i] += 1.0  # phi moves, the stationary variance stays
+        m.set_theta(t)
+        ar = m.export().gyro.axes[0].terms[2]
+        assert float(ar.variance) == pytest.approx(3e-8 / (1 - 0.95**2), rel=1e-12) and float(ar.phi) > 0.95
+
+
+def test_learnable_model_bounds_and_names():
+    m = LearnableModel(RICH)
     # any unconstrained value is a valid model (phi in [0, 1), amplitudes > 0)
     m.set_theta(torch.full_like(m.theta, 80.0))
     ex = m.export()
@@ -204,8 +217,9 @@ def test_train_improves_validation_and_keeps_the_best(small):
     model = LearnableModel(wrong, learn=["gyro.*"], tie_axes=True)
     seen = []
     res = train(model, problem, ["nll", "mse"], train_runs=4, val_runs=4, train_seed=3, val_seed=4, iterations=4,
-                lr=0.3, patience=2, checkpoint=50, progress=seen.append)
+                lr=0.3, lr_decay=0.5, patience=2, checkpoint=50, progress=seen.append)
     assert len(seen) == len(res.history)
+    assert [h["lr"] for h in res.history[1:3]] == pytest.approx([0.3, 0.15])  # the lr each step was taken with
     vals = [h["val_objective"] for h in res.history]
     assert res.best_objective == min(vals) < vals[0]
     assert res.losses[1].scale == pytest.approx(res.history[0]["val"]["mse:orientation@outage"])

@@ -9,14 +9,17 @@ with one more section, `tuning`:
       structure: {gyro: "WN + 2*AR1", accel: "WN"}   # optional: the filter's structure (default: init's)
       learn: ["gyro.*"]           # parameter name patterns (default all); freeze: [...] removes some
       tie_axes: true              # the three axes of a sensor share their parameters
+      ar1: variance               # AR1s learned as (phi, stationary variance), or sigma2: (phi, innovation)
       losses: [nll]               # nll, nll@outage, mse:orientation@outage, innovation, or {kind, where, ...}
-      train: {runs: 32, seed: 1}          # + static: [recordings] to train on real noise
+      train: {runs: 32, seed: 1, resample: true}   # resample: fresh replicates every iteration;
+                                                   # + static: [recordings] to train on real noise
       validation: {runs: 32, seed: 2}     # + static: [other recordings]
       start: 0                    # s, burn-in without gradient before the losses count
       window: null                # s, truncated back-propagation window (null: exact gradient)
       checkpoint: 100             # samples per checkpointed segment (0: off)
       iterations: 20
       lr: 0.1
+      lr_decay: 1.0               # factor on lr after every iteration
       clip: 1.0
       patience: 5
 
@@ -35,8 +38,8 @@ from .engine import TuningProblem, as_losses
 from .params import LearnableModel, model_yaml
 from .train import plot_learning_curve, train
 
-TUNING_KEYS = ("instance", "init", "structure", "learn", "freeze", "tie_axes", "losses", "train", "validation",
-               "start", "window", "checkpoint", "iterations", "lr", "clip", "patience")
+TUNING_KEYS = ("instance", "init", "structure", "learn", "freeze", "tie_axes", "ar1", "losses", "train", "validation",
+               "start", "window", "checkpoint", "iterations", "lr", "lr_decay", "clip", "patience")
 
 
 def _model_section(sec: Section, key: str, freq: float):
@@ -64,7 +67,7 @@ def _noise(sec: Section, default, freq: float):
     from ..noise import StaticNoise
     from ..scenario import RecordingPool
 
-    sec.check_keys(["runs", "seed", "static"])
+    sec.check_keys(["runs", "seed", "static", "resample"])
     if "static" not in sec:
         return default, None
     names = sec.get("static")
@@ -141,7 +144,8 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
     n_iter = iterations if iterations is not None else t.number("iterations", 20, lo=0, integer=True)
     try:
         model = LearnableModel.from_model(init, structure, learn=_patterns(t, "learn", ["*"]),
-                                          freeze=_patterns(t, "freeze", []), tie_axes=t.boolean("tie_axes", False))
+                                          freeze=_patterns(t, "freeze", []), tie_axes=t.boolean("tie_axes", False),
+                                          ar1=t.string("ar1", "variance", choices=["variance", "sigma2"]))
         kw = dict(p0=sc.initial, output_rate=sc.output_rate, dtype=sc.dtype, device=sc.device)
         start_model = model.export()
         problem = TuningProblem(sc.trajectory, sc.gnss, tr_noise, **kw)
@@ -150,6 +154,8 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
                     train_runs=tr.number("runs", 32, lo=1, integer=True), train_seed=tr.number("seed", 1, lo=0, integer=True),
                     val_runs=va.number("runs", 32, lo=1, integer=True), val_seed=va.number("seed", 2, lo=0, integer=True),
                     iterations=n_iter, lr=t.number("lr", 0.1, lo=0, lo_open=True),
+                    lr_decay=t.number("lr_decay", 1.0, lo=0, lo_open=True, hi=1.0),
+                    resample=tr.boolean("resample", True),
                     clip=t.number("clip", 1.0, lo=0, lo_open=True) if t.get("clip", 1.0) is not None else None,
                     patience=t.number("patience", 5, lo=1, integer=True), start=t.number("start", 0.0, lo=0),
                     window=window, checkpoint=t.number("checkpoint", 100, lo=0, integer=True), progress=progress)

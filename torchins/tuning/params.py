@@ -2,12 +2,16 @@
 
 Every parameter of the filter's sensor model is held as an unconstrained real `u`:
 
-    variance-like amplitudes (WN sigma2, AR1 sigma2, RW gamma2, QN q2, RC sigma2):  value = exp(u)
-    AR1 phi in (0, 1):                                                               value = sigmoid(u)
-    DR omega (signed, per sample):                                                   value = u
+    variance-like amplitudes (WN sigma2, AR1 variance or sigma2, RW gamma2, QN q2, RC sigma2):  value = exp(u)
+    AR1 phi in (0, 1):                                                                          value = sigmoid(u)
+    DR omega (signed, per sample):                                                              value = u
 
-so any step of an optimiser gives a valid model. Parameters are named after the filter's state labels,
-``"<sensor>.<axis>.<TYPE>[<k>].<param>"``, e.g. ``"gyro.x.AR1[1].phi"`` (the second AR1 of the gyro x axis);
+so any step of an optimiser gives a valid model. An AR1 is learned, by default (``ar1="variance"``), as phi
+and its stationary variance sigma2 / (1 - phi^2) (unit^2): the level of the flat region of its wavelet
+variance and its correlation time then move independently, whereas with (phi, sigma2) (``ar1="sigma2"``) a
+change of phi alone also rescales the variance by orders of magnitude near phi = 1, a badly conditioned search. Parameters are named after the filter's state labels,
+``"<sensor>.<axis>.<TYPE>[<k>].<param>"``, e.g. ``"gyro.x.AR1[1].phi"`` (the second AR1 of the gyro x axis,
+``"gyro.x.AR1[1].variance"`` its stationary variance);
 with ``tie_axes=True`` the three axes of a sensor share one value, named with axis ``xyz``
 (``"gyro.xyz.AR1[1].phi"``). `learn` / `freeze` select parameters by shell-style patterns (``*`` and ``?``;
 brackets match literally), e.g. ``freeze=["accel.*", "*.WN[0].sigma2"]``.
@@ -25,7 +29,8 @@ from ..errors import TorchinsError, bad_input
 from ..processes import PROCESS_TYPES, RC, SensorModel, Sum
 from ..statespace import AXES, SENSORS, ImuModel, as_imu_model
 
-_TRANSFORM = {("WN", "sigma2"): "log", ("AR1", "phi"): "logit", ("AR1", "sigma2"): "log", ("RW", "gamma2"): "log",
+_TRANSFORM = {("WN", "sigma2"): "log", ("AR1", "phi"): "logit", ("AR1", "sigma2"): "log", ("AR1", "variance"): "log",
+              ("RW", "gamma2"): "log",
               ("QN", "q2"): "log", ("RC", "sigma2"): "log", ("DR", "omega"): "identity"}
 # logit range: phi in [sigmoid(-40), sigmoid(30)] = [4e-18, 1 - 9e-14]; beyond 30 sigmoid rounds to 1 in float64
 _U_MIN, _U_MAX = -40.0, 30.0
@@ -77,6 +82,7 @@ class LearnableModel(torch.nn.Module):
     learn: patterns of the parameters to learn (default all); freeze: patterns removed from them.
     tie_axes: the three axes of each sensor share their parameters (they must have the same structure);
         tied parameters start at the mean of the axes' unconstrained values (geometric mean of amplitudes).
+    ar1: "variance" (learn phi and the stationary variance) or "sigma2" (phi and the innovation variance).
 
     Attributes: `theta` (P,) the learnable unconstrained values (a `torch.nn.Parameter`, float64);
     `names` (P,) their names; `fixed` the frozen unconstrained values (a buffer), `fixed_names`.
@@ -84,8 +90,11 @@ class LearnableModel(torch.nn.Module):
     `export()` the same model with float parameters (ordinary `torchins.processes` objects).
     """
 
-    def __init__(self, model, learn: Sequence[str] = ("*",), freeze: Sequence[str] = (), tie_axes: bool = False):
+    def __init__(self, model, learn: Sequence[str] = ("*",), freeze: Sequence[str] = (), tie_axes: bool = False,
+                 ar1: str = "variance"):
         super().__init__()
+        if ar1 not in ("variance", "sigma2"):
+            raise bad_input("LearnableModel", "ar1", ar1, "'variance' (phi, stationary variance) or 'sigma2'")
         model = as_imu_model(model, "LearnableModel", "model")
         for pats, field in ((learn, "learn"), (freeze, "freeze")):
             if isinstance(pats, str) or not all(isinstance(p, str) for p in pats):
@@ -120,6 +129,9 @@ class LearnableModel(torch.nn.Module):
                     v = float(getattr(t, p))
                     if kind == "log":
                         v = max(v, floor)
+                    if t.name == "AR1" and p == "sigma2" and ar1 == "variance":
+                        phi = float(to_natural("logit", torch.tensor(to_unconstrained("logit", float(t.phi)))))
+                        p, v = "variance", v / ((1.0 - phi) * (1.0 + phi))
                         if v <= 0:
                             raise bad_input("LearnableModel", f"{sensor}.{axis}.{t.name}[{i}].{p}", v,
                                             "a positive value (a channel whose amplitudes are all 0 cannot be "
@@ -147,23 +159,27 @@ class LearnableModel(torch.nn.Module):
         src, i = self._where[name]
         return (self.theta if src == "theta" else self.fixed)[i]
 
-    def _build(self, value) -> ImuModel:
+    def _build(self, as_float: bool) -> ImuModel:
         sums = []
         for terms in self._layout:
             procs = []
             for tname, slots in terms:
-                procs.append(PROCESS_TYPES[tname](**{p: value(kind, name) for p, kind, name in slots}))
+                vals = {p: to_natural(kind, self._u(name)) for p, kind, name in slots}
+                if "variance" in vals:  # AR1 by (phi, stationary variance): sigma2 = variance (1 - phi) (1 + phi)
+                    u_phi = self._u(slots[0][2]).clamp(_U_MIN, _U_MAX)
+                    vals["sigma2"] = vals.pop("variance") * torch.sigmoid(-u_phi) * (1.0 + vals["phi"])
+                procs.append(PROCESS_TYPES[tname](**({k: float(v) for k, v in vals.items()} if as_float else vals)))
             sums.append(Sum(procs))
         return ImuModel(gyro=SensorModel(sums[:3]), accel=SensorModel(sums[3:]))
 
     def imu_model(self) -> ImuModel:
         """The model with 0-dim tensor parameters that carry the autograd graph back to `theta`."""
-        return self._build(lambda kind, name: to_natural(kind, self._u(name)))
+        return self._build(as_float=False)
 
     def export(self) -> ImuModel:
         """The current model with plain float parameters (no graph)."""
         with torch.no_grad():
-            return self._build(lambda kind, name: float(to_natural(kind, self._u(name))))
+            return self._build(as_float=True)
 
     def values(self) -> dict:
         """{name: natural value (float)} of every parameter, learned ones first."""
@@ -184,7 +200,7 @@ class LearnableModel(torch.nn.Module):
     # ------------------------------------------------------------------------------------- construction
     @classmethod
     def from_model(cls, model, structure=None, learn: Sequence[str] = ("*",), freeze: Sequence[str] = (),
-                   tie_axes: bool = False, max_scale: int = 2**16) -> "LearnableModel":
+                   tie_axes: bool = False, ar1: str = "variance", max_scale: int = 2**16) -> "LearnableModel":
         """Start from any fitted model (AVLR, GMWM, ...), optionally in another `structure`.
 
         structure: an `ImuModel` or (gyro, accel) pair of model strings, e.g. ``("WN + 2*AR1", "WN")``; channels
@@ -194,7 +210,7 @@ class LearnableModel(torch.nn.Module):
         start = as_imu_model(model, "LearnableModel.from_model", "model")
         if structure is not None:
             start = project(start, structure, max_scale=max_scale)
-        return cls(start, learn=learn, freeze=freeze, tie_axes=tie_axes)
+        return cls(start, learn=learn, freeze=freeze, tie_axes=tie_axes, ar1=ar1)
 
 
 def project(model, structure, max_scale: int = 2**16, n_starts: int = 100, seed: int = 0,

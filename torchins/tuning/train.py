@@ -72,7 +72,8 @@ def _progress(entry: dict, total: int) -> None:
 
 def train(model: LearnableModel, problem: TuningProblem, losses: Sequence = ("nll",),
           val_problem: TuningProblem | None = None, train_runs: int = 32, val_runs: int = 32, train_seed: int = 1,
-          val_seed: int = 2, iterations: int = 20, lr: float = 0.1, clip: float | None = 1.0, patience: int = 5,
+          val_seed: int = 2, iterations: int = 20, lr: float = 0.1, lr_decay: float = 1.0,
+          clip: float | None = 1.0, patience: int = 5,
           min_delta: float = 0.0, start: float = 0.0, window: float | None = None, checkpoint: int | None = 100,
           resample: bool = True, progress: bool | Callable | None = None) -> TrainResult:
     """Fit `model`'s learnable parameters to minimise the objective of `losses` (experimental).
@@ -82,7 +83,8 @@ def train(model: LearnableModel, problem: TuningProblem, losses: Sequence = ("nl
     training ids `it * train_runs ...` with `train_seed` (fresh ones every iteration when `resample`, else the
     same `train_runs`), validation ids 0..val_runs-1 with `val_seed`; the seeds must differ.
     Iteration: one gradient of the training objective (`run_losses` with `start`, `window`, `checkpoint`),
-    its norm clipped to `clip`, one Adam step of size `lr` on the unconstrained parameters; then the
+    its norm clipped to `clip`, one Adam step of size `lr` on the unconstrained parameters (multiplied by
+    `lr_decay` after every iteration: near the optimum a constant step only oscillates); then the
     validation objective. A non-finite gradient is skipped; a step that makes the validation objective
     non-finite is undone and the step size halved. Stops after `patience` iterations without a validation
     improvement larger than `min_delta`, and leaves the model at its best validation objective.
@@ -99,6 +101,8 @@ def train(model: LearnableModel, problem: TuningProblem, losses: Sequence = ("nl
         raise bad_input("train", "val_seed", val_seed, f"a seed other than train_seed = {train_seed} (disjoint replicates)")
     if not (isinstance(lr, (int, float)) and lr > 0):
         raise bad_input("train", "lr", lr, "a step size > 0")
+    if not (isinstance(lr_decay, (int, float)) and 0 < lr_decay <= 1):
+        raise bad_input("train", "lr_decay", lr_decay, "a factor in (0, 1]")
     if clip is not None and not (isinstance(clip, (int, float)) and clip > 0):
         raise bad_input("train", "clip", clip, "None or a gradient norm > 0")
     if len(model.names) == 0:
@@ -150,6 +154,8 @@ def train(model: LearnableModel, problem: TuningProblem, losses: Sequence = ("nl
                             theta=model.theta.detach().tolist()))
         if report:
             report(history[-1])
+        for gr in opt.param_groups:
+            gr["lr"] *= lr_decay
         if stepped and v_obj < best_obj - min_delta:
             best_obj, best_it, best_theta, stale = v_obj, it, model.theta.detach().clone(), 0
         else:
@@ -164,6 +170,8 @@ def train(model: LearnableModel, problem: TuningProblem, losses: Sequence = ("nl
 
 def plot_learning_curve(history: list, path, title: str = "tuning") -> None:
     """Training and validation objective per iteration (PNG at `path`); the best iteration is marked."""
+    import pathlib
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -183,5 +191,6 @@ def plot_learning_curve(history: list, path, title: str = "tuning") -> None:
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
