@@ -55,6 +55,14 @@ def _calibrate(args) -> int:
     return 0
 
 
+def _tune(args) -> int:
+    from .tuning import tune_command
+
+    print(tune_command(args.config, out=args.out, iterations=args.iterations, progress=not args.quiet,
+                       overrides=args.set))
+    return 0
+
+
 def _positive(text: str) -> int:
     try:
         v = int(text)
@@ -106,6 +114,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="torchins-out/calibration", help="output folder")
     c.add_argument("--seed", type=int, default=0, help="seed of the GMWM random starts")
     c.set_defaults(func=_calibrate)
+
+    t = sub.add_parser("tune", help="(experimental) tune filter noise parameters through the EKF; needs a "
+                                    "'tuning' section in the scenario file")
+    t.add_argument("config", help="YAML scenario file with a tuning section")
+    t.add_argument("--out", default=None, help="output folder (default: torchins-out/tune/<name>)")
+    t.add_argument("--iterations", type=_positive, default=None, help="override tuning.iterations")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a key of the file")
+    t.add_argument("--quiet", action="store_true", help="no progress output")
+    t.set_defaults(func=_tune)
     return p
 
 
