@@ -115,7 +115,12 @@ def _section_adis16405(d: dict) -> str:
              "Sizes: " + ", ".join(f"{k} = {v}" for k, v in s.items()) + ".\n",
              "Models (6 digits; full precision in adis16405.json):\n"] + _models(d["models"])
     ref = ev["gmwm"]
-    lines += ["", f"Held-out evaluation on recordings 5-6 ({s['test_runs']} runs); ratio against the GMWM fit of "
+    lines += ["", "Calibration seed: that of configs/real_adis16405.yaml (2023), so that the GMWM model is the one "
+              "of the paper study. With seed 0 GMWM ends, on the gyro z axis, at an AR1 whose phi equals 1 to six "
+              "digits: the filter's initial variance of that state, sigma2 / (1 - phi^2), is then absurdly large and "
+              "every filter built on that model loses its attitude within a second (checked against the NumPy "
+              "reference filter `torchins.oracle`), so neither it nor its tuning means anything.",
+              "", f"Held-out evaluation on recordings 5-6 ({s['test_runs']} runs); ratio against the GMWM fit of "
               "recording 1.\n", HEADER]
     for k in ("avlr", "gmwm", "tuned"):
         if k in ev:

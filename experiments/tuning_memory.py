@@ -9,6 +9,7 @@ Writes experiments/tuning/memory.json and (re)writes experiments/tuning/results.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -16,10 +17,16 @@ import time
 SETTINGS = {
     "600 s, B = 64, exact gradient, checkpoint 200 samples": dict(duration=600.0, checkpoint=200, window=None),
     "20 s, B = 64, no checkpointing": dict(duration=20.0, checkpoint=0, window=None),
+    "600 s, B = 64, forward only (no gradient)": dict(duration=600.0, checkpoint=200, window=None, backward=False),
+    "60 s, B = 64, exact gradient, checkpoint 200 samples": dict(duration=60.0, checkpoint=200, window=None),
+    "60 s, as above, MALLOC_MMAP_THRESHOLD_=65536": dict(duration=60.0, checkpoint=200, window=None),
 }
+# glibc malloc keeps freed small blocks in its heap: with long-lived checkpoint states between the temporaries
+# the heap fragments; blocks >= 64 KiB served by mmap return to the system when freed
+ENV = {"60 s, as above, MALLOC_MMAP_THRESHOLD_=65536": {"MALLOC_MMAP_THRESHOLD_": "65536"}}
 
 
-def measure(duration: float, checkpoint: int, window):
+def measure(duration: float, checkpoint: int, window, backward: bool = True):
     """Run in a child process: (peak RSS during the run MB, baseline RSS MB, peak bytes held by autograd MB, s)."""
     import torch
 
@@ -54,10 +61,11 @@ def measure(duration: float, checkpoint: int, window):
     _reset_peak_rss()
     t0 = time.perf_counter()
     with torch.autograd.graph.saved_tensors_hooks(Held, lambda h: h.t):
-        out = run_losses(problem, model, range(64), 1, ["nll"], backward=True, checkpoint=checkpoint, window=window)
+        out = run_losses(problem, model, range(64), 1, ["nll"], backward=backward, checkpoint=checkpoint,
+                         window=window)
     seconds = time.perf_counter() - t0
     peak = _rss_mb("VmHWM")
-    assert torch.isfinite(model.theta.grad).all() and abs(out.objective) < 1e6
+    assert (not backward or torch.isfinite(model.theta.grad).all()) and abs(out.objective) < 1e6
     return dict(peak_rss_mb=peak, base_rss_mb=base, peak_saved_mb=held["peak"] / 2**20, seconds=seconds,
                 samples=problem.n_samples)
 
@@ -85,8 +93,9 @@ def main():
 
     runs = []
     for name, kw in SETTINGS.items():
+        env = dict(os.environ, **ENV.get(name, {}))
         out = subprocess.run([sys.executable, __file__, "--child", json.dumps(kw)], capture_output=True, text=True,
-                             check=True)
+                             check=True, env=env)
         r = json.loads(out.stdout.strip().splitlines()[-1])
         r["setting"] = name
         r["peak_increase_mb"] = r["peak_rss_mb"] - r["base_rss_mb"]
@@ -97,10 +106,14 @@ def main():
         description=("Filter model WN + 2*AR1 (gyro, 6 states) + WN (accel), n = 15 error states; 1 Hz GNSS with "
                      "one outage; loss: NLL at every output epoch; every gyro parameter learned. Peak memory held by "
                      "autograd: the largest total size of the tensors saved for the backward pass alive at once "
-                     "(saved-tensor hooks); peak RSS: the peak resident set size of the fresh process during the "
-                     "run (VmHWM, reset before it), i.e. everything, the flight and the noise included. Without checkpointing the "
-                     f"autograd graph holds {per_s:.1f} MB per second of flight at B = 64 (measured on 20 s), i.e. "
-                     f"~{per_s * 600 / 1024:.1f} GB for the 600 s flight."),
+                     "(saved-tensor hooks; checkpoint states included). Peak RSS: the peak resident set size of "
+                     "the fresh process during the run (VmHWM, reset before it): everything, the flight, the noise "
+                     "and the allocator's slack included. Without checkpointing the graph holds "
+                     f"{per_s:.0f} MB per second of flight at B = 64 (measured on 20 s), ~{per_s * 600 / 1024:.0f} GB "
+                     "for the 600 s flight. With checkpointing the autograd memory stays small and the rest of the RSS "
+                     "is not live tensors (see the forward-only row): most likely glibc heap fragmentation "
+                     "(long-lived checkpoint states between freed temporaries), consistent with its growth with "
+                     "the flight length and with the 60 s rows, where serving large blocks by mmap cuts the peak."),
         runs=runs,
     )
     save("memory", doc)

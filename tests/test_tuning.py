@@ -295,3 +295,15 @@ def test_static_recordings_feed_the_run(shared_data):
     ref = monte_carlo(traj, pool, model, gnss, 2, 8, chunk_size=2, progress=False)
     out = run_losses(TuningProblem(traj, gnss, pool), model, [0, 1], 8, ["nll"], collect=True)
     assert (out.records["orientation_error"] - ref.orientation_error).abs().max() < 1e-12
+
+
+def test_learnable_model_near_unit_root_ar1_under_float32_default():
+    """An AR1 at phi ~ 1 (a random walk in disguise) keeps a finite stationary variance whatever the default dtype."""
+    before = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float32)
+    try:
+        m = LearnableModel(ImuModel(gyro="WN(sigma2=1e-8) + AR1(phi=0.9999999999999, sigma2=1e-12)", accel="WN(sigma2=1)"))
+    finally:
+        torch.set_default_dtype(before)
+    ar = m.export().gyro.axes[0].terms[1]
+    assert float(ar.sigma2) == pytest.approx(1e-12, rel=1e-9) and math.isfinite(m.values()["gyro.x.AR1[0].variance"])

@@ -168,7 +168,7 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
     doc = {"name": sc.name, "experimental": True, "tuned": model_yaml(res.model.export()),
            "start": model_yaml(start_model), "init": init_text,
            "learned": list(res.model.names), "losses": [x.name for x in res.losses],
-           "validation": {"start": h0["val"], "tuned": hb["val"]},
+           "validation": {"start": dict(h0["val"]), "tuned": dict(hb["val"])},
            "best_iteration": res.best_iteration, "iterations": len(res.history) - 1}
     _write_text(outdir / "tuned_model.yaml", _yaml(doc))
     _write_text(outdir / "history.json", json.dumps(res.history, indent=1))
@@ -181,7 +181,7 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
 def _yaml(doc: dict) -> str:
     import yaml
 
-    return yaml.safe_dump(doc, sort_keys=False, width=120)
+    return yaml.safe_dump(doc, sort_keys=False, width=10**6)  # model strings on one line each
 
 
 def _write_text(path: pathlib.Path, text: str) -> None:

@@ -130,8 +130,9 @@ class LearnableModel(torch.nn.Module):
                     if kind == "log":
                         v = max(v, floor)
                     if t.name == "AR1" and p == "sigma2" and ar1 == "variance":
-                        phi = float(to_natural("logit", torch.tensor(to_unconstrained("logit", float(t.phi)))))
-                        p, v = "variance", v / ((1.0 - phi) * (1.0 + phi))
+                        u = to_unconstrained("logit", float(t.phi))  # phi as the model will hold it
+                        one_minus = 1.0 / (1.0 + math.exp(u))
+                        p, v = "variance", v / (one_minus * (2.0 - one_minus))
                         if v <= 0:
                             raise bad_input("LearnableModel", f"{sensor}.{axis}.{t.name}[{i}].{p}", v,
                                             "a positive value (a channel whose amplitudes are all 0 cannot be "
