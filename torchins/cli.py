@@ -3,6 +3,7 @@
     torchins run [CONFIG] [--out DIR] [--runs N] [--instances K] [--set KEY=VALUE ...] [--workers W]
     torchins report DIR
     torchins calibrate DATA [--model M] [--method gmwm|avlr|both]
+    torchins bench [--quick] [--device D] [--out FILE.json]
 
 `run` validates the whole file first, then runs every cell (instance x filter) the output folder does not hold
 yet and writes the report; rerunning resumes. Bad input is reported as one line `torchins: error: ...` on
@@ -60,6 +61,20 @@ def _tune(args) -> int:
 
     print(tune_command(args.config, out=args.out, iterations=args.iterations, progress=not args.quiet,
                        overrides=args.set))
+    return 0
+
+
+def _bench(args) -> int:
+    from .bench import format_table, run_bench
+
+    def log(row):
+        if sys.stderr.isatty():
+            print(f"  {row['section']}: {row['case']} ({row['backend']}) done", file=sys.stderr)
+
+    rows = run_bench(quick=args.quick, out=args.out, device=args.device, log=log)
+    print(format_table(rows))
+    if args.out:
+        print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
 
@@ -123,6 +138,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a key of the file")
     t.add_argument("--quiet", action="store_true", help="no progress output")
     t.set_defaults(func=_tune)
+
+    b = sub.add_parser("bench", help="benchmark suite: filter throughput (replicate-steps/s) against the NumPy "
+                                     "reference, noise generation, calibration, a study cell",
+                       description="Time the Monte-Carlo filter over batch sizes, state counts, dtypes and "
+                                   "backends, the NumPy reference filter, noise sampling, calibration and one "
+                                   "paper cell end to end; print the table (a few minutes; --quick: under 30 s).")
+    b.add_argument("--quick", action="store_true", help="reduced grid: B in {64, 1024}, 24 states, float64")
+    b.add_argument("--device", default="cpu", help="device of the torch computations (cpu, cuda); default cpu")
+    b.add_argument("--out", default=None, metavar="FILE.json", help="also save the rows and the machine as JSON")
+    b.set_defaults(func=_bench)
     return p
 
 
