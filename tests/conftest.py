@@ -31,3 +31,15 @@ def shared_data() -> pathlib.Path:
 def _float64_default():
     torch.set_default_dtype(torch.float64)
     yield
+
+
+@pytest.fixture(params=["torch", "native"])
+def backend(request) -> str:
+    """Each Monte-Carlo backend in turn; the compiled one is skipped (with the reason) where it cannot build."""
+    if request.param == "native":
+        from torchins.native import unavailable
+
+        why = unavailable()
+        if why:
+            pytest.skip(f"native kernels unavailable: {why}")
+    return request.param

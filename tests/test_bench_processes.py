@@ -43,8 +43,10 @@ def test_bench_sample_without_drawing_normals(benchmark):
     def run():
         s = MODEL.sampler([0], 0, "bench", horizon=T)
         s._innov = _Replay(z)
+        s._native = None  # the numpy/torch operations (the compiled sampler draws its own normals)
         return s.next(T)
 
     x = benchmark.pedantic(run, rounds=3, iterations=1)
-    assert torch.equal(x[:, : ref.shape[1]], ref)
+    # the compiled sampler's sequential recursion and the blocked scan differ by rounding only
+    torch.testing.assert_close(x[:, : ref.shape[1]], ref, rtol=1e-12, atol=1e-12 * float(ref.abs().max()))
     _report(benchmark, x)

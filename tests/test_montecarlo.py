@@ -67,14 +67,14 @@ def test_noise_free_run_reproduces_the_trajectory(traj):
     assert r.times.tolist() == [float(t) for t in range(12)]
 
 
-def test_results_do_not_depend_on_batching_or_chunking():
+def test_results_do_not_depend_on_batching_or_chunking(backend):
     traj = figure_eight(duration=4.5, freq=100.0, altitude_amplitude=3.0)
-    ref = run(traj, n_runs=9, chunk_size=500)
+    ref = run(traj, n_runs=9, chunk_size=500, backend=backend)
     for chunk_size, time_chunk in ((1, 1000), (7, 333), (4, 97)):
-        r = run(traj, n_runs=9, chunk_size=chunk_size, time_chunk=time_chunk)
+        r = run(traj, n_runs=9, chunk_size=chunk_size, time_chunk=time_chunk, backend=backend)
         for k in ARRAYS:
             torch.testing.assert_close(getattr(r, k), getattr(ref, k), rtol=1e-12, atol=1e-14, msg=k)
-    tail = run(traj, n_runs=3, first_run=6)
+    tail = run(traj, n_runs=3, first_run=6, backend=backend)
     for k in ARRAYS:
         torch.testing.assert_close(getattr(tail, k), getattr(ref, k)[6:], rtol=1e-12, atol=1e-14, msg=k)
     assert tail.run_ids.tolist() == [6, 7, 8]
@@ -113,9 +113,9 @@ def test_save_and_load_round_trip(traj, tmp_path):
         MonteCarloResult.load(tmp_path / "junk.npz")
 
 
-def test_divergence_names_the_replicate_and_the_time(traj):
+def test_divergence_names_the_replicate_and_the_time(traj, backend):
     with pytest.raises(TorchinsError, match=r"replicate 5 diverged .* between t = 5 s and t = 6 s"):
-        run(traj, truth=InjectedNoise(bad=(5, 534)), n_runs=8, chunk_size=3, time_chunk=400)
+        run(traj, truth=InjectedNoise(bad=(5, 534)), n_runs=8, chunk_size=3, time_chunk=400, backend=backend)
 
 
 def test_bad_input(traj):

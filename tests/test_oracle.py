@@ -23,7 +23,7 @@ def assert_agree(a, b, rtol=1e-8):
 
 
 @pytest.mark.parametrize("case", ["every process", "white noise only"])
-def test_batched_filter_equals_the_oracle(case):
+def test_batched_filter_equals_the_oracle(case, backend):
     traj = figure_eight(duration=8.0, freq=100.0, altitude_amplitude=4.0)
     if case == "every process":
         model = ImuModel(gyro=[WN(1e-6) + AR1(0.995, 1e-10) + RW(1e-14), WN(1e-6) + QN(1e-9), WN(2e-6) + RC(1e-8)],
@@ -35,7 +35,7 @@ def test_batched_filter_equals_the_oracle(case):
         gnss = GNSS(rate=1.0, outages=[(2.0, 4.0)])
         truth = ModelNoise(gyro=WN(1e-6) + AR1(0.999, 1e-9), accel=WN(1e-4) + AR1(0.99, 1e-6))
     kw = dict(n_runs=3, seed=5, output_rate=2.0)
-    batched = monte_carlo(traj, truth, model, gnss, chunk_size=2, **kw)
+    batched = monte_carlo(traj, truth, model, gnss, chunk_size=2, backend=backend, **kw)
     ref = oracle_monte_carlo(traj, truth, model, gnss, **kw)
     assert_agree(batched, ref)
     assert float(batched.position_error.abs().max()) > 1e-3  # errors are not trivially zero

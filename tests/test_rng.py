@@ -40,3 +40,56 @@ def test_bad_seed_is_rejected():
         NormalStream(-1, "x", 1)
     with pytest.raises(TorchinsError, match="seed"):
         NormalStream(1.5, "x", 1)
+
+
+@pytest.fixture(params=["native", "numpy"])
+def generator(request, monkeypatch):
+    import torchins.rng as rng
+
+    if request.param == "native":
+        if rng.native_library() is None:
+            pytest.skip("native kernels unavailable")
+    else:
+        monkeypatch.setattr(rng, "native_library", lambda: None)
+    return request.param
+
+
+def test_both_generators_are_chunk_invariant(generator):
+    test_window_is_independent_of_chunking_and_batch()
+    s = NormalStream(3, "w", channels=2)
+    assert torch.equal(s.normal([5], 4000, 200, dtype=torch.float32), s.normal([5], 4000, 200, dtype=torch.float32))
+
+
+def test_native_normals_are_standard_normal_in_bulk_and_in_the_tail():
+    """4e6 draws from the native ziggurat: binned frequencies (chi-square), moments and both tail regions."""
+    import numpy as np
+
+    import torchins.rng as rng
+
+    if rng.native_library() is None:
+        pytest.skip("native kernels unavailable")
+    x = NormalStream(12, "bulk", 4).normal(list(range(250)), 0, 4000).numpy().ravel()
+    n = x.size
+    # 200 equiprobable bins: the statistic is chi-square(199); its 1 - 1e-6 quantile
+    edges = stats.norm.ppf(np.linspace(0, 1, 201)[1:-1])
+    counts = np.bincount(np.searchsorted(edges, x), minlength=200)
+    chi2 = float(((counts - n / 200) ** 2 / (n / 200)).sum())
+    assert chi2 < stats.chi2.ppf(1 - 1e-6, 199)
+    # moments: sd of the sample mean 1/sqrt(n), of the variance sqrt(2/n), of the 4th moment sqrt(96/n)
+    assert abs(x.mean()) < 5 / n**0.5
+    assert abs(x.var() - 1) < 5 * (2 / n) ** 0.5
+    assert abs((x**4).mean() - 3) < 5 * (96 / n) ** 0.5
+    # the tail beyond the ziggurat's base r = 3.654 is drawn by a separate method; Poisson 5-sd bounds
+    for thr in (3.6541528853610088, 4.5):
+        p = 2 * stats.norm.sf(thr)
+        k = int((np.abs(x) > thr).sum())
+        assert abs(k - n * p) < 5 * (n * p) ** 0.5 + 1, thr
+
+
+def test_float32_native_values_are_rounded_float64_draws():
+    import torchins.rng as rng
+
+    if rng.native_library() is None:
+        pytest.skip("native kernels unavailable")
+    s = NormalStream(1, "r", 3)
+    assert torch.equal(s.normal([0, 4], 10, 50, dtype=torch.float32), s.normal([0, 4], 10, 50).float())

@@ -213,7 +213,8 @@ def test_apply_gradients_skips_non_finite_and_clips():
 
 def test_train_improves_validation_and_keeps_the_best(small):
     traj, gnss, problem = small
-    wrong = ImuModel(gyro="WN(sigma2=3e-5) + AR1(phi=0.9, sigma2=1e-8)", accel="WN(sigma2=1e-4)")
+    # only the white noise is wrong (30x too large), so every gradient points it down
+    wrong = ImuModel(gyro="WN(sigma2=3e-5) + AR1(phi=0.99, sigma2=1e-8)", accel="WN(sigma2=1e-4)")
     model = LearnableModel(wrong, learn=["gyro.*"], tie_axes=True)
     seen = []
     res = train(model, problem, ["nll", "mse"], train_runs=4, val_runs=4, train_seed=3, val_seed=4, iterations=4,

@@ -105,6 +105,8 @@ def monte_carlo(
     progress: bool | Callable | None = None,
     workers: int | None = None,
     threads: int | None = None,
+    backend: str = "auto",
+    shared_gain: bool = False,
 ) -> MonteCarloResult:
     """Run `n_runs` replicates of the INS/GNSS filter along `trajectory` and collect errors and covariances.
 
@@ -124,6 +126,15 @@ def monte_carlo(
         collapses when other processes share the cores).
     threads: intra-op threads per worker; None: 1 on the CPU (torch's setting on other devices). The global
         torch setting is restored on return.
+    backend: "torch" (batched torch filter: any device and dtype, differentiable), "native" (the compiled CPU
+        filter of `torchins.native`, float64; an error where it cannot run) or "auto" (native where it can run,
+        else torch). Both give the same results up to rounding (about 1e-12 relative).
+    shared_gain: covariance-analysis mode (native backend): the covariance and the gains are those of one
+        noise-free replicate linearised along the true trajectory, computed once per step and shared by every
+        replicate, which then only propagates and corrects its own nominal state. Valid while the estimation
+        errors stay small enough that the filter's Jacobians at the estimate equal those at the truth (the
+        attitude error enters F through R [f]x): then NEES, coverage and errors match the full EKF within
+        Monte-Carlo error (see the tests), at a fraction of the cost. All replicates report the same covariance.
 
     Raises TorchinsError for inconsistent inputs and when a replicate diverges (naming the replicate and time).
     """
@@ -163,9 +174,13 @@ def monte_carlo(
     P0 = initial_covariance(p0)
 
     ekf = ErrorStateEKF(ss, dt, g)
+    if shared_gain and backend == "torch":
+        raise bad_input("monte_carlo", "shared_gain", True, "backend 'native' or 'auto' (the shared-gain mode "
+                        "runs in the compiled filter)")
+    native = _native_filter("native" if shared_gain else backend, ss, dt, g, gnss, plan.rows, dtype, device)
     ctx = _Context(ekf=ekf, source=source, seed=seed, gyro=gyro, accel=accel, p_ref=p_ref, v_ref=v_ref,
                    R_ref=R_ref, t=t_ep, gnss=gnss, plan=plan, out_epochs=out_epochs, P0=P0, dtype=dtype,
-                   device=device, time_chunk=time_chunk)
+                   device=device, time_chunk=time_chunk, native=native, shared_gain=bool(shared_gain))
 
     ids_all = list(range(first_run, first_run + n_runs))
     bar = Progress(n_runs, progress, float(n_runs) * K * ekf.n ** 2)
@@ -179,6 +194,7 @@ def monte_carlo(
             truth=repr(truth), filter_model=model_repr, state_labels=list(ss.labels), gnss=gnss.config(),
             p0=P0.tolist(), n_runs=n_runs, first_run=first_run, output_rate=float(output_rate), gravity=g,
             dtype=str(dtype).replace("torch.", ""), device=str(device),
+            backend="native" if native is not None else "torch", shared_gain=bool(shared_gain),
         ),
         seed=seed,
         versions=_versions(),
@@ -190,6 +206,26 @@ def monte_carlo(
         metadata=meta,
         **out,
     )
+
+
+BACKENDS = ("auto", "torch", "native")
+
+
+def _native_filter(backend, ss, dt, g, gnss, rows, dtype, device):
+    """The compiled filter when `backend` asks for it (or "auto" allows it), else None."""
+    if backend not in BACKENDS:
+        raise bad_input("monte_carlo", "backend", backend, " or ".join(repr(b) for b in BACKENDS))
+    if backend == "torch":
+        return None
+    from .ekf import _MEAS_ROWS
+    from .native.filter import NativeFilter, why_not
+
+    why = why_not(ss, dtype, device, rows)
+    if why is not None:
+        if backend == "native":
+            raise TorchinsError(f"monte_carlo: backend 'native' is unavailable: {why}")
+        return None
+    return NativeFilter(ss, dt, g, rows, gnss.sigmas(), _MEAS_ROWS)
 
 
 @contextlib.contextmanager
@@ -274,6 +310,8 @@ def _record(ctx: _Context, st: FilterState, k: int) -> dict:
 
 def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
     """All epochs of replicates `ids`; returns the stacked outputs (B, E, ...) on the CPU."""
+    if ctx.native is not None:
+        return _run_batch_native(ctx, ids, report)
     ekf, B, K = ctx.ekf, len(ids), ctx.p_ref.shape[0]
     n_samples = K - 1
     stream = ctx.source.open(ids, ctx.seed, n_samples, ctx.dtype, ctx.device)
@@ -315,6 +353,90 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
     if not records:
         raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
     return {key: torch.stack([r[key] for r in records], 1).cpu() for key in records[0]}
+
+
+def _run_batch_native(ctx: _Context, ids: list, report: Callable) -> dict:
+    """`_run_batch` with the compiled filter: the same draws, the same epochs, the outputs of `_record`."""
+    from .native.filter import as_c
+
+    nf, B, K = ctx.native, len(ids), ctx.p_ref.shape[0]
+    n_samples = K - 1
+    f64 = torch.float64
+    stream = ctx.source.open(ids, ctx.seed, n_samples, f64, "cpu")
+    err0 = initial_errors(ctx.seed, ids, ctx.P0, f64, "cpu")
+    p, v, R = perturbed_start(ctx.p_ref[0], ctx.v_ref[0], ctx.R_ref[0], err0)
+    x0 = ctx.ekf.ss.x0.detach().to(f64).expand(B, nf.S)
+    P0 = torch.block_diag(ctx.P0_t.detach(), torch.diag(ctx.ekf.ss.p0.detach()).to(f64)) if nf.S else ctx.P0_t
+    state = nf.start(p, v, R, x0, P0)
+    # shared-gain mode: the reference replicate starts on the truth and gets noise-free fixes
+    ref = nf.start(ctx.p_ref[:1], ctx.v_ref[:1], ctx.R_ref[:1], x0[:1], P0) if ctx.shared_gain else None
+    E = len(ctx.out_epochs)
+    outs = dict(p=np.empty((B, E, 3)), v=np.empty((B, E, 3)), R=np.empty((B, E, 3, 3)),
+                x=np.empty((B, E, max(nf.S, 1))), cov=np.empty((B, E, 6, 6)), var=np.empty((B, E, max(nf.S, 1))))
+    m = len(ctx.plan.rows)
+    epochs, out_epochs = ctx.plan.epochs, ctx.out_epochs
+    y_true = as_c(ctx.y_true)
+    imu_all = as_c(ctx.imu)
+
+    def fixes(k_lo, k_hi, t0):
+        """Fixes at epochs [k_lo, k_hi), as kernel steps relative to sample t0 (epoch t0 + 1 + step)."""
+        lo, hi = np.searchsorted(epochs, [k_lo, k_hi])
+        noise = ctx.gnss.noise(ctx.seed, ids, ctx.plan.index[lo:hi], f64, "cpu")
+        step = np.asarray(epochs[lo:hi], dtype=np.int64) - t0 - 1
+        return as_c(step, np.int64), as_c(y_true.reshape(-1, m)[lo:hi]), as_c(noise)
+
+    def outputs(k_lo, k_hi, t0):
+        lo, hi = np.searchsorted(out_epochs, [k_lo, k_hi])
+        return as_c(np.asarray(out_epochs[lo:hi], dtype=np.int64) - t0 - 1, np.int64), int(lo)
+
+    # epoch 0 (a fix there updates the prior before the first output)
+    fs, yt, yn = fixes(0, 1, 0)
+    os_, e0 = outputs(0, 1, 0)
+    no_imu = np.zeros((0, 6))
+    nf.run(state, B, np.zeros((B, 0, 6)), no_imu, fs, yt, yn, os_, e0, outs, ref)
+    n_done = len(os_)  # output epochs recorded so far
+    for t0 in range(0, n_samples, ctx.time_chunk):
+        Tc = min(ctx.time_chunk, n_samples - t0)
+        gn, an = stream.next(Tc)
+        noise = as_c(torch.cat([gn, an], 2))  # (B, Tc, 6)
+        fs, yt, yn = fixes(t0 + 1, t0 + Tc + 1, t0)
+        os_, e0 = outputs(t0 + 1, t0 + Tc + 1, t0)
+        nf.run(state, B, noise, imu_all[t0 : t0 + Tc], fs, yt, yn, os_, e0, outs, ref)
+        ok = nf.finite(state, B)
+        if not ok.all():
+            _diverged(ctx, ids, int((~ok).nonzero()[0][0]), outs, n_done, t0 + Tc)
+        n_done = e0 + len(os_)
+        report((t0 + Tc) / n_samples)
+    if not E:
+        raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
+    ep = torch.as_tensor(out_epochs)
+    t = {k: torch.from_numpy(a) for k, a in outs.items()}
+    R_out = t["R"]
+    S = nf.S
+    return dict(
+        position_error=t["p"] - ctx.p_ref[ep].cpu(),
+        velocity_error=t["v"] - ctx.v_ref[ep].cpu(),
+        orientation_error=so3.log(R_out.mT @ ctx.R_ref[ep].cpu()),
+        covariance=t["cov"],
+        sensor_states=t["x"][..., :S],
+        sensor_variances=t["var"][..., :S],
+    )
+
+
+def _diverged(ctx: _Context, ids, b: int, outs: dict, n_done: int, k_end: int) -> None:
+    """Raise naming replicate b of the native batch and the output epochs around its divergence."""
+    t_bad = ctx.t[min(k_end, len(ctx.t) - 1)]
+    t_good = ctx.t[ctx.out_epochs[n_done - 1]] if n_done else ctx.t[0]
+    e_end = int(np.searchsorted(ctx.out_epochs, k_end + 1))
+    for e in range(n_done, e_end):
+        if not (np.isfinite(outs["p"][b, e]).all() and np.isfinite(outs["cov"][b, e]).all()):
+            t_bad = ctx.t[int(ctx.out_epochs[e])]
+            break
+        t_good = ctx.t[int(ctx.out_epochs[e])]
+    raise TorchinsError(
+        f"monte_carlo: replicate {ids[b]} diverged (non-finite state or covariance) between t = {t_good:.6g} s "
+        f"and t = {t_bad:.6g} s: expected a filter model and GNSS setup that keep the covariance finite"
+    )
 
 
 def _check_finite(ctx: _Context, st: FilterState, ids, records, n_rec0: int, k_end: int) -> None:

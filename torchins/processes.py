@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from .errors import TorchinsError, bad_input
-from .rng import NormalStream, check_seed
+from .rng import NormalStream, native_library, check_seed
 
 Value = "float | torch.Tensor | None"
 
@@ -931,6 +931,11 @@ class ProcessStream:
             self._qn_prev[:, j] = z0[:, c]
         for j, c in enumerate(plan.rc_init):
             torch.mul(z0[:, c], plan.rc_sigma[j], out=self._rc[:, j])
+        self._native = None
+        if self.device.type == "cpu" and dtype == torch.float64 and native_library() is not None:
+            from .native.sampling import NativeSampler
+
+            self._native = NativeSampler(plan, self.n_axes, BLOCK)
 
     @property
     def batch_size(self) -> int:
@@ -965,15 +970,32 @@ class ProcessStream:
             want = max(need, self.horizon - self._computed)
         n = min(n_max, -(-want // BLOCK))
         rows = max(1, _UNIT // (n * BLOCK * C))  # replicates per work unit
-        shape = (B, n * BLOCK, self.n_axes)
+        length = n * BLOCK
+        if self._native is not None and self.horizon is not None:
+            # the compiled sampler works at any offset: nothing past the horizon is computed
+            length = min(length, want)
+        shape = (B, length, self.n_axes)
         if _ops_for(self.device) is _NUMPY_OPS:  # keeps torch's intra-op threads out of the CPU path
             buf = torch.from_numpy(np.zeros(shape, dtype=np.float64 if self.dtype == torch.float64 else np.float32))
         else:
             buf = torch.zeros(shape, dtype=self.dtype, device=self.device)
         for r0 in range(0, B, rows):
             self._compute(buf[r0 : r0 + rows], r0, self._computed)
-        self._computed += n * BLOCK
+        self._computed += length
         self._buf, self._pos = buf, 0
+
+    def _compute_native(self, out: torch.Tensor, rows: slice, t0: int):
+        """`_compute` by the compiled sampler: its own normals (`NormalStream` keys), sequential recursions."""
+        ids = self.ids[rows]
+        nS = out.shape[1]
+        keys = self._innov.block_keys(ids, t0, nS) if self._innov is not None else np.zeros((len(ids), 1), np.uint64)
+        parts = [np.ascontiguousarray(a[rows].numpy()) for a in (self._xi, self._qn_prev, self._rc)]
+        o = out.numpy()
+        if not o.flags.c_contiguous:  # pragma: no cover - buffers are allocated contiguous
+            raise TorchinsError("sampler: internal buffer not contiguous")
+        self._native.add(np.ascontiguousarray(keys), t0, nS, *parts, o)
+        self._xi[rows] = torch.from_numpy(parts[0])
+        self._qn_prev[rows] = torch.from_numpy(parts[1])
 
     def _compute(self, out: torch.Tensor, r0: int, t0: int):
         """Add samples [t0, t0 + nS) of replicates ids[r0:r0 + Bg] into `out` (Bg, nS, n_axes), zero on entry;
@@ -982,6 +1004,9 @@ class ProcessStream:
         plan = self.plan
         Bg, nS = out.shape[0], out.shape[1]
         rows = slice(r0, r0 + Bg)
+        if self._native is not None:
+            self._compute_native(out, rows, t0)
+            return
         z = self._innov.normal(self.ids[rows], t0, nS, dtype=self.dtype, device=self.device) if plan.n_innov else None
         ops = _ops_for(self.device)
         a = ops.wrap

@@ -6,12 +6,15 @@ that (a draw's values depend on everything drawn before it), so time is cut into
 samples and each (tag, replicate, block) gets its own generator, seeded by a 64-bit hash of the key. Any window
 [t0, t0 + T) is then assembled from its blocks, identically for every chunking.
 
-On CPU each block comes from numpy's SFC64 generator (ziggurat normals); on CUDA from torch's generator on the
-device. Values depend on the dtype and on the device type; within one of them they are bit-for-bit reproducible,
-whatever the thread count.
+On CPU each block comes from the compiled xoshiro256++ generator with ziggurat normals of `torchins.native`
+(float32 values are the float64 draws rounded), or, where those kernels cannot be built, from numpy's SFC64
+generator (ziggurat normals); on CUDA from torch's generator on the device. Values depend on the generator
+(native, numpy or CUDA) and on the dtype; within one of them they are bit-for-bit reproducible, whatever the
+thread count.
 """
 from __future__ import annotations
 
+import ctypes
 import zlib
 from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
@@ -48,6 +51,25 @@ def check_seed(seed, where: str = "seed") -> int:
     return seed
 
 
+def native_library():
+    """The compiled kernels (`torchins.native.library`), or None."""
+    from .native import library
+
+    return library()
+
+
+def parallel_rows(fill, n_rows: int, size: int) -> None:
+    """fill(range) over rows 0..n_rows-1, split across torch's intra-op thread count when the work (`size`
+    values) is large; `fill` must release the GIL (numpy generators and the native kernels do)."""
+    workers = min(torch.get_num_threads(), n_rows) if size >= _PARALLEL_MIN else 1
+    if workers <= 1:
+        fill(range(n_rows))
+        return
+    step = -(-n_rows // workers)
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(fill, [range(i, min(i + step, n_rows)) for i in range(0, n_rows, step)]))
+
+
 class NormalStream:
     """Standard normal samples `(B, T, channels)` for replicates `ids` over samples `[t0, t0 + T)`.
 
@@ -72,8 +94,36 @@ class NormalStream:
         device = torch.device(device)
         ids = [int(i) for i in (ids.tolist() if isinstance(ids, torch.Tensor) else ids)]
         if device.type == "cpu":
+            if native_library() is not None:
+                return torch.from_numpy(self._normal_native(ids, t0, T, dtype))
             return torch.from_numpy(self._normal_numpy(ids, t0, T, dtype))
         return self._normal_torch(ids, t0, T, dtype, device)
+
+    def block_keys(self, ids: Sequence[int], t0: int, T: int) -> np.ndarray:
+        """(B, nb) uint64 seeds of the blocks covering samples [t0, t0 + T) of replicates `ids`."""
+        b0 = t0 // self.block
+        b1 = (t0 + T - 1) // self.block + 1 if T else b0
+        return np.array([[derive_seed(self.seed, self.tag, i, b) for b in range(b0, b1)] for i in ids],
+                        dtype=np.uint64).reshape(len(ids), b1 - b0)
+
+    def _normal_native(self, ids: list, t0: int, T: int, dtype: torch.dtype) -> np.ndarray:
+        from .native import pointer
+
+        if dtype not in (torch.float64, torch.float32):
+            raise bad_input("NormalStream", "dtype", dtype, "torch.float64 or torch.float32")
+        lib = native_library()
+        keys = self.block_keys(ids, t0, T)
+        out = np.empty((len(ids), T, self.channels), dtype=np.float64)
+        i64 = ctypes.c_int64
+
+        def fill(rows: range):
+            if len(rows):
+                lib.tins_normals(i64(len(rows)), i64(self.channels), i64(self.block), i64(t0), i64(T),
+                                 pointer(np.ascontiguousarray(keys[rows.start : rows.stop])), i64(keys.shape[1]),
+                                 pointer(out[rows.start : rows.stop]))
+
+        parallel_rows(fill, len(ids), out.size)
+        return out if dtype == torch.float64 else out.astype(np.float32)
 
     def _blocks(self, t0: int, T: int):
         """(block index, slice in the block, slice in the window) of each block overlapping [t0, t0 + T)."""
@@ -99,13 +149,7 @@ class NormalStream:
                     g = np.random.Generator(np.random.SFC64(derive_seed(self.seed, self.tag, ids[r], b)))
                     out[r, dst] = g.standard_normal((self.block, self.channels), dtype=np_dtype)[src]
 
-        workers = min(torch.get_num_threads(), len(ids)) if out.size >= _PARALLEL_MIN else 1
-        if workers <= 1:
-            fill(range(len(ids)))
-        else:
-            step = -(-len(ids) // workers)
-            with ThreadPoolExecutor(workers) as pool:
-                list(pool.map(fill, [range(i, min(i + step, len(ids))) for i in range(0, len(ids), step)]))
+        parallel_rows(fill, len(ids), out.size)
         return out
 
     def _normal_torch(self, ids: list, t0: int, T: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:

@@ -1,0 +1,114 @@
+"""The compiled error-state EKF (ekf.c) behind the interface the Monte-Carlo engine needs.
+
+`NativeFilter(ss, dt, g, rows, sigmas)` holds the model constants; `start` packs the initial states of B
+replicates into groups of `LANES` (the last group padded with copies of the last replicate, whose results are
+discarded); `run` steps a time chunk and writes the outputs of its output epochs. All arrays are float64 numpy.
+"""
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+import torch
+
+from ..errors import TorchinsError
+from . import LANES, library, pointer, unavailable
+
+_c_i64 = ctypes.c_int64
+_ptr = ctypes.c_void_p
+
+
+class _Model(ctypes.Structure):
+    _fields_ = [("S", _c_i64), ("n", _c_i64), ("m", _c_i64), ("has_drift", _c_i64), ("has_cross", _c_i64),
+                ("dt", ctypes.c_double), ("g", ctypes.c_double),
+                ("phi", _ptr), ("q", _ptr), ("c", _ptr), ("drift", _ptr), ("xq", _ptr), ("chan", _ptr),
+                ("white", _ptr), ("hidx", _ptr), ("hsign", _ptr), ("rdiag", _ptr)]
+
+
+MAX_ROWS = 8  # measurement rows per fix handled by the kernel
+
+
+def why_not(ss, dtype, device, rows) -> str | None:
+    """None when the native filter can run this request, else the reason."""
+    if torch.device(device).type != "cpu":
+        return f"the native filter runs on the CPU (device {device} requested)"
+    if dtype != torch.float64:
+        return f"the native filter computes in float64 ({dtype} requested)"
+    if any(isinstance(t, torch.Tensor) and t.requires_grad for t in (ss.phi, ss.q, ss.white, ss.cross, ss.drift)):
+        return "the filter model's parameters require gradients (only the torch filter is differentiable)"
+    if len(rows) > MAX_ROWS:
+        return f"more than {MAX_ROWS} measurement rows per fix"
+    return unavailable()
+
+
+class NativeFilter:
+    """Constants of the compiled filter for one `StateSpace`, IMU period dt (s), gravity g (m/s^2) and the
+    measured components `rows` (`GNSS.rows`) with their standard deviations `sigmas`."""
+
+    def __init__(self, ss, dt: float, g: float, rows, sigmas, rows_to_state: dict):
+        why = why_not(ss, torch.float64, "cpu", rows)
+        if why:
+            raise TorchinsError(f"monte_carlo: backend 'native' is unavailable: {why}")
+        self.lib = library()
+        self.lib.tins_ekf_stride.restype = _c_i64
+        self.lib.tins_lanes.restype = _c_i64
+        if int(self.lib.tins_lanes()) != LANES:
+            raise TorchinsError("torchins native kernels: lane count mismatch (stale build)")
+        f64 = lambda t: np.ascontiguousarray(np.asarray(torch.as_tensor(t).detach().cpu(), dtype=np.float64))  # noqa: E731
+        self.S = ss.n
+        self.n = 9 + self.S
+        self.m = len(rows)
+        self._arrays = dict(
+            phi=f64(ss.phi), q=f64(ss.q), c=f64(ss.c), drift=f64(ss.drift),
+            xq=f64(ss.c.abs() * ss.cross), chan=np.ascontiguousarray(ss.channel.cpu().numpy(), dtype=np.int64),
+            white=f64(ss.white),
+            hidx=np.array([rows_to_state[r][0] for r in rows], dtype=np.int64),
+            hsign=np.array([rows_to_state[r][1] for r in rows], dtype=np.float64),
+            rdiag=np.asarray(sigmas, dtype=np.float64) ** 2,
+        )
+        for a in self._arrays.values():  # a zero-size array still needs a valid pointer
+            assert a.flags.c_contiguous
+        self._arrays = {k: (v if v.size else np.zeros(1, v.dtype)) for k, v in self._arrays.items()}
+        self.model = _Model(self.S, self.n, self.m, int(ss.has_drift), int(ss.has_cross), float(dt), float(g),
+                            *[pointer(self._arrays[k]) for k in ("phi", "q", "c", "drift", "xq", "chan", "white",
+                                                                  "hidx", "hsign", "rdiag")])
+        self.stride = int(self.lib.tins_ekf_stride(_c_i64(self.S)))
+
+    def start(self, p: torch.Tensor, v: torch.Tensor, R: torch.Tensor, x: torch.Tensor, P: torch.Tensor) -> np.ndarray:
+        """Group state (ng, stride, LANES) from p (B, 3), v (B, 3), R (B, 3, 3), x (B, S), P (n, n) common."""
+        B = p.shape[0]
+        ng = -(-B // LANES)
+        cols = torch.cat([p, v, R.reshape(B, 9), x.reshape(B, self.S),
+                          P.reshape(1, -1).expand(B, self.n * self.n)], 1).to(torch.float64)  # (B, stride)
+        pad = ng * LANES - B
+        if pad:
+            cols = torch.cat([cols, cols[-1:].expand(pad, -1)], 0)
+        return np.ascontiguousarray(cols.reshape(ng, LANES, self.stride).permute(0, 2, 1).cpu().numpy())
+
+    def finite(self, state: np.ndarray, B: int) -> np.ndarray:
+        """(B,) bool: whether every state and covariance entry of each replicate is finite."""
+        ok = np.isfinite(state).all(axis=1).reshape(-1)
+        return ok[:B]
+
+    def run(self, state: np.ndarray, B: int, noise: np.ndarray, imu: np.ndarray, fix_step: np.ndarray,
+            ytrue: np.ndarray, ynoise: np.ndarray, out_step: np.ndarray, e0: int, outs: dict,
+            shared_ref: np.ndarray | None = None) -> None:
+        """Steps 0..T-1 (see ekf.c `tins_ekf_run`): noise (B, T, 6), imu (T, 6); fixes at steps fix_step (J,)
+        with ytrue (J, m) and ynoise (B, J, m); outputs at steps out_step, written into `outs` (B, E, ...)
+        from epoch index e0. Step -1 means before the first sample. With `shared_ref` (the group state of the
+        noise-free reference replicate, from `start`), the shared-gain mode (`tins_ekf_shared_run`)."""
+        T = imu.shape[0]
+        E = outs["p"].shape[1]
+        head = [ctypes.byref(self.model)] + ([] if shared_ref is None else [pointer(shared_ref)])
+        fn = self.lib.tins_ekf_run if shared_ref is None else self.lib.tins_ekf_shared_run
+        args = head + [pointer(state), _c_i64(B), _c_i64(T), pointer(noise), pointer(imu),
+                _c_i64(len(fix_step)), pointer(fix_step), pointer(ytrue), pointer(ynoise),
+                _c_i64(len(out_step)), pointer(out_step), _c_i64(E), _c_i64(e0)]
+        args += [pointer(outs[k]) for k in ("p", "v", "R", "x", "cov", "var")]
+        if fn(*args) != 0:
+            raise MemoryError("native filter: scratch allocation failed")
+
+
+def as_c(a, dtype=np.float64) -> np.ndarray:
+    """C-contiguous numpy array (a copy only where needed) of a tensor or array."""
+    return np.ascontiguousarray(np.asarray(a.detach().cpu() if isinstance(a, torch.Tensor) else a, dtype=dtype))
