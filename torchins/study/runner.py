@@ -95,8 +95,9 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
     """Run every cell of the validated study `sc` that `out` does not hold yet; write each atomically.
 
     out: the output folder (layout in `torchins.study.store`). It must be new, empty, or hold this same study
-    (same digest: a rerun skips its finished cells and retries failed ones); another study's folder is an error
-    raised before any work, unless `overwrite` discards its results first.
+    (same digest: a rerun skips its finished cells, retries failed ones and removes the temporary files of a
+    killed run); another study's folder is an error raised before any work, unless `overwrite` discards its
+    results first. One folder is written by one run at a time.
     executor: a `SerialExecutor` (default) or `FuturesExecutor` (process pool, Dask; see `executor`).
     progress: True (stderr lines with an ETA), False, or a callable(done_cells, total_cells, eta_s).
     """
@@ -105,6 +106,7 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
     store.check(sc.digest, sc.name, overwrite=overwrite)
     if overwrite:
         store.clear()
+    store.remove_temporaries()
     desc = study_description(sc)
     old = store.study()
     if old is not None:

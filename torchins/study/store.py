@@ -29,8 +29,11 @@ Layout of an output folder `OUT`:
     z = np.load("OUT/cells/i003-GMWM.npz"); meta = json.load(open("OUT/cells/i003-GMWM.json"))
 
 A cell is finished when its `.json` says status "ok" with the study's digest and its `.npz` exists: the
-`.npz` is replaced into place first, the `.json` last, each through a temporary file and `os.replace`, so a
-killed run leaves either a whole cell or none.
+`.result.npz` and `.npz` are replaced into place first, the `.json` last, each through a temporary file and
+`os.replace`, so a killed run leaves either a whole cell or none (files of a cell without its `.json` are
+ignored and rewritten). Temporaries are hidden names ending in `.tmp` (`.<name>.<random>.tmp`, a file or a
+folder), never `*.npz` or `*.json`. A run removes those a killed run left behind before it starts, hence a
+folder is written by one run at a time.
 """
 from __future__ import annotations
 
@@ -134,7 +137,7 @@ class Store:
             raise TorchinsError(f"{self.root}: exists and is not a folder: expected an output folder")
         old = self.study()
         if old is None:
-            if any(self.root.iterdir()):
+            if not self._holds_nothing():
                 raise TorchinsError(f"{self.root}: not empty and holds no study (no study.json): expected a new or "
                                     "empty folder, or one written by a previous run of this study")
             return
@@ -143,6 +146,16 @@ class Store:
                 f"{self.root}: holds the results of another study ({old.get('name')!r}, digest {old.get('digest')}, "
                 f"from {old.get('source')}); this one ({name!r}) has digest {digest}: its configuration, data files "
                 "or sizes differ. Expected a new folder (--out DIR) or --overwrite to discard the old results")
+
+    def _holds_nothing(self) -> bool:
+        """Whether the folder is empty but for what a run killed before its study.json leaves (an empty cells/,
+        temporaries)."""
+        tmp = set(self.temporaries())
+        for p in self.root.iterdir():
+            if p in tmp or (p == self.cells_dir and p.is_dir() and all(q in tmp for q in p.iterdir())):
+                continue
+            return False
+        return True
 
     def clear(self) -> None:
         """Remove what a study writes here (and nothing else)."""
@@ -154,6 +167,21 @@ class Store:
             p = self.root / name
             if p.is_file():
                 p.unlink()
+
+    def temporaries(self) -> list[pathlib.Path]:
+        """Temporary files and folders of unfinished writes (`atomic_write`, `write_cell`) in the folder."""
+        found = [p for p in self.root.glob(".*.tmp")
+                 if p.name.startswith((".study.json.", ".cells.csv."))] if self.root.is_dir() else []
+        return found + (sorted(self.cells_dir.glob(".*.tmp")) if self.cells_dir.is_dir() else [])
+
+    def remove_temporaries(self) -> None:
+        """Remove what a killed run was writing (it cannot have cleaned up); not safe while another run writes."""
+        for p in self.temporaries():
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
 
     def init(self, study: dict) -> None:
         self.cells_dir.mkdir(parents=True, exist_ok=True)
@@ -184,7 +212,9 @@ class Store:
         """Write a cell: its full result (optional) and arrays first, its metadata (the completion mark) last."""
         self.cells_dir.mkdir(parents=True, exist_ok=True)
         if result is not None:
-            result.save(self.cells_dir / f"{cell}.result.npz")
+            # saved in a private folder: the result's own temporary name ends in .npz, which readers glob
+            with tempfile.TemporaryDirectory(prefix=f".{cell}.result.", suffix=".tmp", dir=self.cells_dir) as tmp:
+                os.replace(result.save(pathlib.Path(tmp) / "result.npz"), self.cells_dir / f"{cell}.result.npz")
         if arrays is not None:
             write_npz(self.arrays_path(cell), arrays)
         write_json(self.meta_path(cell), dict(meta, format=CELL_FORMAT, cell=cell))
