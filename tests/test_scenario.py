@@ -176,6 +176,17 @@ def test_digest_tracks_what_changes_results(tmp_path):
     assert load_scenario(q).digest != d1
 
 
+def test_digest_names_the_random_generator(tmp_path, monkeypatch):
+    """The compiled and the numpy generators draw different numbers: a study never mixes them."""
+    import torchins.rng
+
+    p = write(tmp_path, sweep())
+    d0 = load_scenario(p).digest
+    native = torchins.rng.native_library() is not None
+    monkeypatch.setattr(torchins.rng, "native_library", lambda: None)
+    assert (load_scenario(p).digest != d0) == native
+
+
 def test_overrides():
     d = apply_overrides({"a": {"b": 1}}, ["a.c=[1, 2]", "x.y.z=true", "a.b=3.5"], "f")
     assert d == {"a": {"b": 3.5, "c": [1, 2]}, "x": {"y": {"z": True}}}

@@ -742,7 +742,18 @@ def _outputs(sec: Section, filters: dict) -> dict:
                 alpha=sec.number("alpha", 0.05, lo=0, hi=1, lo_open=True), runs=sec.boolean("runs", False))
 
 
-def _digest(config: dict, hashes: dict) -> str:
+def random_generator(device: str) -> str:
+    """Which generator draws the random numbers on `device` ("native", "numpy" or the device type): results
+    depend on it, so it is part of a study's digest and a study never mixes two generators' draws."""
+    dev = torch.device(device)
+    if dev.type != "cpu":
+        return dev.type
+    from .rng import native_library
+
+    return "native" if native_library() is not None else "numpy"
+
+
+def _digest(config: dict, hashes: dict, generator: str) -> str:
     d = copy.deepcopy(config)
     for path in UNHASHED:
         node = d
@@ -750,7 +761,8 @@ def _digest(config: dict, hashes: dict) -> str:
             node = node.get(k) if isinstance(node, dict) else None
         if isinstance(node, dict):
             node.pop(path[-1], None)
-    payload = json.dumps({"config": d, "files": sorted(hashes.values())}, sort_keys=True, default=str)
+    payload = json.dumps({"config": d, "files": sorted(hashes.values()), "generator": generator}, sort_keys=True,
+                         default=str)
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -823,7 +835,7 @@ def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
         truth_text=[t[2] for t in truth], instances=inst, selected=selected, axis=axis, unit=unit,
         calibration=calib, filters=filters, initial=initial, n_runs=n_runs_, seed=seed_, output_rate=output_rate,
         device=device_, dtype=dtype, chunk_size=chunk, threads=threads, outputs=outputs, source=str(path), config=data,
-        digest=_digest(data, hashes),
+        digest=_digest(data, hashes, random_generator(device_)),
     )
 
 
