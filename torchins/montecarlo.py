@@ -185,7 +185,9 @@ def monte_carlo(
     ids_all = list(range(first_run, first_run + n_runs))
     bar = Progress(n_runs, progress, float(n_runs) * K * ekf.n ** 2)
     parts = _run_all(ctx, ids_all, chunk_size, workers, threads, bar)
-    out = {k: torch.cat([p[k] for p in parts], 0) for k in parts[0]}
+    out = {}
+    for k in list(parts[0]):  # key by key, releasing the batches' arrays as they are joined (peak memory)
+        out[k] = torch.cat([p.pop(k) for p in parts], 0) if len(parts) > 1 else parts[0].pop(k)
 
     meta = dict(
         config=dict(
@@ -411,12 +413,11 @@ def _run_batch_native(ctx: _Context, ids: list, report: Callable) -> dict:
         raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
     ep = torch.as_tensor(out_epochs)
     t = {k: torch.from_numpy(a) for k, a in outs.items()}
-    R_out = t["R"]
     S = nf.S
-    return dict(
-        position_error=t["p"] - ctx.p_ref[ep].cpu(),
-        velocity_error=t["v"] - ctx.v_ref[ep].cpu(),
-        orientation_error=so3.log(R_out.mT @ ctx.R_ref[ep].cpu()),
+    return dict(  # errors computed in place of the states where they can be (peak memory)
+        position_error=t["p"].sub_(ctx.p_ref[ep].cpu()),
+        velocity_error=t["v"].sub_(ctx.v_ref[ep].cpu()),
+        orientation_error=so3.log(t.pop("R").mT @ ctx.R_ref[ep].cpu()),
         covariance=t["cov"],
         sensor_states=t["x"][..., :S],
         sensor_variances=t["var"][..., :S],

@@ -1,0 +1,104 @@
+"""GPU check: filter throughput on a CUDA device and the consistency test there, printed as one table.
+
+    python experiments/gpu_check.py                  # on a machine with an NVIDIA GPU (takes a few minutes)
+    python experiments/gpu_check.py --device cpu --quick   # the same script on the CPU, tiny sizes (smoke test)
+
+Throughput: the batched torch filter (the compiled kernels are CPU-only) on the 24-state model (gyro WN + 2 AR1,
+accel WN + 3 AR1 per axis), float64 and float32, B from 1024 to 65536 (or up to --max-batch), a 2 s flight at
+100 Hz after a warm-up run, replicate-steps per second = B x steps / wall time (synchronised). The consistency
+check runs a filter with the true model on a 60 s survey flight with a 20 s outage and reports the
+time-averaged NEES (expected 6) and the fraction of epochs inside the 70% region (expected 0.7) with their
+Monte-Carlo standard errors, as tests/test_consistency.py does.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import platform
+import sys
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from scipy import stats  # noqa: E402
+
+from torchins.aiding import GNSS  # noqa: E402
+from torchins.generators import figure_eight, fixed_wing_survey  # noqa: E402
+from torchins.montecarlo import monte_carlo  # noqa: E402
+from torchins.processes import AR1, WN  # noqa: E402
+from torchins.statespace import ImuModel  # noqa: E402
+
+
+def gm(tau: float, sd: float, f: float = 100.0) -> AR1:
+    phi = math.exp(-1.0 / (tau * f))
+    return AR1(phi, sd * sd * (1 - phi * phi))
+
+
+MODEL24 = ImuModel(gyro=WN(1e-6) + gm(5.0, 5e-5) + gm(200.0, 1e-4),
+                   accel=WN(1e-4) + gm(10.0, 2e-3) + gm(100.0, 5e-3) + gm(1000.0, 5e-3))
+TRUE = ImuModel(gyro=WN(1e-6) + gm(5.0, 5e-5) + gm(200.0, 1e-4), accel=WN(1e-4) + gm(100.0, 5e-3))
+
+
+def sync(device: str) -> None:
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize()
+
+
+def throughput(device: str, B: int, dtype, duration: float) -> float:
+    traj = figure_eight(duration=duration, freq=100.0)
+    kw = dict(n_runs=B, seed=0, device=device, dtype=dtype, chunk_size=B, backend="torch", progress=False)
+    monte_carlo(figure_eight(duration=0.5, freq=100.0), MODEL24, MODEL24, GNSS(), **kw)  # warm-up
+    sync(device)
+    t = time.perf_counter()
+    monte_carlo(traj, MODEL24, MODEL24, GNSS(), **kw)
+    sync(device)
+    return B * (len(traj) - 2) / (time.perf_counter() - t)
+
+
+def consistency(device: str, n_runs: int) -> dict:
+    traj = fixed_wing_survey(duration=60.0, freq=100.0)
+    gnss = GNSS(rate=1.0, sigma_h=1.0, sigma_v=2.0, outages=[(25.0, 45.0)])
+    r = monte_carlo(traj, TRUE, TRUE, gnss, n_runs=n_runs, seed=3, device=device, chunk_size=n_runs, backend="torch")
+    e = torch.cat([r.position_error, r.orientation_error], -1)
+    q = torch.einsum("nei,neij,nej->ne", e, torch.linalg.inv(r.covariance), e).numpy()
+    nees, inside = q.mean(1), (q <= stats.chi2.ppf(0.7, 6)).mean(1)
+    se = lambda x: float(x.std(ddof=1) / np.sqrt(len(x)))  # noqa: E731
+    return dict(n_runs=n_runs, nees=float(nees.mean()), nees_se=se(nees), coverage=float(inside.mean()),
+                coverage_se=se(inside))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test)")
+    p.add_argument("--max-batch", type=int, default=65536)
+    p.add_argument("--out", default=None, help="also write the figures as JSON")
+    a = p.parse_args(argv)
+    if a.device.startswith("cuda") and not torch.cuda.is_available():
+        print("gpu_check: no CUDA device here (use --device cpu for a smoke test)", file=sys.stderr)
+        return 2
+    name = torch.cuda.get_device_name(a.device) if a.device.startswith("cuda") else platform.processor() or "cpu"
+    print(f"device: {a.device} ({name}); torch {torch.__version__}; python {platform.python_version()}")
+    batches = [64, 256] if a.quick else [b for b in (1024, 4096, 16384, 65536) if b <= a.max_batch]
+    duration = 0.3 if a.quick else 2.0
+    rows = []
+    print(f"{'B':>7} {'dtype':>8} {'replicate-steps/s':>18}")
+    for dtype in (torch.float64, torch.float32):
+        for B in batches:
+            rate = throughput(a.device, B, dtype, duration)
+            rows.append(dict(B=B, dtype=str(dtype).replace("torch.", ""), replicate_steps_per_s=rate))
+            print(f"{B:>7} {rows[-1]['dtype']:>8} {rate:>18.4g}", flush=True)
+    c = consistency(a.device, 40 if a.quick else 500)
+    print(f"consistency (N = {c['n_runs']}): time-averaged NEES {c['nees']:.3f} +- {c['nees_se']:.3f} (expected 6), "
+          f"70% region {c['coverage']:.3f} +- {c['coverage_se']:.3f} (expected 0.7)")
+    if a.out:
+        pathlib.Path(a.out).write_text(json.dumps(dict(device=a.device, name=name, rows=rows, consistency=c), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
