@@ -48,13 +48,21 @@ def test_model_has_24_states():
 @pytest.mark.parametrize("B,workers,chunk", [(1, 1, None), (64, 1, None), (1024, 1, None), (1024, 2, None),
                                               (1024, None, 256)], ids=["1", "64", "1024", "1024-2workers",
                                                                        "1024-defaults"])
-def test_bench_batched_filter(benchmark, traj, B, workers, chunk):
+@pytest.mark.parametrize("mode", ["torch", "native", "shared-gain"])
+def test_bench_batched_filter(benchmark, traj, B, workers, chunk, mode):
     """B replicates in one batch (workers=1), split over 2 workers, or with the engine's defaults
-    (batches of 256 replicates, one worker per core)."""
+    (batches of 256 replicates, one worker per core); torch or compiled filter, or the shared-gain mode."""
+    if mode != "torch":
+        from torchins.native import unavailable
+
+        if unavailable():
+            pytest.skip(f"native kernels unavailable: {unavailable()}")
     truth = ModelNoise(gyro=GYRO, accel=ACCEL)
+    kw = dict(backend="torch") if mode == "torch" else dict(backend="native", shared_gain=mode == "shared-gain")
 
     def go():
-        return monte_carlo(traj, truth, MODEL, GNSS_1HZ, n_runs=B, seed=0, chunk_size=chunk or B, workers=workers)
+        return monte_carlo(traj, truth, MODEL, GNSS_1HZ, n_runs=B, seed=0, chunk_size=chunk or B, workers=workers,
+                           **kw)
 
     r = benchmark.pedantic(go, rounds=1 if B < 1024 else 2, iterations=1, warmup_rounds=0)
     assert r.position_error.shape == (B, len(r.times), 3) and len(r.times) == int(traj.duration) and bool(torch.isfinite(r.covariance).all())
