@@ -395,12 +395,11 @@ def _run_batch_native(ctx: _Context, ids: list, report: Callable) -> dict:
     fs, yt, yn = fixes(0, 1, 0)
     os_, e0 = outputs(0, 1, 0)
     no_imu = np.zeros((0, 6))
-    nf.run(state, B, np.zeros((B, 0, 6)), no_imu, fs, yt, yn, os_, e0, outs, ref)
+    nf.run(state, B, None, no_imu, fs, yt, yn, os_, e0, outs, ref)
     n_done = len(os_)  # output epochs recorded so far
     for t0 in range(0, n_samples, ctx.time_chunk):
         Tc = min(ctx.time_chunk, n_samples - t0)
-        gn, an = stream.next(Tc)
-        noise = as_c(torch.cat([gn, an], 2))  # (B, Tc, 6)
+        noise = stream.next(Tc)  # gyro, accel (B, Tc, 3), read in place by the kernel
         fs, yt, yn = fixes(t0 + 1, t0 + Tc + 1, t0)
         os_, e0 = outputs(t0 + 1, t0 + Tc + 1, t0)
         nf.run(state, B, noise, imu_all[t0 : t0 + Tc], fs, yt, yn, os_, e0, outs, ref)

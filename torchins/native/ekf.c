@@ -300,6 +300,11 @@ static void cov_out(const tins_model *md, const vd *P, int l, double *cov, doubl
         }
 }
 
+typedef struct { /* IMU noise: sample t of replicate b, axis a at gyro[b * gyro_row + 3 t + a] (accel alike) */
+    const double *gyro, *accel;
+    int64_t gyro_row, accel_row;
+} tins_noise;
+
 typedef struct { /* outputs (B, E, .) and where this call writes them */
     int64_t E, e0;
     double *p, *v, *R, *x, *cov, *var;
@@ -331,14 +336,14 @@ int64_t tins_ekf_stride(int64_t S) { return 15 + S + (9 + S) * (9 + S); }
 
 int64_t tins_lanes(void) { return TINS_L; }
 
-/* The time loop of one group. Step i propagates with IMU sample i (noise (B, T, 6), NULL for none, plus the
+/* The time loop of one group. Step i propagates with IMU sample i (the noise, NULL for none, plus the
  * noise-free imu (T, 6)); then the fixes with fix_step == i are applied (y = ytrue (nfix, m) + ynoise
  * (B, nfix, m), NULL for none); then the outputs with out_step == i are recorded. Step -1 entries act before the
  * first propagation. Full filter when gains is NULL (its gains are stored in Kout (nfix, n, m) and its output
  * covariances in cov_store (nout, 36 + S) when those are not NULL); else the nominal states only, corrected with
  * the given gains (nfix, n, m), the output covariances copied from `shared` (nout, 36 + S). */
 static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int64_t T,
-                      const double *noise, const double *imu, int64_t nfix, const int64_t *fix_step,
+                      const tins_noise *noise, const double *imu, int64_t nfix, const int64_t *fix_step,
                       const double *ytrue, const double *ynoise, int64_t nout, const int64_t *out_step,
                       const tins_out *o, vd *W, const double *gains, double *Kout, const double *shared,
                       double *cov_store) {
@@ -353,10 +358,11 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
             vd w[3], f[3];
             const double *im = imu + 6 * i;
             for (int l = 0; l < TINS_L; l++) {
-                const double *nz = noise ? noise + (rb[l] * T + i) * 6 : NULL;
+                const double *ng = noise ? noise->gyro + rb[l] * noise->gyro_row + 3 * i : NULL;
+                const double *na = noise ? noise->accel + rb[l] * noise->accel_row + 3 * i : NULL;
                 for (int a = 0; a < 3; a++) {
-                    w[a][l] = nz ? im[a] + nz[a] : im[a];
-                    f[a][l] = nz ? im[3 + a] + nz[3 + a] : im[3 + a];
+                    w[a][l] = ng ? im[a] + ng[a] : im[a];
+                    f[a][l] = na ? im[3 + a] + na[a] : im[3 + a];
                 }
             }
             if (gains)
@@ -399,7 +405,7 @@ static vd *scratch(const tins_model *md) {
 
 /* Full filter for B replicates (ceil(B / L) groups in `state`), steps 0..T-1; see run_group. Returns 0, or -1
  * when scratch memory could not be allocated. */
-int tins_ekf_run(const tins_model *md, double *state, int64_t B, int64_t T, const double *noise, const double *imu,
+int tins_ekf_run(const tins_model *md, double *state, int64_t B, int64_t T, const tins_noise *noise, const double *imu,
                  int64_t nfix, const int64_t *fix_step, const double *ytrue, const double *ynoise, int64_t nout,
                  const int64_t *out_step, int64_t E, int64_t e0, double *op, double *ov, double *oR, double *ox,
                  double *ocov, double *ovar) {
@@ -419,7 +425,7 @@ int tins_ekf_run(const tins_model *md, double *state, int64_t B, int64_t T, cons
 /* Shared-gain mode: the reference group `ref` (every lane the noise-free replicate started on the truth, fed
  * noise-free fixes) runs the full filter; its gains correct the nominal states of every replicate in `state`,
  * and its covariance is every replicate's. Same arguments as tins_ekf_run otherwise. */
-int tins_ekf_shared_run(const tins_model *md, double *ref, double *state, int64_t B, int64_t T, const double *noise,
+int tins_ekf_shared_run(const tins_model *md, double *ref, double *state, int64_t B, int64_t T, const tins_noise *noise,
                         const double *imu, int64_t nfix, const int64_t *fix_step, const double *ytrue,
                         const double *ynoise, int64_t nout, const int64_t *out_step, int64_t E, int64_t e0,
                         double *op, double *ov, double *oR, double *ox, double *ocov, double *ovar) {

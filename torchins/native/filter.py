@@ -25,6 +25,18 @@ class _Model(ctypes.Structure):
                 ("white", _ptr), ("hidx", _ptr), ("hsign", _ptr), ("rdiag", _ptr)]
 
 
+class _Noise(ctypes.Structure):
+    _fields_ = [("gyro", _ptr), ("accel", _ptr), ("gyro_row", _c_i64), ("accel_row", _c_i64)]
+
+
+def _noise_view(x: torch.Tensor) -> tuple:
+    """(pointer, row stride) of a float64 CPU tensor (B, T, 3) whose samples are contiguous rows of 3 (the
+    batch dimension may be strided, as in a slice of a longer buffer); a contiguous copy otherwise."""
+    if x.dtype != torch.float64 or x.device.type != "cpu" or x.stride(2) != 1 or (x.shape[1] > 1 and x.stride(1) != 3):
+        x = x.to(device="cpu", dtype=torch.float64).contiguous()
+    return x, ctypes.c_void_p(x.data_ptr()), x.stride(0)
+
+
 MAX_ROWS = 8  # measurement rows per fix handled by the kernel
 
 
@@ -90,10 +102,11 @@ class NativeFilter:
         ok = np.isfinite(state).all(axis=1).reshape(-1)
         return ok[:B]
 
-    def run(self, state: np.ndarray, B: int, noise: np.ndarray, imu: np.ndarray, fix_step: np.ndarray,
+    def run(self, state: np.ndarray, B: int, noise, imu: np.ndarray, fix_step: np.ndarray,
             ytrue: np.ndarray, ynoise: np.ndarray, out_step: np.ndarray, e0: int, outs: dict,
             shared_ref: np.ndarray | None = None) -> None:
-        """Steps 0..T-1 (see ekf.c `tins_ekf_run`): noise (B, T, 6), imu (T, 6); fixes at steps fix_step (J,)
+        """Steps 0..T-1 (see ekf.c `tins_ekf_run`): noise a (gyro, accel) pair of (B, T, 3) tensors (rad/s,
+        m/s^2; read in place when their rows of 3 are contiguous) or None, imu (T, 6); fixes at steps fix_step (J,)
         with ytrue (J, m) and ynoise (B, J, m); outputs at steps out_step, written into `outs` (B, E, ...)
         from epoch index e0. Step -1 means before the first sample. With `shared_ref` (the group state of the
         noise-free reference replicate, from `start`), the shared-gain mode (`tins_ekf_shared_run`)."""
@@ -101,7 +114,12 @@ class NativeFilter:
         E = outs["p"].shape[1]
         head = [ctypes.byref(self.model)] + ([] if shared_ref is None else [pointer(shared_ref)])
         fn = self.lib.tins_ekf_run if shared_ref is None else self.lib.tins_ekf_shared_run
-        args = head + [pointer(state), _c_i64(B), _c_i64(T), pointer(noise), pointer(imu),
+        if noise is None:
+            nz = None
+        else:
+            (g, gp, gr), (a, ap, ar) = _noise_view(noise[0]), _noise_view(noise[1])
+            nz = _Noise(gp, ap, gr, ar)
+        args = head + [pointer(state), _c_i64(B), _c_i64(T), None if nz is None else ctypes.byref(nz), pointer(imu),
                 _c_i64(len(fix_step)), pointer(fix_step), pointer(ytrue), pointer(ynoise),
                 _c_i64(len(out_step)), pointer(out_step), _c_i64(E), _c_i64(e0)]
         args += [pointer(outs[k]) for k in ("p", "v", "R", "x", "cov", "var")]
