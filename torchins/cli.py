@@ -23,14 +23,10 @@ def _run(args) -> int:
 
     executor = None
     if args.workers > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
         from .study import FuturesExecutor
+        from .study.executor import process_pool
 
-        # spawn: forking a process whose torch thread pool is running can deadlock the child
-        executor = FuturesExecutor(ProcessPoolExecutor(max_workers=args.workers,
-                                                       mp_context=multiprocessing.get_context("spawn")))
+        executor = FuturesExecutor(process_pool(args.workers))
     summary = run_scenario(args.config, out=args.out, n_runs=args.runs, seed=args.seed, device=args.device,
                            progress=not args.quiet, overrides=args.set, instances=args.instances,
                            executor=executor, overwrite=args.overwrite)

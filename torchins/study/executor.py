@@ -24,7 +24,32 @@ A killed worker loses only its running cell; rerunning the study skips every fin
 """
 from __future__ import annotations
 
+import os
+import threading
+import time
 from typing import Callable, Iterable, Iterator
+
+
+def exit_with_parent(parent_pid: int, period_s: float = 1.0) -> None:
+    """Pool-worker initializer: end this worker when the process that started it is gone (killed, even with
+    SIGKILL), instead of computing the remaining cells for nobody. `parent_pid` is the starter's `os.getpid()`."""
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(period_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="torchins-exit-with-parent", daemon=True).start()
+
+
+def process_pool(workers: int):
+    """A spawn-based process pool of `workers` whose workers exit with this process (see `exit_with_parent`).
+    spawn, not fork: forking a process whose torch thread pool is running can deadlock the child."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=exit_with_parent, initargs=(os.getpid(),))
 
 
 class SerialExecutor:
