@@ -53,6 +53,8 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
     device: cpu
     dtype: float64
     chunk_size: 512                       # replicates per batch (memory only; results do not depend on it)
+    shared_gain: false                    # covariance-analysis mode (see torchins.monte_carlo): one reference
+                                          #   covariance and gain per step for all runs; much faster
 
 `load_scenario` returns a validated `Scenario`; `run_scenario` runs it as a study (`torchins.study.run_study`),
 writes the report, and returns the summary text.
@@ -81,7 +83,7 @@ GENERATORS = ("figure_eight", "fixed_wing_survey", "static")
 METHODS = ("gmwm", "avlr")
 METHOD_LABELS = {"gmwm": "GMWM", "avlr": "AVLR"}
 TOP_KEYS = ("name", "trajectory", "gnss", "instances", "truth", "calibration", "filters", "initial", "n_runs",
-            "seed", "output_rate", "outputs", "device", "dtype", "chunk_size", "threads")
+            "seed", "output_rate", "outputs", "device", "dtype", "chunk_size", "threads", "shared_gain")
 # keys that change neither the numbers nor which cells exist: left out of the study's digest
 UNHASHED = (("device",), ("chunk_size",), ("threads",), ("name",), ("outputs", "compare"), ("instances", "select"))
 
@@ -188,6 +190,7 @@ class Scenario:
     dtype: torch.dtype
     chunk_size: int
     threads: int | None
+    shared_gain: bool
     outputs: dict
     source: str
     config: dict
@@ -814,6 +817,7 @@ def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
         raise root.error("device", f"got {device_!r}, but no CUDA device is available here: expected cpu")
     chunk = root.number("chunk_size", 512, lo=1, integer=True)
     threads = root.number("threads", 1, lo=1, integer=True)  # an explicit null keeps torch's choice
+    shared_gain = root.boolean("shared_gain", False)
 
     traj = _trajectory(root.section("trajectory"), base, hashes)
     ratio = traj.freq / output_rate
@@ -834,7 +838,8 @@ def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
         name=name, trajectory=traj, gnss=gnss, truth_models=[t[0] for t in truth], noise=[t[1] for t in truth],
         truth_text=[t[2] for t in truth], instances=inst, selected=selected, axis=axis, unit=unit,
         calibration=calib, filters=filters, initial=initial, n_runs=n_runs_, seed=seed_, output_rate=output_rate,
-        device=device_, dtype=dtype, chunk_size=chunk, threads=threads, outputs=outputs, source=str(path), config=data,
+        device=device_, dtype=dtype, chunk_size=chunk, threads=threads, shared_gain=shared_gain, outputs=outputs,
+        source=str(path), config=data,
         digest=_digest(data, hashes, random_generator(device_)),
     )
 

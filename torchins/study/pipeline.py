@@ -216,7 +216,8 @@ def run_cell(sc, instance: int, name: str, progress: Callable | None = None):
     t1 = time.perf_counter()
     res = monte_carlo(sc.trajectory, sc.noise[instance], model, sc.gnss, n_runs=sc.n_runs, seed=sc.seed,
                       device=sc.device, dtype=sc.dtype, output_rate=sc.output_rate, chunk_size=sc.chunk_size,
-                      p0=sc.initial, progress=progress if progress is not None else False, threads=sc.threads)
+                      p0=sc.initial, progress=progress if progress is not None else False, threads=sc.threads,
+                      shared_gain=sc.shared_gain)
     t_mc = time.perf_counter() - t1
     arrays = summarise(res, sc.outputs["level"], sc.outputs["alpha"], sc.gnss.outages)
     arrays.update(_variances(sc, instance, model, data))
