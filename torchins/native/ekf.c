@@ -84,14 +84,23 @@ typedef struct {
     vd D[9];   /* Exp(w dt)^T */
 } tins_jac;
 
+/* e[c] = sum of c_j v[j stride] over the states j of channel c (the state space numbers its states channel by
+ * channel), accumulated in one register per channel. */
+static inline void channel_sums(const tins_model *md, const vd *v, int64_t stride, vd e[6]) {
+    int64_t j = 0;
+    for (int c = 0; c < 6; c++) {
+        vd acc = splat(0.0);
+        for (; j < md->S && md->chan[j] == c; j++) acc += md->c[j] * v[j * stride];
+        e[c] = acc;
+    }
+}
+
 /* y = [F v]_nav (9) for a column v (n) of a symmetric product, and the sensor sums used by it. */
 static inline void nav_rows(const tins_model *md, const tins_jac *J, const vd *v, int64_t stride, vd *y,
                             int64_t ystride) {
-    const int64_t S = md->S;
     const double dt = md->dt;
     vd e[6];
-    for (int k = 0; k < 6; k++) e[k] = splat(0.0);
-    for (int64_t s = 0; s < S; s++) e[md->chan[s]] += md->c[s] * v[(9 + s) * stride];
+    channel_sums(md, v + 9 * stride, stride, e);
     for (int k = 0; k < 6; k++) e[k] *= -dt;
     vd vp[3], vv[3], vt[3];
     for (int a = 0; a < 3; a++) {
@@ -114,8 +123,7 @@ static void nav_step(const tins_model *md, vd *p, vd *v, vd *R, vd *x, const vd 
     const int64_t S = md->S;
     const double dt = md->dt;
     vd e[6];
-    for (int k = 0; k < 6; k++) e[k] = splat(0.0);
-    for (int64_t s = 0; s < S; s++) e[md->chan[s]] += md->c[s] * x[s];
+    channel_sums(md, x, 1, e);
     vd f[3], u[3];
     for (int a = 0; a < 3; a++) {
         u[a] = (wm[a] - e[a]) * dt;
@@ -400,7 +408,7 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
 static vd *scratch(const tins_model *md) {
     int64_t n = md->n, m = md->m, k = 9 * n;
     if (3 * n * m + n * n + n > k) k = 3 * n * m + n * n + n;
-    return malloc(sizeof(vd) * k);
+    return aligned_alloc(64, sizeof(vd) * k); /* whole cache lines: no vector load straddles two */
 }
 
 /* Full filter for B replicates (ceil(B / L) groups in `state`), steps 0..T-1; see run_group. Returns 0, or -1

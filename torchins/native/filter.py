@@ -50,6 +50,8 @@ def why_not(ss, dtype, device, rows) -> str | None:
         return "the filter model's parameters require gradients (only the torch filter is differentiable)"
     if len(rows) > MAX_ROWS:
         return f"more than {MAX_ROWS} measurement rows per fix"
+    if ss.n > 1 and not bool((ss.channel[1:] >= ss.channel[:-1]).all()):
+        return "the state space does not number its states channel by channel"
     return unavailable()
 
 
@@ -95,7 +97,7 @@ class NativeFilter:
         pad = ng * LANES - B
         if pad:
             cols = torch.cat([cols, cols[-1:].expand(pad, -1)], 0)
-        return np.ascontiguousarray(cols.reshape(ng, LANES, self.stride).permute(0, 2, 1).cpu().numpy())
+        return aligned_copy(cols.reshape(ng, LANES, self.stride).permute(0, 2, 1).cpu().numpy())
 
     def finite(self, state: np.ndarray, B: int) -> np.ndarray:
         """(B,) bool: whether every state and covariance entry of each replicate is finite."""
@@ -125,6 +127,16 @@ class NativeFilter:
         args += [pointer(outs[k]) for k in ("p", "v", "R", "x", "cov", "var")]
         if fn(*args) != 0:
             raise MemoryError("native filter: scratch allocation failed")
+
+
+def aligned_copy(a: np.ndarray) -> np.ndarray:
+    """C-contiguous float64 copy of `a` starting on a 64-byte boundary (the kernels' vector loads then never
+    straddle two cache lines)."""
+    buf = np.empty(a.size + 8)
+    off = (-buf.ctypes.data % 64) // 8
+    out = buf[off : off + a.size].reshape(a.shape)
+    out[...] = a
+    return out
 
 
 def as_c(a, dtype=np.float64) -> np.ndarray:
