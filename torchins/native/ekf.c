@@ -155,22 +155,27 @@ static void nav_step(const tins_model *md, vd *p, vd *v, vd *R, vd *x, const vd 
     }
 }
 
-/* One IMU sample of the full filter: nominal step and P' = F P F^T + Q; G is scratch (9 n). */
-static void propagate(const tins_model *md, vd *p, vd *v, vd *R, vd *x, vd *P, const vd wm[3], const vd fm[3],
-                      vd *G) {
+/* One IMU sample of the full filter: nominal step and P' = F P F^T + Q. */
+static void propagate(const tins_model *md, vd *p, vd *v, vd *R, vd *x, vd *P, const vd wm[3], const vd fm[3]) {
     const int64_t S = md->S, n = md->n;
     const double dt = md->dt;
     tins_jac J;
     nav_step(md, p, v, R, x, wm, fm, &J);
-    /* covariance: G = nav rows of F P (9 x n), from the columns of P */
-    for (int64_t j = 0; j < n; j++) nav_rows(md, &J, P + j, n, G + j, n);
+    /* covariance: G = nav rows of F P (9 x n), column by column from the columns of P, written in place of
+     * P's nav rows (a column is read whole before it is written; the sensor rows keep the old P_sn), so the
+     * group's working set is P alone and stays in the L1 cache */
+    vd y[9];
+    for (int64_t j = 0; j < n; j++) {
+        nav_rows(md, &J, P + j, n, y, 1);
+        for (int i = 0; i < 9; i++) P[i * n + j] = y[i];
+    }
     /* nav block of F P F^T = rows of F applied to the rows of G */
     vd Pnn[81];
-    for (int i = 0; i < 9; i++) nav_rows(md, &J, G + i * n, 1, Pnn + i, 9);
+    for (int i = 0; i < 9; i++) nav_rows(md, &J, P + i * n, 1, Pnn + i, 9);
     for (int i = 0; i < 9; i++)
         for (int j = i; j < 9; j++) P[i * n + j] = P[j * n + i] = Pnn[i * 9 + j];
     for (int i = 0; i < 9; i++)
-        for (int64_t s = 0; s < S; s++) P[i * n + 9 + s] = P[(9 + s) * n + i] = G[i * n + 9 + s] * md->phi[s];
+        for (int64_t s = 0; s < S; s++) P[i * n + 9 + s] = P[(9 + s) * n + i] = P[i * n + 9 + s] * md->phi[s];
     for (int64_t s = 0; s < S; s++) {
         for (int64_t t = s; t < S; t++) {
             vd y = P[(9 + s) * n + 9 + t] * (md->phi[s] * md->phi[t]);
@@ -376,7 +381,7 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
             if (gains)
                 nav_step(md, p, v, R, x, w, f, NULL);
             else
-                propagate(md, p, v, R, x, P, w, f, W);
+                propagate(md, p, v, R, x, P, w, f);
         }
         for (; jf < nfix && fix_step[jf] == i; jf++) {
             for (int64_t r = 0; r < m; r++)
@@ -406,8 +411,7 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
 }
 
 static vd *scratch(const tins_model *md) {
-    int64_t n = md->n, m = md->m, k = 9 * n;
-    if (3 * n * m + n * n + n > k) k = 3 * n * m + n * n + n;
+    int64_t n = md->n, m = md->m, k = 3 * n * m + n * n + n;
     return aligned_alloc(64, sizeof(vd) * k); /* whole cache lines: no vector load straddles two */
 }
 
