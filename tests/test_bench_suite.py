@@ -63,7 +63,7 @@ def test_bench_filter_grid(benchmark, request, recordings, B, states, dtype, bac
     def go():
         return bench.run_filter(traj, truth, model, B, dtype, "cpu", backend)
 
-    if backend == "native":
+    if backend in ("native", "shared-gain"):
         why = request.getfixturevalue("native_unavailable")
         if dtype != "float64":
             with pytest.raises(TorchinsError, match="native"):
@@ -79,7 +79,9 @@ def test_bench_filter_grid(benchmark, request, recordings, B, states, dtype, bac
     diag = torch.diagonal(r.covariance, dim1=-2, dim2=-1)
     assert bool((diag > 0).all())
     if backend is not None:
-        assert r.metadata["config"]["backend"] == backend
+        cfg = r.metadata["config"]
+        assert cfg["backend"] == ("native" if backend == "shared-gain" else backend)
+        assert cfg["shared_gain"] == (backend == "shared-gain")
     bench.check_result(r, B, states)
     if benchmark.stats is not None:
         benchmark.extra_info["replicate_steps_per_s"] = B * bench.imu_steps(traj) / benchmark.stats.stats.min
@@ -141,7 +143,7 @@ def test_run_bench_rows(tiny):
     assert oracle["backend"] == "numpy" and oracle["vs_oracle"] == 1.0 and oracle["states"] == 15
     for r in rows[1 : 1 + len(BACKENDS)]:
         if r["throughput"] is None:  # the native filter could not run here: the row says why
-            assert r["backend"] == "native" and r["note"].startswith("skipped: ") and r["B"] is None
+            assert r["backend"] in ("native", "shared-gain") and r["note"].startswith("skipped: ") and r["B"] is None
             continue
         assert r["B"] == 2 and r["states"] == 15 and r["dtype"] == "float64" and r["unit"] == bench.STEP_UNIT
         assert r["throughput"] == pytest.approx(r["B"] * r["size"] / r["seconds"])

@@ -105,11 +105,15 @@ def imu_steps(traj) -> int:
 
 
 def backends() -> tuple:
-    """Backends `monte_carlo` takes here: ("torch", "native") when it has the `backend` argument, else
-    (None,) (the engine's only filter, reported as torch)."""
+    """Backends `monte_carlo` takes here: ("torch", "native", "shared-gain") when it has the `backend` argument
+    ("shared-gain": the native filter's covariance-analysis mode), else (None,) (the engine's only filter,
+    reported as torch)."""
     from .montecarlo import monte_carlo
 
-    return ("torch", "native") if "backend" in inspect.signature(monte_carlo).parameters else (None,)
+    params = inspect.signature(monte_carlo).parameters
+    if "backend" not in params:
+        return (None,)
+    return ("torch", "native", "shared-gain") if "shared_gain" in params else ("torch", "native")
 
 
 def gnss():
@@ -124,7 +128,9 @@ def run_filter(traj, truth, model, B: int, dtype: str, device: str, backend: str
     from .montecarlo import monte_carlo
 
     kw = {k: v for k, v in engine.items() if v is not None}
-    if backend is not None:
+    if backend == "shared-gain":
+        kw.update(backend="native", shared_gain=True)
+    elif backend is not None:
         kw["backend"] = backend
     return monte_carlo(traj, truth, model, gnss(), n_runs=B, seed=0, device=device, dtype=_DTYPES[dtype], **kw)
 
@@ -241,7 +247,7 @@ def _filter_rows(rn: _Runner, batches, states_list, dtypes, backend_list) -> lis
                             lambda tr: run_filter(tr, truth, model, B, dtype, rn.device, backend, **rn.engine),
                             B, states)
                     except TorchinsError as e:
-                        if backend != "native" or "unavailable" not in str(e):
+                        if backend not in ("native", "shared-gain") or "unavailable" not in str(e):
                             raise
                         # every B of this (states, dtype) is out of the native filter's reach alike
                         why = str(e).split("unavailable: ", 1)[-1]
