@@ -180,14 +180,22 @@ def monte_carlo(
     native = _native_filter("native" if shared_gain else backend, ss, dt, g, gnss, plan.rows, dtype, device)
     ctx = _Context(ekf=ekf, source=source, seed=seed, gyro=gyro, accel=accel, p_ref=p_ref, v_ref=v_ref,
                    R_ref=R_ref, t=t_ep, gnss=gnss, plan=plan, out_epochs=out_epochs, P0=P0, dtype=dtype,
-                   device=device, time_chunk=time_chunk, native=native, shared_gain=bool(shared_gain))
+                   device=device, time_chunk=time_chunk, native=native, shared_gain=bool(shared_gain),
+                   first_run=first_run)
 
     ids_all = list(range(first_run, first_run + n_runs))
     bar = Progress(n_runs, progress, float(n_runs) * K * ekf.n ** 2)
+    if native is not None:  # every batch writes its rows of the outputs in place: nothing to join
+        ctx.outs = _native_outputs(n_runs, len(out_epochs), native.S)
     parts = _run_all(ctx, ids_all, chunk_size, workers, threads, bar)
-    out = {}
-    for k in list(parts[0]):  # key by key, releasing the batches' arrays as they are joined (peak memory)
-        out[k] = torch.cat([p.pop(k) for p in parts], 0) if len(parts) > 1 else parts[0].pop(k)
+    if native is not None:
+        if not len(out_epochs):
+            raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
+        out = _native_results(ctx, ctx.outs, native.S)
+    else:
+        out = {}
+        for k in list(parts[0]):  # key by key, releasing the batches' arrays as they are joined (peak memory)
+            out[k] = torch.cat([p.pop(k) for p in parts], 0) if len(parts) > 1 else parts[0].pop(k)
 
     meta = dict(
         config=dict(
@@ -357,8 +365,29 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
     return {key: torch.stack([r[key] for r in records], 1).cpu() for key in records[0]}
 
 
-def _run_batch_native(ctx: _Context, ids: list, report: Callable) -> dict:
-    """`_run_batch` with the compiled filter: the same draws, the same epochs, the outputs of `_record`."""
+def _native_outputs(N: int, E: int, S: int) -> dict:
+    """Kernel outputs (N, E, ...) float64: p, v (m, m/s NED), R (3, 3), x (S), cov (6, 6), var (S)."""
+    S = max(S, 1)  # a valid pointer for models without sensor states
+    return dict(p=np.empty((N, E, 3)), v=np.empty((N, E, 3)), R=np.empty((N, E, 3, 3)), x=np.empty((N, E, S)),
+                cov=np.empty((N, E, 6, 6)), var=np.empty((N, E, S)))
+
+
+def _native_results(ctx: _Context, outs: dict, S: int) -> dict:
+    """The result arrays of `_record` (each (N, E, ...)) from the kernel outputs, errors computed in place."""
+    ep = torch.as_tensor(ctx.out_epochs)
+    t = {k: torch.from_numpy(a) for k, a in outs.items()}
+    return dict(
+        position_error=t["p"].sub_(ctx.p_ref[ep].cpu()),
+        velocity_error=t["v"].sub_(ctx.v_ref[ep].cpu()),
+        orientation_error=so3.log(t.pop("R").mT @ ctx.R_ref[ep].cpu()),
+        covariance=t["cov"],
+        sensor_states=t["x"][..., :S],
+        sensor_variances=t["var"][..., :S],
+    )
+
+
+def _run_batch_native(ctx: _Context, ids: list, report: Callable) -> None:
+    """`_run_batch` with the compiled filter: the same draws, the same epochs; writes rows ids of ctx.outs."""
     from .native.filter import as_c
 
     nf, B, K = ctx.native, len(ids), ctx.p_ref.shape[0]
@@ -372,9 +401,8 @@ def _run_batch_native(ctx: _Context, ids: list, report: Callable) -> dict:
     state = nf.start(p, v, R, x0, P0)
     # shared-gain mode: the reference replicate starts on the truth and gets noise-free fixes
     ref = nf.start(ctx.p_ref[:1], ctx.v_ref[:1], ctx.R_ref[:1], x0[:1], P0) if ctx.shared_gain else None
-    E = len(ctx.out_epochs)
-    outs = dict(p=np.empty((B, E, 3)), v=np.empty((B, E, 3)), R=np.empty((B, E, 3, 3)),
-                x=np.empty((B, E, max(nf.S, 1))), cov=np.empty((B, E, 6, 6)), var=np.empty((B, E, max(nf.S, 1))))
+    row0 = ids[0] - ctx.first_run  # batches are consecutive runs: their output rows are one block
+    outs = {k: a[row0 : row0 + B] for k, a in ctx.outs.items()}
     m = len(ctx.plan.rows)
     epochs, out_epochs = ctx.plan.epochs, ctx.out_epochs
     y_true = as_c(ctx.y_true)
@@ -408,19 +436,6 @@ def _run_batch_native(ctx: _Context, ids: list, report: Callable) -> dict:
             _diverged(ctx, ids, int((~ok).nonzero()[0][0]), outs, n_done, t0 + Tc)
         n_done = e0 + len(os_)
         report((t0 + Tc) / n_samples)
-    if not E:
-        raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
-    ep = torch.as_tensor(out_epochs)
-    t = {k: torch.from_numpy(a) for k, a in outs.items()}
-    S = nf.S
-    return dict(  # errors computed in place of the states where they can be (peak memory)
-        position_error=t["p"].sub_(ctx.p_ref[ep].cpu()),
-        velocity_error=t["v"].sub_(ctx.v_ref[ep].cpu()),
-        orientation_error=so3.log(t.pop("R").mT @ ctx.R_ref[ep].cpu()),
-        covariance=t["cov"],
-        sensor_states=t["x"][..., :S],
-        sensor_variances=t["var"][..., :S],
-    )
 
 
 def _diverged(ctx: _Context, ids, b: int, outs: dict, n_done: int, k_end: int) -> None:
