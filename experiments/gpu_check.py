@@ -4,8 +4,9 @@
     python experiments/gpu_check.py --device cpu --quick   # the same script on the CPU, tiny sizes (smoke test)
 
 Throughput: the batched torch filter (the compiled kernels are CPU-only) on the 24-state model (gyro WN + 2 AR1,
-accel WN + 3 AR1 per axis), float64 and float32, B from 1024 to 65536 (or up to --max-batch), a 2 s flight at
-100 Hz after a warm-up run, replicate-steps per second = B x steps / wall time (synchronised). The consistency
+accel WN + 3 AR1 per axis), float64 and float32, B from 1024 to 65536 (or up to --max-batch), eager, and at
+the largest B also with `compile=True` (torch.compile; CUDA graphs on a GPU), a 2 s flight at 100 Hz after a
+warm-up run, replicate-steps per second = B x steps / wall time (synchronised). The consistency
 check runs a filter with the true model on a 60 s survey flight with a 20 s outage and reports the
 time-averaged NEES (expected 6) and the fraction of epochs inside the 70% region (expected 0.7) with their
 Monte-Carlo standard errors, as tests/test_consistency.py does.
@@ -48,9 +49,10 @@ def sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def throughput(device: str, B: int, dtype, duration: float) -> float:
+def throughput(device: str, B: int, dtype, duration: float, compiled: bool = False) -> float:
     traj = figure_eight(duration=duration, freq=100.0)
-    kw = dict(n_runs=B, seed=0, device=device, dtype=dtype, chunk_size=B, backend="torch", progress=False)
+    kw = dict(n_runs=B, seed=0, device=device, dtype=dtype, chunk_size=B, backend="torch", progress=False,
+              compile=compiled)
     monte_carlo(figure_eight(duration=0.5, freq=100.0), MODEL24, MODEL24, GNSS(), **kw)  # warm-up
     sync(device)
     t = time.perf_counter()
@@ -74,7 +76,7 @@ def consistency(device: str, n_runs: int) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cuda")
-    p.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes, no compiled rows (a smoke test)")
     p.add_argument("--max-batch", type=int, default=65536)
     p.add_argument("--out", default=None, help="also write the figures as JSON")
     a = p.parse_args(argv)
@@ -86,12 +88,14 @@ def main(argv=None) -> int:
     batches = [64, 256] if a.quick else [b for b in (1024, 4096, 16384, 65536) if b <= a.max_batch]
     duration = 0.3 if a.quick else 2.0
     rows = []
-    print(f"{'B':>7} {'dtype':>8} {'replicate-steps/s':>18}")
+    print(f"{'B':>7} {'dtype':>8} {'step':>9} {'replicate-steps/s':>18}")
     for dtype in (torch.float64, torch.float32):
-        for B in batches:
-            rate = throughput(a.device, B, dtype, duration)
-            rows.append(dict(B=B, dtype=str(dtype).replace("torch.", ""), replicate_steps_per_s=rate))
-            print(f"{B:>7} {rows[-1]['dtype']:>8} {rate:>18.4g}", flush=True)
+        # eager at every B; compiled (CUDA graphs on a GPU) at the largest, where it matters most
+        for B, compiled in [(b, False) for b in batches] + ([] if a.quick else [(batches[-1], True)]):
+            rate = throughput(a.device, B, dtype, duration, compiled)
+            rows.append(dict(B=B, dtype=str(dtype).replace("torch.", ""), compiled=compiled,
+                             replicate_steps_per_s=rate))
+            print(f"{B:>7} {rows[-1]['dtype']:>8} {'compiled' if compiled else 'eager':>9} {rate:>18.4g}", flush=True)
     c = consistency(a.device, 40 if a.quick else 500)
     print(f"consistency (N = {c['n_runs']}): time-averaged NEES {c['nees']:.3f} +- {c['nees_se']:.3f} (expected 6), "
           f"70% region {c['coverage']:.3f} +- {c['coverage_se']:.3f} (expected 0.7)")

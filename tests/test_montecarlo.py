@@ -190,3 +190,16 @@ def test_gradients_wrt_filter_parameters():
         assert torch.autograd.gradcheck(loss, args, eps=1e-8, atol=1e-6, rtol=1e-4)
         g = torch.autograd.grad(loss(*args), args)
     assert all(float(x.abs()) > 0 for x in g)
+
+
+def test_compiled_torch_step_equals_the_eager_filter():
+    """`compile=True` (torch.compile of the propagation; CUDA graphs on a GPU) changes rounding only."""
+    traj = figure_eight(duration=5.0, freq=100.0, altitude_amplitude=3.0)
+    kw = dict(n_runs=3, backend="torch", output_rate=10.0)
+    eager = run(traj, **kw)
+    comp = run(traj, compile=True, **kw)
+    assert comp.metadata["config"]["compile"] is True
+    for k in ARRAYS:
+        torch.testing.assert_close(getattr(comp, k), getattr(eager, k), rtol=1e-10, atol=1e-12, msg=k)
+    with pytest.raises(TorchinsError, match="compile"):
+        run(traj, compile=True, backend="native")

@@ -107,6 +107,7 @@ def monte_carlo(
     threads: int | None = None,
     backend: str = "auto",
     shared_gain: bool = False,
+    compile: bool = False,
 ) -> MonteCarloResult:
     """Run `n_runs` replicates of the INS/GNSS filter along `trajectory` and collect errors and covariances.
 
@@ -135,6 +136,10 @@ def monte_carlo(
         errors stay small enough that the filter's Jacobians at the estimate equal those at the truth (the
         attitude error enters F through R [f]x): then NEES, coverage and errors match the full EKF within
         Monte-Carlo error (see the tests), at a fraction of the cost. All replicates report the same covariance.
+    compile: torch backend: step with `torch.compile`d propagation (fused kernels; on CUDA also captured as CUDA
+        graphs, mode "reduce-overhead", so that launch overhead does not dominate). The first batch pays the
+        compilation (about 10 s on a CPU); results equal the eager filter's to rounding. Batches then run one
+        at a time unless `workers` says otherwise.
 
     Raises TorchinsError for inconsistent inputs and when a replicate diverges (naming the replicate and time).
     """
@@ -177,11 +182,17 @@ def monte_carlo(
     if shared_gain and backend == "torch":
         raise bad_input("monte_carlo", "shared_gain", True, "backend 'native' or 'auto' (the shared-gain mode "
                         "runs in the compiled filter)")
-    native = _native_filter("native" if shared_gain else backend, ss, dt, g, gnss, plan.rows, dtype, device)
+    if compile and (backend == "native" or shared_gain):
+        raise bad_input("monte_carlo", "compile", True, "backend 'torch' or 'auto' without shared_gain (the native "
+                        "filter is compiled already)")
+    if compile and workers is None:
+        workers = 1  # one thread: compilation is per process, and one batch at a time keeps the shapes static
+    native = None if compile else _native_filter("native" if shared_gain else backend, ss, dt, g, gnss, plan.rows,
+                                                 dtype, device)
     ctx = _Context(ekf=ekf, source=source, seed=seed, gyro=gyro, accel=accel, p_ref=p_ref, v_ref=v_ref,
                    R_ref=R_ref, t=t_ep, gnss=gnss, plan=plan, out_epochs=out_epochs, P0=P0, dtype=dtype,
                    device=device, time_chunk=time_chunk, native=native, shared_gain=bool(shared_gain),
-                   first_run=first_run)
+                   first_run=first_run, step=_compiled_step(ekf, device) if compile else ekf.propagate)
 
     ids_all = list(range(first_run, first_run + n_runs))
     bar = Progress(n_runs, progress, float(n_runs) * K * ekf.n ** 2)
@@ -204,7 +215,7 @@ def monte_carlo(
             truth=repr(truth), filter_model=model_repr, state_labels=list(ss.labels), gnss=gnss.config(),
             p0=P0.tolist(), n_runs=n_runs, first_run=first_run, output_rate=float(output_rate), gravity=g,
             dtype=str(dtype).replace("torch.", ""), device=str(device),
-            backend="native" if native is not None else "torch", shared_gain=bool(shared_gain),
+            backend="native" if native is not None else "torch", shared_gain=bool(shared_gain), compile=bool(compile),
         ),
         seed=seed,
         versions=_versions(),
@@ -219,6 +230,20 @@ def monte_carlo(
 
 
 BACKENDS = ("auto", "torch", "native")
+
+
+def _compiled_step(ekf: ErrorStateEKF, device: torch.device) -> Callable:
+    """`ekf.propagate` through `torch.compile`; on CUDA as CUDA graphs (each call starts a new graph step, as
+    the state it returns is the next call's input)."""
+    if device.type == "cuda":
+        fn = torch.compile(ekf.propagate, mode="reduce-overhead", dynamic=False)
+
+        def step(st, gyro, accel):
+            torch.compiler.cudagraph_mark_step_begin()
+            return fn(st, gyro, accel)
+
+        return step
+    return torch.compile(ekf.propagate, dynamic=False)
 
 
 def _native_filter(backend, ss, dt, g, gnss, rows, dtype, device):
@@ -353,7 +378,7 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
         n_rec0 = len(records)
         for i in range(Tc):
             k = t0 + i + 1
-            st = ekf.propagate(st, meas[i, :, :3], meas[i, :, 3:])
+            st = ctx.step(st, meas[i, :, :3], meas[i, :, 3:])
             if k in ctx.fix_at:
                 st = fix(st, k, noise, lo)
             if k in ctx.out_at:
