@@ -93,3 +93,295 @@ def test_float32_native_values_are_rounded_float64_draws():
         pytest.skip("native kernels unavailable")
     s = NormalStream(1, "r", 3)
     assert torch.equal(s.normal([0, 4], 10, 50, dtype=torch.float32), s.normal([0, 4], 10, 50).float())
+
+
+# ----------------------------------------------------------------------- the native generator in detail
+M64 = (1 << 64) - 1
+
+
+def _native():
+    import torchins.rng as rng
+
+    lib = rng.native_library()
+    if lib is None:
+        pytest.skip("native kernels unavailable")
+    return lib
+
+
+def _splitmix(x: int) -> tuple[int, int]:
+    x = (x + 0x9E3779B97F4A7C15) & M64
+    z = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & M64
+    return x, z ^ (z >> 31)
+
+
+class _Xoshiro:
+    """xoshiro256++ in Python, seeded by splitmix64 started `skip` words on from `key`."""
+
+    def __init__(self, key: int, skip: int):
+        x, self.s = (key + skip * 0x9E3779B97F4A7C15) & M64, []
+        for _ in range(4):
+            x, w = _splitmix(x)
+            self.s.append(w)
+
+    def next(self) -> int:
+        s = self.s
+        rot = lambda v, k: ((v << k) | (v >> (64 - k))) & M64  # noqa: E731
+        r = (rot((s[0] + s[3]) & M64, 23) + s[0]) & M64
+        t = (s[1] << 17) & M64
+        s[2] ^= s[0]
+        s[3] ^= s[1]
+        s[1] ^= s[2]
+        s[0] ^= s[3]
+        s[2] ^= t
+        s[3] = rot(s[3], 45)
+        return r
+
+    def unit(self) -> float:
+        return ((self.next() >> 11) + 1) * 2.0**-53
+
+
+def _zig_tables():
+    import math
+
+    r, v, m = 3.6541528853610088, 4.92867323399e-3, 2.0**52
+    k, w, f = [0] * 256, [0.0] * 256, [0.0] * 256
+    dn = tn = r
+    q = v / math.exp(-0.5 * dn * dn)
+    k[0], k[1], w[0], w[255], f[0], f[255] = int((dn / q) * m), 0, q / m, dn / m, 1.0, math.exp(-0.5 * dn * dn)
+    for i in range(254, 0, -1):
+        dn = math.sqrt(-2.0 * math.log(v / dn + math.exp(-0.5 * dn * dn)))
+        k[i + 1], tn = int((dn / tn) * m), dn
+        f[i], w[i] = math.exp(-0.5 * dn * dn), dn / m
+    return r, k, w, f
+
+
+def _python_block(key: int, n: int) -> list[float]:
+    """Values 0..n-1 of a block, straight from the definition in sampler.c: value p is draw p // 8 of
+    sub-stream p % 8, whose first word comes from xoshiro256++ number j (splitmix64 words 4j..4j+3 of the key)
+    and whose rejections and tails use number 8 + j."""
+    import math
+
+    r0, zk, zw, zf = _zig_tables()
+    main = [_Xoshiro(key, 4 * j) for j in range(8)]
+    slow = [_Xoshiro(key, 4 * (8 + j)) for j in range(8)]
+    out = []
+    for p in range(n):
+        g, h = main[p % 8], slow[p % 8]
+        r = g.next()
+        while True:
+            i, u = r & 0xFF, r >> 12
+            x = -(u * zw[i]) if r >> 8 & 1 else u * zw[i]
+            if u < zk[i]:
+                break
+            if i == 0:
+                while True:
+                    a, b = -math.log(h.unit()) / r0, -math.log(h.unit())
+                    if b + b >= a * a:
+                        break
+                x = -(r0 + a) if r >> 8 & 1 else r0 + a
+                break
+            if zf[i] + h.unit() * (zf[i - 1] - zf[i]) < math.exp(-0.5 * x * x):
+                break
+            r = h.next()
+        out.append(x)
+    return out
+
+
+def _native_block(lib, key: int, n: int, reference: bool = False) -> "np.ndarray":
+    """Values 0..n-1 (n a multiple of 8) of the block of `key`: by the vector code (one channel of a block
+    of n samples) or by the scalar reference kernel."""
+    import ctypes
+
+    import numpy as np
+
+    from torchins.native import pointer
+
+    out = np.empty(n)
+    i64 = ctypes.c_int64
+    if reference:
+        lib.tins_normals_ref(ctypes.c_uint64(key), i64(n), pointer(out))
+    else:
+        keys = np.array([key], dtype=np.uint64)
+        assert lib.tins_normals(i64(1), i64(1), i64(n), i64(0), i64(n), pointer(keys), i64(1), i64(1),
+                                pointer(out), i64(n)) == 0
+    return out
+
+
+def test_native_values_follow_their_definition_bit_for_bit():
+    """The vector kernel, the scalar reference kernel and a pure-Python implementation of the definition
+    give the same values, tails and rejections included."""
+    import numpy as np
+
+    lib = _native()
+    keys, n = [0, 1, 2**63 + 12345], 8 * 1024
+    py = np.array([v for k in keys for v in _python_block(k, n)])
+    vec = np.concatenate([_native_block(lib, k, n) for k in keys])
+    ref = np.concatenate([_native_block(lib, k, n, reference=True) for k in keys])
+    assert np.array_equal(vec, ref) and np.array_equal(vec, py)
+    assert (np.abs(vec) > 3.6541528853610088).any()  # the tail method was exercised
+
+
+def test_native_windows_of_a_block_are_its_values_whatever_the_channel_count():
+    import numpy as np
+
+    lib = _native()
+    for ch in (1, 3, 7, 15):
+        s = NormalStream(4, "win", ch, block=300)
+        whole = s.normal([2], 0, 900).numpy()[0]
+        keys = s.block_keys([2], 0, 900)[0]
+        for b in range(3):  # each block is the reference sequence, row-major (time, channel)
+            seq = _native_block(lib, int(keys[b]), -(-300 * ch // 8) * 8, reference=True)[: 300 * ch]
+            assert np.array_equal(whole[300 * b : 300 * (b + 1)].ravel(), seq)
+        for t0, T in ((0, 1), (5, 61), (64, 64), (250, 500), (299, 2), (1, 898)):
+            assert np.array_equal(s.normal([2], t0, T).numpy()[0], whole[t0 : t0 + T])
+
+
+def _compile_sampler(tmp_path, extra: list[str]):
+    """sampler.c alone, built with the library's flags plus `extra`, or None without a compiler."""
+    import ctypes
+    import os
+    import pathlib
+    import shutil
+    import subprocess
+
+    import torchins.native as native
+
+    cc = os.environ.get("CC", "cc")
+    if shutil.which(cc) is None:
+        return None
+    src = pathlib.Path(native.__file__).parent / "sampler.c"
+    lib = tmp_path / f"sampler{len(list(tmp_path.iterdir()))}.so"
+    res = subprocess.run([cc, *native.FLAGS, *extra, str(src), "-o", str(lib), "-lm"], capture_output=True)
+    return ctypes.CDLL(str(lib)) if res.returncode == 0 else None
+
+
+def test_native_values_do_not_depend_on_the_vector_width(tmp_path):
+    """The AVX2 and the generic (no SIMD intrinsics) builds draw the values of the library's build."""
+    import numpy as np
+
+    lib = _native()
+    want = np.concatenate([_native_block(lib, k, 8 * 4096) for k in (3, 99)])
+    built = 0
+    for extra in (["-mno-avx512f"], ["-mno-avx512f", "-mno-avx2"], ["-mno-avx512f", "-mno-avx2", "-mno-avx"]):
+        other = _compile_sampler(tmp_path, extra)
+        if other is not None:
+            built += 1
+            assert np.array_equal(np.concatenate([_native_block(other, k, 8 * 4096) for k in (3, 99)]), want)
+    if not built:
+        pytest.skip("no C compiler to build the other code paths")
+
+
+def _native_bulk():
+    """4e6 native draws: 250 replicates x 4000 samples x 4 channels, one block each, as (250, 16000) in block
+    order (position p = 4 t + c; sub-stream p % 8)."""
+    _native()
+    return NormalStream(12, "bulk", 4).normal(list(range(250)), 0, 4000).numpy().reshape(250, 16000)
+
+
+def _chi2_normal(x, bins: int) -> float:
+    import numpy as np
+
+    edges = stats.norm.ppf(np.linspace(0, 1, bins + 1)[1:-1])
+    counts = np.bincount(np.searchsorted(edges, x.ravel()), minlength=bins)
+    e = x.size / bins
+    return float(((counts - e) ** 2 / e).sum())
+
+
+def test_native_sub_streams_are_each_standard_normal():
+    x = _native_bulk()
+    for j in range(8):  # 500 000 values each; 50 equiprobable bins: chi-square(49), its 1 - 1e-6 quantile
+        lane = x[:, j::8]
+        assert _chi2_normal(lane, 50) < stats.chi2.ppf(1 - 1e-6, 49), j
+        n = lane.size
+        assert abs(lane.mean()) < 5 / n**0.5 and abs(lane.var() - 1) < 5 * (2 / n) ** 0.5, j
+
+
+def test_native_draws_are_uncorrelated_across_positions_and_sub_streams():
+    """Correlations of values and of squares: adjacent positions (different sub-streams), the same draw of
+    two sub-streams, consecutive draws of one sub-stream. Each estimate of independent pairs has sd about
+    1/sqrt(n); 5 sd bounds."""
+    import numpy as np
+
+    x = _native_bulk()
+
+    def corr(a, b):
+        return float(np.corrcoef(a.ravel(), b.ravel())[0, 1])
+
+    pairs = [(x[:, :-1], x[:, 1:])]  # neighbours p, p + 1
+    pairs += [(x[:, j::8], x[:, k::8]) for j, k in ((0, 1), (0, 7), (3, 4), (2, 6))]  # same draw, two lanes
+    pairs += [(x[:, j::8][:, :-1], x[:, j::8][:, 1:]) for j in (0, 5)]  # draws m, m + 1 of a lane
+    for a, b in pairs:
+        bound = 5 / a.size**0.5
+        assert abs(corr(a, b)) < bound and abs(corr(a**2, b**2)) < bound
+
+
+def test_native_values_do_not_depend_on_the_thread_count():
+    """Normals and samples of one replicate (split by time blocks) and of several (split by replicates)."""
+    from torchins.processes import AR1, QN, RW, WN, Sum
+
+    _native()
+    model = Sum([WN(1.0), QN(0.5), AR1(0.9, 1.0), RW(0.01)])
+    s = NormalStream(5, "thr", 6)
+    got = {}
+    n0 = torch.get_num_threads()
+    try:
+        for threads in (1, 2, 3):
+            torch.set_num_threads(threads)
+            got[threads] = (s.normal([7], 1000, 60000), s.normal([1, 2, 3], 3, 30000),
+                            model.sample([4], 70000, seed=3, tag="thr"), model.sample(3, 30000, seed=3, tag="t"),
+                            model.sampler([9], 3, "thr", horizon=200000).next(150000))
+    finally:
+        torch.set_num_threads(n0)
+    for threads in (2, 3):
+        assert all(torch.equal(a, b) for a, b in zip(got[threads], got[1])), threads
+
+
+def test_drawn_and_fused_sampler_kernels_agree():
+    """The recursions over normals drawn beforehand (the threaded pipeline's path) equal the kernel that draws
+    its own, from any offset."""
+    import numpy as np
+
+    import torchins.processes as P
+    from torchins.native.sampling import NativeSampler
+    from torchins.processes import AR1, DR, QN, RC, RW, WN, Sum
+
+    _native()
+    axes = [Sum([WN(1.0), AR1(0.5, 2.0), QN(0.3), DR(1e-3), RC(4.0)]), Sum([RW(0.1)]), Sum([AR1(0.99, 1.0)] * 9)]
+    plan = P._Plan(axes)
+    ns = NativeSampler(plan, 3, P.BLOCK)
+    stream = NormalStream(8, "k", plan.n_innov)
+    t0, T = 1234, 2 * P.BLOCK + 77
+    keys = stream.block_keys([0], t0, T)
+    init = [np.random.default_rng(0).standard_normal((1, k)) for k in (plan.n_rec, len(plan.qn_ch), len(plan.rc_sigma))]
+    fused, drawn = np.zeros((1, T, 3)), np.zeros((1, T, 3))
+    s1 = [a.copy() for a in init]
+    ns.add(keys, t0, T, *s1, fused)
+    s2 = [a.copy() for a in init]
+    z = stream.normal([0], t0, T).numpy()[0]
+    ns.add_drawn(z, t0, T, *(a[0] for a in s2), drawn[0])
+    assert np.array_equal(fused, drawn)
+    assert all(np.array_equal(a, b) for a, b in zip(s1, s2))
+
+
+def test_derive_seeds_equals_derive_seed_elementwise():
+    import numpy as np
+
+    from torchins.rng import derive_seeds
+
+    ids = np.array([0, 1, 5, 2**40 + 3, 2**63 + 7, 2**64 - 1], dtype=np.uint64)
+    blocks = np.arange(0, 7, dtype=np.int64)
+    got = derive_seeds(3, "gyro", ids[:, None], blocks[None])
+    assert got.dtype == np.uint64 and got.shape == (6, 7)
+    assert all(int(got[i, b]) == derive_seed(3, "gyro", int(ids[i]), b) for i in range(6) for b in range(7))
+    # scalars after an array, and strings in any position
+    got = derive_seeds("a", ids, "b", 9)
+    assert [int(v) for v in got] == [derive_seed("a", int(i), "b", 9) for i in ids]
+    assert int(derive_seeds(1, "x", 2)) == derive_seed(1, "x", 2)
+    s = NormalStream(2**62, "acc", 3, block=10)
+    assert s.block_keys([4, 0], 25, 40).tolist() == [[derive_seed(2**62, "acc", i, b) for b in range(2, 7)]
+                                                     for i in (4, 0)]
+    with pytest.raises(TorchinsError, match="derive_seeds"):
+        derive_seeds(1, np.array([-1, 2]))
+    with pytest.raises(TorchinsError, match="derive_seeds"):
+        derive_seeds(1, np.array([0.5]))

@@ -971,9 +971,12 @@ class ProcessStream:
         n = min(n_max, -(-want // BLOCK))
         rows = max(1, _UNIT // (n * BLOCK * C))  # replicates per work unit
         length = n * BLOCK
-        if self._native is not None and self.horizon is not None:
-            # the compiled sampler works at any offset: nothing past the horizon is computed
-            length = min(length, want)
+        if self._native is not None:
+            # the compiled sampler keeps no normals and works at any offset: the whole request is one unit
+            # (its buffer is what `next` returns), nothing past the horizon is computed
+            length, rows = max(length, -(-need // BLOCK) * BLOCK), B
+            if self.horizon is not None:
+                length = min(length, want)
         shape = (B, length, self.n_axes)
         if _ops_for(self.device) is _NUMPY_OPS:  # keeps torch's intra-op threads out of the CPU path
             buf = torch.from_numpy(np.zeros(shape, dtype=np.float64 if self.dtype == torch.float64 else np.float32))
@@ -985,7 +988,8 @@ class ProcessStream:
         self._buf, self._pos = buf, 0
 
     def _compute_native(self, out: torch.Tensor, rows: slice, t0: int):
-        """`_compute` by the compiled sampler: its own normals (`NormalStream` keys), sequential recursions."""
+        """`_compute` by the compiled sampler: its own normals (`NormalStream` keys), sequential recursions,
+        over torch's intra-op thread count (`NativeSampler.add`; the values do not depend on it)."""
         ids = self.ids[rows]
         nS = out.shape[1]
         keys = self._innov.block_keys(ids, t0, nS) if self._innov is not None else np.zeros((len(ids), 1), np.uint64)
@@ -993,7 +997,7 @@ class ProcessStream:
         o = out.numpy()
         if not o.flags.c_contiguous:  # pragma: no cover - buffers are allocated contiguous
             raise TorchinsError("sampler: internal buffer not contiguous")
-        self._native.add(np.ascontiguousarray(keys), t0, nS, *parts, o)
+        self._native.add(np.ascontiguousarray(keys), t0, nS, *parts, o, threads=torch.get_num_threads())
         self._xi[rows] = torch.from_numpy(parts[0])
         self._qn_prev[rows] = torch.from_numpy(parts[1])
 

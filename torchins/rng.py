@@ -6,11 +6,13 @@ that (a draw's values depend on everything drawn before it), so time is cut into
 samples and each (tag, replicate, block) gets its own generator, seeded by a 64-bit hash of the key. Any window
 [t0, t0 + T) is then assembled from its blocks, identically for every chunking.
 
-On CPU each block comes from the compiled xoshiro256++ generator with ziggurat normals of `torchins.native`
-(float32 values are the float64 draws rounded), or, where those kernels cannot be built, from numpy's SFC64
-generator (ziggurat normals); on CUDA from torch's generator on the device. Values depend on the generator
-(native, numpy or CUDA) and on the dtype; within one of them they are bit-for-bit reproducible, whatever the
-thread count.
+On CPU each block comes from the compiled generator of `torchins.native` (sampler.c: 8 interleaved
+xoshiro256++ sub-streams per block with exact ziggurat normals, drawn 8 at a time in SIMD vectors; the same
+values on every vector width; float32 values are the float64 draws rounded), or, where those kernels cannot be
+built, from numpy's SFC64 generator (ziggurat normals); on CUDA from torch's generator on the device. Values
+depend on the generator (native, numpy or CUDA) and on the dtype; within one of them they are bit-for-bit
+reproducible, whatever the thread count. Large CPU windows are filled by torch's intra-op thread count
+(`torch.get_num_threads()`): by replicates, or by time blocks when there are fewer replicates than threads.
 """
 from __future__ import annotations
 
@@ -25,7 +27,9 @@ import torch
 from .errors import bad_input
 
 _MASK64 = (1 << 64) - 1
-_PARALLEL_MIN = 1 << 18  # values per call above which blocks are drawn in parallel
+_MASK63 = (1 << 63) - 1
+_SEED0 = 0x243F6A8885A308D3
+PARALLEL_MIN = 1 << 18  # values per call from which the work is split across threads
 
 
 def _splitmix64(x: int) -> int:
@@ -35,14 +39,50 @@ def _splitmix64(x: int) -> int:
     return x ^ (x >> 31)
 
 
+def _key_int(k: int | str) -> int:
+    return zlib.crc32(k.encode()) | (len(k) << 32) if isinstance(k, str) else int(k) & _MASK64
+
+
+def _chain(h: int, keys) -> int:
+    for k in keys:
+        h = _splitmix64(h ^ _key_int(k))
+    return h
+
+
 def derive_seed(*keys: int | str) -> int:
     """Hash a tuple of ints and strings into a 63-bit seed (stable across runs, platforms and versions)."""
-    h = 0x243F6A8885A308D3
-    for k in keys:
-        if isinstance(k, str):
-            k = zlib.crc32(k.encode()) | (len(k) << 32)
-        h = _splitmix64(h ^ (int(k) & _MASK64))
-    return h & ((1 << 63) - 1)
+    return _chain(_SEED0, keys) & _MASK63
+
+
+def _splitmix64_array(x: np.ndarray) -> np.ndarray:
+    # numpy's uint64 arrays wrap modulo 2**64, as the masks of _splitmix64 do (numpy scalars would warn)
+    x = x + np.uint64(0x9E3779B97F4A7C15)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def derive_seeds(*keys) -> np.ndarray:
+    """`derive_seed` elementwise over broadcast keys: each an int, a str or an array of non-negative integers
+    (below 2**64); returns a uint64 array of the broadcast shape, equal to `derive_seed` of each tuple."""
+    n = 0  # the leading scalars are hashed once, in Python
+    while n < len(keys) and isinstance(keys[n], (int, str, np.integer)):
+        n += 1
+    h = np.array([_chain(_SEED0, keys[:n])], dtype=np.uint64)
+    arrays = []
+    for k in keys[n:]:
+        if isinstance(k, (int, str, np.integer)):
+            k = np.uint64(_key_int(k))
+        k = np.asarray(k)
+        if k.dtype != np.uint64:
+            if k.size and (k.dtype.kind not in "iu" or int(k.min()) < 0):
+                raise bad_input("derive_seeds", "keys", k.dtype, "ints, strings or arrays of non-negative ints")
+            k = k.astype(np.uint64)
+        arrays.append(k)
+    shape = np.broadcast_shapes(*(a.shape for a in arrays))
+    for k in arrays:
+        h = _splitmix64_array(h ^ np.atleast_1d(k))
+    return (h & np.uint64(_MASK63)).reshape(shape)
 
 
 def check_seed(seed, where: str = "seed") -> int:
@@ -58,16 +98,44 @@ def native_library():
     return library()
 
 
+def _workers(size: int, n_items: int) -> int:
+    return min(torch.get_num_threads(), n_items) if size >= PARALLEL_MIN else 1
+
+
+def _split(n: int, parts: int) -> list[range]:
+    step = -(-n // parts)
+    return [range(i, min(i + step, n)) for i in range(0, n, step)]
+
+
+def _run(tasks) -> None:
+    """Run the zero-argument callables `tasks`, one thread each when there are several."""
+    if len(tasks) <= 1:
+        for t in tasks:
+            t()
+        return
+    with ThreadPoolExecutor(len(tasks)) as pool:
+        for f in [pool.submit(t) for t in tasks]:
+            f.result()
+
+
 def parallel_rows(fill, n_rows: int, size: int) -> None:
     """fill(range) over rows 0..n_rows-1, split across torch's intra-op thread count when the work (`size`
     values) is large; `fill` must release the GIL (numpy generators and the native kernels do)."""
-    workers = min(torch.get_num_threads(), n_rows) if size >= _PARALLEL_MIN else 1
-    if workers <= 1:
-        fill(range(n_rows))
+    _run([lambda r=r: fill(r) for r in _split(n_rows, _workers(size, n_rows))] if n_rows else [])
+
+
+def parallel_tiles(fill, n_rows: int, n_cols: int, size: int) -> None:
+    """fill(rows, cols) over the ranges of a n_rows x n_cols grid of independent work items (replicates x
+    time blocks), split across torch's intra-op thread count when the work (`size` values) is large: by rows
+    when there are enough of them, else by columns; `fill` must release the GIL."""
+    if not n_rows or not n_cols:
         return
-    step = -(-n_rows // workers)
-    with ThreadPoolExecutor(workers) as pool:
-        list(pool.map(fill, [range(i, min(i + step, n_rows)) for i in range(0, n_rows, step)]))
+    w = _workers(size, n_rows * n_cols)
+    if n_rows >= w:
+        tiles = [(r, range(n_cols)) for r in _split(n_rows, w)]
+    else:
+        tiles = [(range(n_rows), c) for c in _split(n_cols, w)]
+    _run([lambda t=t: fill(*t) for t in tiles])
 
 
 class NormalStream:
@@ -103,8 +171,8 @@ class NormalStream:
         """(B, nb) uint64 seeds of the blocks covering samples [t0, t0 + T) of replicates `ids`."""
         b0 = t0 // self.block
         b1 = (t0 + T - 1) // self.block + 1 if T else b0
-        return np.array([[derive_seed(self.seed, self.tag, i, b) for b in range(b0, b1)] for i in ids],
-                        dtype=np.uint64).reshape(len(ids), b1 - b0)
+        ids = np.array([int(i) & _MASK64 for i in ids], dtype=np.uint64).reshape(-1, 1)
+        return np.ascontiguousarray(derive_seeds(self.seed, self.tag, ids, np.arange(b0, b1, dtype=np.uint64)[None]))
 
     def _normal_native(self, ids: list, t0: int, T: int, dtype: torch.dtype) -> np.ndarray:
         from .native import pointer
@@ -113,16 +181,21 @@ class NormalStream:
             raise bad_input("NormalStream", "dtype", dtype, "torch.float64 or torch.float32")
         lib = native_library()
         keys = self.block_keys(ids, t0, T)
-        out = np.empty((len(ids), T, self.channels), dtype=np.float64)
+        B, nb, C, bl = len(ids), keys.shape[1], self.channels, self.block
+        out = np.empty((B, T, C), dtype=np.float64)
         i64 = ctypes.c_int64
 
-        def fill(rows: range):
-            if len(rows):
-                lib.tins_normals(i64(len(rows)), i64(self.channels), i64(self.block), i64(t0), i64(T),
-                                 pointer(np.ascontiguousarray(keys[rows.start : rows.stop])), i64(keys.shape[1]),
-                                 pointer(out[rows.start : rows.stop]))
+        def fill(rows: range, blocks: range):
+            # samples [a, b) of the window: those of blocks b0 + blocks.start .. b0 + blocks.stop - 1
+            a = max(t0, (t0 // bl + blocks.start) * bl)
+            b = min(t0 + T, (t0 // bl + blocks.stop) * bl)
+            if len(rows) and b > a:  # (the views passed keep keys and out, which outlive the call, in use)
+                if lib.tins_normals(i64(len(rows)), i64(C), i64(bl), i64(a), i64(b - a),
+                                    pointer(keys[rows.start, blocks.start :]), i64(len(blocks)), i64(nb),
+                                    pointer(out[rows.start, a - t0 :]), i64(T * C)) != 0:
+                    raise MemoryError("native normals: out of memory for the chunk buffer")
 
-        parallel_rows(fill, len(ids), out.size)
+        parallel_tiles(fill, B, nb, out.size)
         return out if dtype == torch.float64 else out.astype(np.float32)
 
     def _blocks(self, t0: int, T: int):

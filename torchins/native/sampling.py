@@ -1,58 +1,189 @@
-"""The compiled sampler (sampler.c) for the per-axis sums of `torchins.processes`, float64 on the CPU."""
+"""The compiled sampler (sampler.c) for the per-axis sums of `torchins.processes`, float64 on the CPU.
+
+One call adds a window of samples of a batch of replicates. With one thread (as the Monte-Carlo engine's
+workers run) each block's normals are drawn and consumed chunk by chunk in the L1 cache. With several threads,
+replicates are split between them; when there are fewer replicates than threads, the normals of a replicate's
+time blocks are drawn by all threads ahead of its sequential recursions, through a small ring of block
+buffers. The values are the same bit for bit whatever the thread count.
+"""
 from __future__ import annotations
 
 import ctypes
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from . import library, pointer
 
 _i64 = ctypes.c_int64
-_KIND = {"rec": 0, "wn": 1, "qn": 2, "dr": 3, "rc": 4}
+PIECE_BLOCKS = 2  # time blocks per piece of the draw-ahead pipeline
+RING_PER_THREAD = 4  # buffers per helper thread
+AHEAD = 2  # helpers draw pieces at least this far ahead of the one being consumed
 
 
 class _Sampler(ctypes.Structure):
-    _fields_ = [("n_axes", _i64), ("n_terms", _i64), ("n_innov", _i64), ("block", _i64),
-                ("axis", ctypes.c_void_p), ("kind", ctypes.c_void_p), ("slot", ctypes.c_void_p),
-                ("slot2", ctypes.c_void_p), ("a", ctypes.c_void_p), ("b", ctypes.c_void_p)]
+    _fields_ = [(f, _i64) for f in ("n_axes", "n_innov", "block", "n_rec", "n_qn", "n_dr", "n_rc", "depth")] + [
+        (f, ctypes.c_void_p) for f in ("src", "phi", "sig", "scale", "keep", "qslot", "omega")]
+
+
+def _valid(*arrays: np.ndarray) -> list[np.ndarray]:
+    """The arrays, empty ones replaced by a one-element array: a valid pointer the C side never reads. The
+    caller keeps the result referenced for as long as the pointers are in use."""
+    return [x if x.size else np.zeros(1) for x in arrays]
+
+
+def _check(rc: int):
+    if rc != 0:
+        raise MemoryError("native sampler: out of memory for its chunk buffers")
 
 
 class NativeSampler:
-    """Terms of a `_Plan` (processes.py) in the order the plan adds them: position by position, kind by kind,
-    so each axis sums its terms in their order."""
+    """The terms of a `_Plan` (processes.py) as sampler.c reads them: for each position k, the index of the
+    k-th term of each axis among a row's values (recursive channels, the WN/QN channels, the DR terms, the RC
+    terms, then a -0.0 that pads the axes with fewer terms)."""
 
     def __init__(self, plan, n_axes: int, block: int):
         self.lib = library()
-        axis, kind, slot, slot2, a, b = [], [], [], [], [], []
+        C, n_dr, n_rc = plan.n_innov, len(plan.dr_omega), len(plan.rc_sigma)
+        per_axis = [[] for _ in range(n_axes)]  # value index of each term, in term order (groups are position-major)
         for kd, runs in plan.groups:
             for a0, a1, i0 in runs:
-                for k, ax in enumerate(range(a0, a1)):
-                    i = i0 + k
-                    axis.append(ax)
-                    kind.append(_KIND[kd])
-                    if kd == "rec":
-                        slot.append(i), slot2.append(0), a.append(plan.rec_phi[i]), b.append(plan.rec_sigma[i])
-                    elif kd == "wn":
-                        slot.append(plan.wn_ch[i]), slot2.append(0), a.append(plan.wn_sigma[i]), b.append(0.0)
-                    elif kd == "qn":
-                        slot.append(plan.qn_ch[i]), slot2.append(i), a.append(plan.qn_scale[i]), b.append(0.0)
-                    elif kd == "dr":
-                        slot.append(0), slot2.append(0), a.append(plan.dr_omega[i]), b.append(0.0)
-                    else:
-                        slot.append(i), slot2.append(0), a.append(0.0), b.append(0.0)
-        self._arr = [np.array(v or [0], dtype=dt) for v, dt in ((axis, np.int64), (kind, np.int64),
-                                                               (slot, np.int64), (slot2, np.int64),
-                                                               (a, np.float64), (b, np.float64))]
-        self.n_innov, self.block = plan.n_innov, block
-        self.spec = _Sampler(n_axes, len(axis), plan.n_innov, block, *[pointer(x) for x in self._arr])
+                for i, ax in enumerate(range(a0, a1), i0):
+                    per_axis[ax].append({"rec": lambda: i, "wn": lambda: plan.wn_ch[i], "qn": lambda: plan.qn_ch[i],
+                                         "dr": lambda: C + i, "rc": lambda: C + n_dr + i}[kd]())
+        depth = max((len(t) for t in per_axis), default=0)
+        src = np.full((depth, n_axes), C + n_dr + n_rc, dtype=np.int64)
+        for ax, t in enumerate(per_axis):
+            src[: len(t), ax] = t
+        scale, keep, qslot = np.zeros(C), np.zeros(C), np.zeros(C, dtype=np.int64)
+        scale[plan.wn_ch] = plan.wn_sigma
+        scale[plan.qn_ch] = plan.qn_scale
+        keep[plan.qn_ch] = 1.0
+        qslot[plan.qn_ch] = np.arange(len(plan.qn_ch))
+        arrays = [(src.ravel(), np.int64), (plan.rec_phi, np.float64), (plan.rec_sigma, np.float64),
+                  (scale, np.float64), (keep, np.float64), (qslot, np.int64), (plan.dr_omega, np.float64)]
+        self._arr = [np.array(v if len(v) else [0], dtype=dt) for v, dt in arrays]  # kept alive for the C side
+        self.n_innov, self.block = C, block
+        self.spec = _Sampler(n_axes, C, block, plan.n_rec, len(plan.qn_ch), n_dr, n_rc, depth,
+                             *[pointer(x) for x in self._arr])
 
     def add(self, keys: np.ndarray, t0: int, T: int, rec: np.ndarray, qn_prev: np.ndarray, rc: np.ndarray,
-            out: np.ndarray) -> None:
-        """Add samples [t0, t0 + T) into out (B, T, n_axes) float64; keys (B, nb) of the innovation blocks;
-        rec (B, n_rec), qn_prev (B, n_qn) advanced in place; rc (B, n_rc)."""
+            out: np.ndarray, threads: int = 1) -> None:
+        """Add samples [t0, t0 + T) into out (B, T, n_axes) float64; keys (B, nb) uint64 of the innovation
+        blocks; rec (B, n_rec), qn_prev (B, n_qn) advanced in place; rc (B, n_rc); all C-contiguous. `threads`
+        bounds the threads used (the result does not depend on it)."""
         B = out.shape[0]
-        scratch = np.empty(max(self.block * self.n_innov, 1))
-        f = lambda x: x if x.size else np.zeros((B, 1))  # noqa: E731 - a valid pointer for empty state arrays
-        self.lib.tins_sample(ctypes.byref(self.spec), _i64(B), _i64(t0), _i64(T), pointer(keys), _i64(keys.shape[1]),
-                             pointer(f(rec)), _i64(rec.shape[1]), pointer(f(qn_prev)), _i64(qn_prev.shape[1]),
-                             pointer(f(rc)), _i64(rc.shape[1]), pointer(out), pointer(scratch))
+        from ..rng import PARALLEL_MIN
+
+        workers = threads if B * T * self.n_innov >= PARALLEL_MIN else 1
+        if workers <= 1:
+            self._fused(keys, t0, T, rec, qn_prev, rc, out)
+        elif B >= workers:
+            step = -(-B // workers)
+
+            def part(r: int):
+                s = slice(r, r + step)
+                self._fused(keys[s], t0, T, rec[s], qn_prev[s], rc[s], out[s])
+
+            with ThreadPoolExecutor(workers) as pool:
+                list(pool.map(part, range(0, B, step)))
+        else:
+            for r in range(B):
+                self._pipelined(keys[r], t0, T, rec[r], qn_prev[r], rc[r], out[r], workers)
+
+    def _fused(self, keys, t0, T, rec, qn_prev, rc, out):
+        B = out.shape[0]
+        rec, qn_prev, rc = _valid(rec, qn_prev, rc)
+        _check(self.lib.tins_sample(ctypes.byref(self.spec), _i64(B), _i64(t0), _i64(T), pointer(keys),
+                                    _i64(keys.shape[1]), pointer(rec), pointer(qn_prev), pointer(rc),
+                                    pointer(out)))
+
+    def add_drawn(self, z: np.ndarray, t0: int, T: int, rec: np.ndarray, qn_prev: np.ndarray, rc: np.ndarray,
+                  out: np.ndarray) -> None:
+        """`add` for one replicate from its normals z (T, n_innov) of samples [t0, t0 + T), drawn beforehand
+        (`NormalStream.normal`); rec (n_rec,), qn_prev (n_qn,) advanced in place; rc (n_rc,); out (T, n_axes)."""
+        states = _valid(rec, qn_prev, rc)
+        _check(self.lib.tins_sample_drawn(ctypes.byref(self.spec), _i64(t0), _i64(T), pointer(z),
+                                          *(pointer(x) for x in states), pointer(out)))
+
+    def _pipelined(self, keys, t0, T, rec, qn_prev, rc, out, workers):
+        """One replicate over `workers` threads. keys (nb,); rec, qn_prev, rc its states; out (T, A).
+
+        Helper threads draw the normals of pieces of PIECE_BLOCKS blocks ahead into a ring of buffers; this
+        thread runs the recursions in time order, over a piece's buffer when it is ready, else drawing the
+        piece itself (the fused kernel). It waits for a piece being drawn at most about the time it would take
+        to compute it, so a helper that the OS does not run (a busy machine) costs little."""
+        C, bl = self.n_innov, self.block
+        span = PIECE_BLOCKS * bl
+        edges = [t0, *range((t0 // span + 1) * span, t0 + T, span), t0 + T]
+        pieces = list(zip(edges[:-1], edges[1:]))
+        n, b0 = len(pieces), t0 // bl
+        workers = min(workers, n)
+        ring = min(RING_PER_THREAD * (workers - 1), n)
+        if workers <= 1 or ring <= AHEAD:
+            self._fused(keys[None], t0, T, rec[None], qn_prev[None], rc[None], out[None])
+            return
+        bufs = np.empty((ring, span, C))
+        cond = threading.Condition()
+        st = {"next": 1, "consumed": 0, "stop": False}  # the recursion thread starts on piece 0 itself
+        owner = [-1] * ring  # piece being drawn into each buffer, -1 when none
+        done = [False] * n
+
+        def claim():
+            """The next piece to draw ahead, or None when there are none left: AHEAD pieces or more past the one
+            being consumed, so that the recursion thread rarely finds its next piece half drawn (it would draw
+            the pieces between itself), and neither unread nor still being written."""
+            with cond:
+                while not st["stop"]:
+                    j = max(st["next"], st["consumed"] + AHEAD)
+                    if j >= n:
+                        return None
+                    if j < st["consumed"] + ring and owner[j % ring] < 0:
+                        st["next"], owner[j % ring] = j + 1, j
+                        return j
+                    cond.wait()
+            return None
+
+        def helper():
+            while (j := claim()) is not None:
+                a, b = pieces[j]
+                k0, k1 = a // bl - b0, (b - 1) // bl + 1 - b0
+                ok = self.lib.tins_normals(_i64(1), _i64(C), _i64(bl), _i64(a), _i64(b - a), pointer(keys[k0:]),
+                                           _i64(k1 - k0), _i64(k1 - k0), pointer(bufs[j % ring]),
+                                           _i64(span * C)) == 0
+                with cond:  # a failed draw (out of memory) is left to the recursion thread
+                    owner[j % ring], done[j] = -1, ok
+                    cond.notify_all()
+
+        def fused(a, b):
+            k0 = a // bl - b0
+            self._fused(keys[None, k0 : (b - 1) // bl + 1 - b0], a, b - a, rec[None], qn_prev[None], rc[None],
+                        out[None, a - t0 : b - t0])
+
+        with ThreadPoolExecutor(workers - 1) as pool:
+            helpers = [pool.submit(helper) for _ in range(workers - 1)]
+            try:
+                wait_s = 0.0
+                for j, (a, b) in enumerate(pieces):
+                    with cond:
+                        if not done[j] and owner[j % ring] == j:
+                            cond.wait_for(lambda: done[j] or owner[j % ring] != j, timeout=wait_s)
+                        ready = done[j]
+                        st["next"] = max(st["next"], j + 1)
+                    if ready:
+                        self.add_drawn(bufs[j % ring, : b - a], a, b - a, rec, qn_prev, rc, out[a - t0 : b - t0])
+                    else:
+                        tic = time.perf_counter()
+                        fused(a, b)
+                        wait_s = time.perf_counter() - tic
+                    with cond:
+                        st["consumed"] = j + 1
+                        cond.notify_all()
+            finally:
+                with cond:
+                    st["stop"] = True
+                    cond.notify_all()
+            for h in helpers:
+                h.result()
