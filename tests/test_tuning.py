@@ -119,7 +119,10 @@ def test_checkpointing_is_exact_and_windows_truncate(small):
         model.zero_grad()
         objs[name] = _objective(problem, model, backward=True, **kw).objective
         grads[name] = model.theta.grad.clone()
-    assert len(set(objs.values())) == 1  # memory controls never change the forward values
+    # memory controls never change the forward values: checkpointing and a single window are exact, several
+    # windows only sum the same terms in another order
+    assert objs["ckpt"] == objs["plain"] == objs["one window"]
+    assert objs["windows"] == pytest.approx(objs["plain"], rel=1e-12)
     assert (grads["ckpt"] - grads["plain"]).abs().max() < 1e-12 * grads["plain"].abs().max()
     assert (grads["one window"] - grads["plain"]).abs().max() < 1e-12 * grads["plain"].abs().max()
     # truncation drops the dependence of each window's start on the parameters: a different gradient
@@ -213,9 +216,10 @@ def test_apply_gradients_skips_non_finite_and_clips():
 
 def test_train_improves_validation_and_keeps_the_best(small):
     traj, gnss, problem = small
-    # only the white noise is wrong (30x too large), so every gradient points it down
-    wrong = ImuModel(gyro="WN(sigma2=3e-5) + AR1(phi=0.99, sigma2=1e-8)", accel="WN(sigma2=1e-4)")
-    model = LearnableModel(wrong, learn=["gyro.*"], tie_axes=True)
+    # only the gyro white noise is wrong, 1000x too large (on this short flight a smaller error hardly moves the
+    # objective past the validation runs' own noise), and only it is learned
+    wrong = ImuModel(gyro="WN(sigma2=1e-3) + AR1(phi=0.99, sigma2=1e-8)", accel="WN(sigma2=1e-4)")
+    model = LearnableModel(wrong, learn=["gyro.*WN*"], tie_axes=True)
     seen = []
     res = train(model, problem, ["nll", "mse"], train_runs=4, val_runs=4, train_seed=3, val_seed=4, iterations=4,
                 lr=0.3, lr_decay=0.5, patience=2, checkpoint=50, progress=seen.append)
@@ -225,8 +229,8 @@ def test_train_improves_validation_and_keeps_the_best(small):
     assert res.best_objective == min(vals) < vals[0]
     assert res.losses[1].scale == pytest.approx(res.history[0]["val"]["mse:orientation@outage"])
     assert model.theta.detach().tolist() == pytest.approx(res.history[res.best_iteration]["theta"])
-    # the white noise, 30x too large, comes down
-    assert model.values()["gyro.xyz.WN[0].sigma2"] < 3e-5
+    # the white noise comes down
+    assert model.values()["gyro.xyz.WN[0].sigma2"] < 1e-3
     with pytest.raises(TorchinsError, match="disjoint"):
         train(model, problem, ["nll"], train_seed=7, val_seed=7)
 
