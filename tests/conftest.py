@@ -43,3 +43,18 @@ def backend(request) -> str:
         if why:
             pytest.skip(f"native kernels unavailable: {why}")
     return request.param
+
+
+@pytest.fixture(params=["native", "fallback"])
+def random_path(request, monkeypatch) -> str:
+    """The compiled normals and sampler where available, then the numpy/torch fallback (both patched off)."""
+    import torchins.processes as processes
+    import torchins.rng as rng
+
+    if request.param == "native":
+        if rng.native_library() is None:
+            pytest.skip("native kernels unavailable")
+    else:
+        monkeypatch.setattr(processes, "native_library", lambda: None)
+        monkeypatch.setattr(rng, "native_library", lambda: None)
+    return request.param

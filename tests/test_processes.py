@@ -317,22 +317,8 @@ def reference_sample(axes, ids, seed, tag, T, stationary=True) -> np.ndarray:
     return out
 
 
-@pytest.fixture(params=["native", "numpy/torch"])
-def sampler_path(request, monkeypatch):
-    """The compiled sampler and normals where available, then the numpy/torch fallback."""
-    import torchins.rng as rng
-
-    if request.param == "native":
-        if rng.native_library() is None:
-            pytest.skip("native kernels unavailable")
-    else:
-        monkeypatch.setattr(P, "native_library", lambda: None)
-        monkeypatch.setattr(rng, "native_library", lambda: None)
-    return request.param
-
-
 @pytest.mark.parametrize("stationary", [True, False])
-def test_sampler_matches_reference_recursions(stationary, sampler_path):
+def test_sampler_matches_reference_recursions(stationary, random_path):
     axes = [FULL, Sum([RW(1e-8), WN(1.0), AR1(0.5, 1.0)]), FULL]  # unequal axes: per-axis code path too
     sm = SensorModel(axes)
     T = 9000  # crosses two block boundaries
@@ -354,7 +340,7 @@ def _chunked(sampler, lengths):
     return torch.cat([sampler.next(k) for k in lengths], 1)
 
 
-def test_chunked_sampling_equals_one_shot_bitwise(monkeypatch, sampler_path):
+def test_chunked_sampling_equals_one_shot_bitwise(monkeypatch, random_path):
     sm = SensorModel(FULL)
     T = 3 * P.BLOCK + 123
     whole = sm.sample([0, 1, 2], T, seed=2, tag="x")
@@ -366,7 +352,7 @@ def test_chunked_sampling_equals_one_shot_bitwise(monkeypatch, sampler_path):
     assert torch.equal(_chunked(sm.sampler([0, 1, 2], 2, "x", horizon=T), [7000, T - 7000]), whole)
 
 
-def test_replicate_values_do_not_depend_on_the_batch(sampler_path):
+def test_replicate_values_do_not_depend_on_the_batch(random_path):
     sm = SensorModel([FULL, Sum([WN(1.0)]), FULL])
     a = sm.sample([4, 9, 1], 5000, seed=8, tag="g")
     b = sm.sample([9], 5000, seed=8, tag="g")

@@ -42,19 +42,7 @@ def test_bad_seed_is_rejected():
         NormalStream(1.5, "x", 1)
 
 
-@pytest.fixture(params=["native", "numpy"])
-def generator(request, monkeypatch):
-    import torchins.rng as rng
-
-    if request.param == "native":
-        if rng.native_library() is None:
-            pytest.skip("native kernels unavailable")
-    else:
-        monkeypatch.setattr(rng, "native_library", lambda: None)
-    return request.param
-
-
-def test_both_generators_are_chunk_invariant(generator):
+def test_both_generators_are_chunk_invariant(random_path):
     test_window_is_independent_of_chunking_and_batch()
     s = NormalStream(3, "w", channels=2)
     assert torch.equal(s.normal([5], 4000, 200, dtype=torch.float32), s.normal([5], 4000, 200, dtype=torch.float32))
