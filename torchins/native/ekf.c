@@ -233,13 +233,26 @@ static void feedback(const tins_model *md, vd *p, vd *v, vd *R, vd *x, const vd 
     mat_mul_right(R, E);
 }
 
+/* dx = K (y - h(nominal)) (K: n x m) into scratch dx (n), fed back into the nominal state. */
+static void apply_gain(const tins_model *md, vd *p, vd *v, vd *R, vd *x, const vd *K, const vd *y, vd *dx) {
+    const int64_t n = md->n, m = md->m;
+    vd innov[8];
+    innovation(md, p, v, y, innov);
+    for (int64_t i = 0; i < n; i++) {
+        vd s = splat(0.0);
+        for (int64_t r = 0; r < m; r++) s = s + K[i * m + r] * innov[r];
+        dx[i] = s;
+    }
+    feedback(md, p, v, R, x, dx);
+}
+
 /* Joseph-form update with y (m) and the model's H, Rm; feedback into the nominal state; scratch W (3 n m +
  * n n + n). The gain of lane 0 goes to Kout (n, m) unless it is NULL. */
 static void update(const tins_model *md, vd *p, vd *v, vd *R, vd *x, vd *P, const vd *y, vd *W, double *Kout) {
     const int64_t n = md->n, m = md->m;
     vd *PH = W, *K = W + n * m, *A = W + 2 * n * m, *Pn = W + 3 * n * m; /* (n m), (n m), (n m), (n n) */
     vd *dx = W + 3 * n * m + n * n;                                       /* (n) */
-    vd Sm[64], Lc[64], innov[8];
+    vd Sm[64], Lc[64];
     for (int64_t i = 0; i < n; i++)
         for (int64_t r = 0; r < m; r++) PH[i * m + r] = md->hsign[r] * P[i * n + md->hidx[r]];
     for (int64_t r = 0; r < m; r++)
@@ -290,13 +303,7 @@ static void update(const tins_model *md, vd *p, vd *v, vd *R, vd *x, vd *P, cons
         for (int64_t j = i; j < n; j++) P[i * n + j] = P[j * n + i] = 0.5 * (Pn[i * n + j] + Pn[j * n + i]);
     if (Kout)
         for (int64_t i = 0; i < n * m; i++) Kout[i] = K[i][0];
-    innovation(md, p, v, y, innov);
-    for (int64_t i = 0; i < n; i++) {
-        vd s = splat(0.0);
-        for (int64_t r = 0; r < m; r++) s = s + K[i * m + r] * innov[r];
-        dx[i] = s;
-    }
-    feedback(md, p, v, R, x, dx);
+    apply_gain(md, p, v, R, x, K, y, dx);
 }
 
 static const int OUT_IDX[6] = {0, 1, 2, 6, 7, 8};
@@ -365,7 +372,7 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
     int64_t rb[TINS_L];
     for (int l = 0; l < TINS_L; l++) rb[l] = b0 + (l < nl ? l : nl - 1);
     int64_t jf = 0, je = 0;
-    vd y[8], innov[8];
+    vd y[8];
     for (int64_t i = -1; i < T; i++) {
         if (i >= 0) {
             vd w[3], f[3];
@@ -392,13 +399,8 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
                 continue;
             }
             const double *K = gains + jf * n * m;
-            innovation(md, p, v, y, innov);
-            for (int64_t k = 0; k < n; k++) {
-                vd s = splat(0.0);
-                for (int64_t r = 0; r < m; r++) s = s + K[k * m + r] * innov[r];
-                W[k] = s;
-            }
-            feedback(md, p, v, R, x, W);
+            for (int64_t k = 0; k < n * m; k++) W[n + k] = splat(K[k]);
+            apply_gain(md, p, v, R, x, W + n, y, W);
         }
         for (; je < nout && out_step[je] == i; je++) {
             if (cov_store) {
