@@ -197,12 +197,15 @@ def monte_carlo(
     ids_all = list(range(first_run, first_run + n_runs))
     bar = Progress(n_runs, progress, float(n_runs) * K * ekf.n ** 2)
     if native is not None:  # every batch writes its rows of the outputs in place: nothing to join
+        from .native.filter import as_c
+
         ctx.outs = _native_outputs(n_runs, len(out_epochs), native.S)
+        ctx.native_y_true, ctx.native_imu = as_c(ctx.y_true), as_c(ctx.imu)  # (J, m), (K - 1, 6)
     parts = _run_all(ctx, ids_all, chunk_size, workers, threads, bar)
     if native is not None:
         if not len(out_epochs):
             raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
-        out = _native_results(ctx, ctx.outs, native.S)
+        out = _native_results(ctx, ctx.outs)
     else:
         out = {}
         for k in list(parts[0]):  # key by key, releasing the batches' arrays as they are joined (peak memory)
@@ -252,15 +255,11 @@ def _native_filter(backend, ss, dt, g, gnss, rows, dtype, device):
         raise bad_input("monte_carlo", "backend", backend, " or ".join(repr(b) for b in BACKENDS))
     if backend == "torch":
         return None
-    from .ekf import _MEAS_ROWS
     from .native.filter import NativeFilter, why_not
 
-    why = why_not(ss, dtype, device, rows)
-    if why is not None:
-        if backend == "native":
-            raise TorchinsError(f"monte_carlo: backend 'native' is unavailable: {why}")
+    if backend == "auto" and why_not(ss, dtype, device, rows) is not None:
         return None
-    return NativeFilter(ss, dt, g, rows, gnss.sigmas(), _MEAS_ROWS)
+    return NativeFilter(ss, dt, g, rows, gnss.sigmas(), dtype, device)  # raises, saying why, where it cannot run
 
 
 @contextlib.contextmanager
@@ -392,12 +391,11 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
 
 def _native_outputs(N: int, E: int, S: int) -> dict:
     """Kernel outputs (N, E, ...) float64: p, v (m, m/s NED), R (3, 3), x (S), cov (6, 6), var (S)."""
-    S = max(S, 1)  # a valid pointer for models without sensor states
     return dict(p=np.empty((N, E, 3)), v=np.empty((N, E, 3)), R=np.empty((N, E, 3, 3)), x=np.empty((N, E, S)),
                 cov=np.empty((N, E, 6, 6)), var=np.empty((N, E, S)))
 
 
-def _native_results(ctx: _Context, outs: dict, S: int) -> dict:
+def _native_results(ctx: _Context, outs: dict) -> dict:
     """The result arrays of `_record` (each (N, E, ...)) from the kernel outputs, errors computed in place."""
     ep = torch.as_tensor(ctx.out_epochs)
     t = {k: torch.from_numpy(a) for k, a in outs.items()}
@@ -406,8 +404,8 @@ def _native_results(ctx: _Context, outs: dict, S: int) -> dict:
         velocity_error=t["v"].sub_(ctx.v_ref[ep].cpu()),
         orientation_error=so3.log(t.pop("R").mT @ ctx.R_ref[ep].cpu()),
         covariance=t["cov"],
-        sensor_states=t["x"][..., :S],
-        sensor_variances=t["var"][..., :S],
+        sensor_states=t["x"],
+        sensor_variances=t["var"],
     )
 
 
@@ -428,17 +426,14 @@ def _run_batch_native(ctx: _Context, ids: list, report: Callable) -> None:
     ref = nf.start(ctx.p_ref[:1], ctx.v_ref[:1], ctx.R_ref[:1], x0[:1], P0) if ctx.shared_gain else None
     row0 = ids[0] - ctx.first_run  # batches are consecutive runs: their output rows are one block
     outs = {k: a[row0 : row0 + B] for k, a in ctx.outs.items()}
-    m = len(ctx.plan.rows)
     epochs, out_epochs = ctx.plan.epochs, ctx.out_epochs
-    y_true = as_c(ctx.y_true)
-    imu_all = as_c(ctx.imu)
 
     def fixes(k_lo, k_hi, t0):
         """Fixes at epochs [k_lo, k_hi), as kernel steps relative to sample t0 (epoch t0 + 1 + step)."""
         lo, hi = np.searchsorted(epochs, [k_lo, k_hi])
         noise = ctx.gnss.noise(ctx.seed, ids, ctx.plan.index[lo:hi], f64, "cpu")
         step = np.asarray(epochs[lo:hi], dtype=np.int64) - t0 - 1
-        return as_c(step, np.int64), as_c(y_true.reshape(-1, m)[lo:hi]), as_c(noise)
+        return as_c(step, np.int64), ctx.native_y_true[lo:hi], as_c(noise)
 
     def outputs(k_lo, k_hi, t0):
         lo, hi = np.searchsorted(out_epochs, [k_lo, k_hi])
@@ -455,28 +450,14 @@ def _run_batch_native(ctx: _Context, ids: list, report: Callable) -> None:
         noise = stream.next(Tc)  # gyro, accel (B, Tc, 3), read in place by the kernel
         fs, yt, yn = fixes(t0 + 1, t0 + Tc + 1, t0)
         os_, e0 = outputs(t0 + 1, t0 + Tc + 1, t0)
-        nf.run(state, B, noise, imu_all[t0 : t0 + Tc], fs, yt, yn, os_, e0, outs, ref)
+        nf.run(state, B, noise, ctx.native_imu[t0 : t0 + Tc], fs, yt, yn, os_, e0, outs, ref)
         ok = nf.finite(state, B)
         if not ok.all():
-            _diverged(ctx, ids, int((~ok).nonzero()[0][0]), outs, n_done, t0 + Tc)
+            b = int((~ok).nonzero()[0][0])
+            _diverged(ctx, ids[b], n_done, e0 + len(os_), t0 + Tc,
+                      lambda e: bool(np.isfinite(outs["p"][b, e]).all() and np.isfinite(outs["cov"][b, e]).all()))
         n_done = e0 + len(os_)
         report((t0 + Tc) / n_samples)
-
-
-def _diverged(ctx: _Context, ids, b: int, outs: dict, n_done: int, k_end: int) -> None:
-    """Raise naming replicate b of the native batch and the output epochs around its divergence."""
-    t_bad = ctx.t[min(k_end, len(ctx.t) - 1)]
-    t_good = ctx.t[ctx.out_epochs[n_done - 1]] if n_done else ctx.t[0]
-    e_end = int(np.searchsorted(ctx.out_epochs, k_end + 1))
-    for e in range(n_done, e_end):
-        if not (np.isfinite(outs["p"][b, e]).all() and np.isfinite(outs["cov"][b, e]).all()):
-            t_bad = ctx.t[int(ctx.out_epochs[e])]
-            break
-        t_good = ctx.t[int(ctx.out_epochs[e])]
-    raise TorchinsError(
-        f"monte_carlo: replicate {ids[b]} diverged (non-finite state or covariance) between t = {t_good:.6g} s "
-        f"and t = {t_bad:.6g} s: expected a filter model and GNSS setup that keep the covariance finite"
-    )
 
 
 def _check_finite(ctx: _Context, st: FilterState, ids, records, n_rec0: int, k_end: int) -> None:
@@ -485,16 +466,25 @@ def _check_finite(ctx: _Context, st: FilterState, ids, records, n_rec0: int, k_e
     if bool(ok.all()):
         return
     b = int((~ok).nonzero()[0])
-    t_bad = ctx.t[min(k_end, len(ctx.t) - 1)]
-    t_good = ctx.t[ctx.out_epochs[n_rec0 - 1]] if n_rec0 else ctx.t[0]
-    for r in range(n_rec0, len(records)):
+
+    def finite_at(r):
         vals = torch.cat([records[r][key][b].flatten() for key in ("position_error", "covariance")])
-        e = int(ctx.out_epochs[r])
-        if not bool(torch.isfinite(vals).all()):
-            t_bad = ctx.t[e]
+        return bool(torch.isfinite(vals).all())
+
+    _diverged(ctx, ids[b], n_rec0, len(records), k_end, finite_at)
+
+
+def _diverged(ctx: _Context, run_id: int, n_done: int, n_recorded: int, k_end: int, finite_at: Callable) -> None:
+    """Raise naming replicate `run_id`, found non-finite after epoch k_end, and the last output epoch where it was
+    still finite: outputs n_done .. n_recorded - 1 of this chunk are examined with `finite_at(e)`."""
+    t_bad = ctx.t[min(k_end, len(ctx.t) - 1)]
+    t_good = ctx.t[ctx.out_epochs[n_done - 1]] if n_done else ctx.t[0]
+    for e in range(n_done, n_recorded):
+        if not finite_at(e):
+            t_bad = ctx.t[int(ctx.out_epochs[e])]
             break
-        t_good = ctx.t[e]
+        t_good = ctx.t[int(ctx.out_epochs[e])]
     raise TorchinsError(
-        f"monte_carlo: replicate {ids[b]} diverged (non-finite state or covariance) between t = {t_good:.6g} s "
+        f"monte_carlo: replicate {run_id} diverged (non-finite state or covariance) between t = {t_good:.6g} s "
         f"and t = {t_bad:.6g} s: expected a filter model and GNSS setup that keep the covariance finite"
     )

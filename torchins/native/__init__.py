@@ -108,15 +108,26 @@ def unavailable() -> str | None:
     return _state["why"]
 
 
+_SPARE: list = []  # one float64, allocated on first use
+
+
 def pointer(a):
-    """ctypes pointer to the data of a C-contiguous numpy array or CPU tensor (checked)."""
+    """ctypes pointer to the data of a C-contiguous numpy array or CPU tensor (checked). A zero-size one gets the
+    address of a spare element, a valid pointer that the kernels never read (torch gives empty tensors a null
+    data pointer)."""
     import numpy as np
     import torch
 
     if isinstance(a, torch.Tensor):
         if a.device.type != "cpu" or not a.is_contiguous():
             raise ValueError("native kernels need contiguous CPU tensors")
+        if a.numel() == 0:
+            return pointer(a.numpy())
         return ctypes.c_void_p(a.data_ptr())
     if not isinstance(a, np.ndarray) or not a.flags.c_contiguous:
         raise ValueError("native kernels need C-contiguous numpy arrays")
+    if a.size == 0:
+        if not _SPARE:
+            _SPARE.append(np.zeros(1))
+        a = _SPARE[0]
     return ctypes.c_void_p(a.ctypes.data)

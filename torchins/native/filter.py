@@ -11,6 +11,7 @@ import ctypes
 import numpy as np
 import torch
 
+from ..ekf import _MEAS_ROWS
 from ..errors import TorchinsError
 from . import LANES, library, pointer, unavailable
 
@@ -57,10 +58,11 @@ def why_not(ss, dtype, device, rows) -> str | None:
 
 class NativeFilter:
     """Constants of the compiled filter for one `StateSpace`, IMU period dt (s), gravity g (m/s^2) and the
-    measured components `rows` (`GNSS.rows`) with their standard deviations `sigmas`."""
+    measured components `rows` (`GNSS.rows`) with their standard deviations `sigmas`; dtype and device are
+    those of the request (an error says why the native filter cannot serve it)."""
 
-    def __init__(self, ss, dt: float, g: float, rows, sigmas, rows_to_state: dict):
-        why = why_not(ss, torch.float64, "cpu", rows)
+    def __init__(self, ss, dt: float, g: float, rows, sigmas, dtype=torch.float64, device="cpu"):
+        why = why_not(ss, dtype, device, rows)
         if why:
             raise TorchinsError(f"monte_carlo: backend 'native' is unavailable: {why}")
         self.lib = library()
@@ -76,13 +78,10 @@ class NativeFilter:
             phi=f64(ss.phi), q=f64(ss.q), c=f64(ss.c), drift=f64(ss.drift),
             xq=f64(ss.c.abs() * ss.cross), chan=np.ascontiguousarray(ss.channel.cpu().numpy(), dtype=np.int64),
             white=f64(ss.white),
-            hidx=np.array([rows_to_state[r][0] for r in rows], dtype=np.int64),
-            hsign=np.array([rows_to_state[r][1] for r in rows], dtype=np.float64),
+            hidx=np.array([_MEAS_ROWS[r][0] for r in rows], dtype=np.int64),
+            hsign=np.array([_MEAS_ROWS[r][1] for r in rows], dtype=np.float64),
             rdiag=np.asarray(sigmas, dtype=np.float64) ** 2,
         )
-        for a in self._arrays.values():  # a zero-size array still needs a valid pointer
-            assert a.flags.c_contiguous
-        self._arrays = {k: (v if v.size else np.zeros(1, v.dtype)) for k, v in self._arrays.items()}
         self.model = _Model(self.S, self.n, self.m, int(ss.has_drift), int(ss.has_cross), float(dt), float(g),
                             *[pointer(self._arrays[k]) for k in ("phi", "q", "c", "drift", "xq", "chan", "white",
                                                                   "hidx", "hsign", "rdiag")])

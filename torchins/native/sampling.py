@@ -28,12 +28,6 @@ class _Sampler(ctypes.Structure):
         (f, ctypes.c_void_p) for f in ("src", "phi", "sig", "scale", "keep", "qslot", "omega")]
 
 
-def _valid(*arrays: np.ndarray) -> list[np.ndarray]:
-    """The arrays, empty ones replaced by a one-element array: a valid pointer the C side never reads. The
-    caller keeps the result referenced for as long as the pointers are in use."""
-    return [x if x.size else np.zeros(1) for x in arrays]
-
-
 def _check(rc: int):
     if rc != 0:
         raise MemoryError("native sampler: out of memory for its chunk buffers")
@@ -64,7 +58,7 @@ class NativeSampler:
         qslot[plan.qn_ch] = np.arange(len(plan.qn_ch))
         arrays = [(src.ravel(), np.int64), (plan.rec_phi, np.float64), (plan.rec_sigma, np.float64),
                   (scale, np.float64), (keep, np.float64), (qslot, np.int64), (plan.dr_omega, np.float64)]
-        self._arr = [np.array(v if len(v) else [0], dtype=dt) for v, dt in arrays]  # kept alive for the C side
+        self._arr = [np.array(v, dtype=dt) for v, dt in arrays]  # kept alive for the C side
         self.n_innov, self.block = C, block
         self.spec = _Sampler(n_axes, C, block, plan.n_rec, len(plan.qn_ch), n_dr, n_rc, depth,
                              *[pointer(x) for x in self._arr])
@@ -95,7 +89,6 @@ class NativeSampler:
 
     def _fused(self, keys, t0, T, rec, qn_prev, rc, out):
         B = out.shape[0]
-        rec, qn_prev, rc = _valid(rec, qn_prev, rc)
         _check(self.lib.tins_sample(ctypes.byref(self.spec), _i64(B), _i64(t0), _i64(T), pointer(keys),
                                     _i64(keys.shape[1]), pointer(rec), pointer(qn_prev), pointer(rc),
                                     pointer(out)))
@@ -104,9 +97,8 @@ class NativeSampler:
                   out: np.ndarray) -> None:
         """`add` for one replicate from its normals z (T, n_innov) of samples [t0, t0 + T), drawn beforehand
         (`NormalStream.normal`); rec (n_rec,), qn_prev (n_qn,) advanced in place; rc (n_rc,); out (T, n_axes)."""
-        states = _valid(rec, qn_prev, rc)
         _check(self.lib.tins_sample_drawn(ctypes.byref(self.spec), _i64(t0), _i64(T), pointer(z),
-                                          *(pointer(x) for x in states), pointer(out)))
+                                          *(pointer(x) for x in (rec, qn_prev, rc)), pointer(out)))
 
     def _pipelined(self, keys, t0, T, rec, qn_prev, rc, out, workers):
         """One replicate over `workers` threads. keys (nb,); rec, qn_prev, rc its states; out (T, A).
