@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .errors import TorchinsError, bad_input
+from .errors import bad_input, from_fields
 from .rng import NormalStream
 
 
@@ -167,8 +167,5 @@ def as_gnss(gnss) -> GNSS:
     if isinstance(gnss, GNSS):
         return gnss
     if isinstance(gnss, dict):
-        try:
-            return GNSS(**gnss)
-        except TypeError as e:
-            raise TorchinsError(f"GNSS: {e}") from None
+        return from_fields(GNSS, gnss)
     raise bad_input("monte_carlo", "gnss", gnss, "a GNSS(...) receiver model")

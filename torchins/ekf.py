@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from . import so3
-from .errors import TorchinsError, bad_input
+from .errors import bad_input, from_fields
 from .statespace import StateSpace
 
 NAV = 9  # dp, dv, dtheta
@@ -71,10 +71,7 @@ def initial_covariance(p0) -> np.ndarray:
     if p0 is None:
         p0 = InitialError()
     if isinstance(p0, dict):
-        try:
-            p0 = InitialError(**p0)
-        except TypeError as e:
-            raise TorchinsError(f"InitialError: {e}") from None
+        p0 = from_fields(InitialError, p0)
     if isinstance(p0, InitialError):
         return p0.covariance()
     P = np.asarray(p0.detach().cpu() if isinstance(p0, torch.Tensor) else p0, dtype=np.float64)

@@ -15,3 +15,11 @@ def bad_input(where: str, field: str, value, expected: str) -> TorchinsError:
     """Build the standard message: `<where>: <field> = <value>: expected <expected>`."""
     prefix = f"{where}: " if where else ""
     return TorchinsError(f"{prefix}{field} = {describe(value)}: expected {expected}")
+
+
+def from_fields(cls, fields: dict):
+    """`cls(**fields)`, an unknown or missing field reported as a TorchinsError naming the class."""
+    try:
+        return cls(**fields)
+    except TypeError as e:
+        raise TorchinsError(f"{cls.__name__}: {e}") from None

@@ -38,7 +38,7 @@ from torch.utils.checkpoint import checkpoint as _checkpoint
 from .. import imu, so3
 from ..aiding import as_gnss
 from ..ekf import NAV, ErrorStateEKF, initial_covariance, make_state, output_covariance
-from ..errors import TorchinsError, bad_input
+from ..errors import TorchinsError, bad_input, from_fields
 from ..montecarlo import as_noise_source, initial_errors, intra_op_threads, measurement_truth, perturbed_start
 from ..rng import check_seed
 from ..statespace import StateSpace, as_imu_model, build_state_space
@@ -99,10 +99,7 @@ class Loss:
         if isinstance(spec, Loss):
             return spec
         if isinstance(spec, dict):
-            try:
-                return cls(**spec)
-            except TypeError as e:
-                raise TorchinsError(f"Loss: {e}") from None
+            return from_fields(cls, spec)
         if not isinstance(spec, str):
             raise bad_input("Loss", "spec", spec, "a loss name like 'nll', 'mse:orientation@outage', 'innovation'")
         head, _, where = spec.partition("@")
