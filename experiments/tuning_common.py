@@ -101,12 +101,16 @@ def _section_model2(d: dict) -> str:
              "Models (6 digits; full precision in model2.json):\n"] + _models(d["models"])
     lines += ["", f"Held-out evaluation ({s['test_runs']} runs, band {ref['band'][0]:.3f}..{ref['band'][1]:.3f}); "
               "reference for the ratio: the filter with the true model.\n", HEADER]
-    for k in ("truth", "avlr", "gmwm", "start", "tuned"):
-        if k in ev:
-            lines.append(_row(k, ev[k], ref))
-    lines += ["", "Acceptance: " + d["verdict"], "", f"Training: {d['training']}; the script ran "
-              f"{d['run_seconds']} s.", "", "![learning curve](model2_learning_curve.png)\n"]
-    return "\n".join(lines)
+    return "\n".join(lines + _results(d, ("truth", "avlr", "gmwm", "start", "tuned"), ref, "model2"))
+
+
+def _results(d: dict, keys, ref: dict, name: str) -> list[str]:
+    """The evaluation rows of the filters `keys` (ratios against `ref`), the verdict, the training summary and
+    the learning curve `<name>_learning_curve.png` of a section."""
+    ev = d["evaluation"]
+    return [_row(k, ev[k], ref) for k in keys if k in ev] + [
+        "", "Acceptance: " + d["verdict"], "", f"Training: {d['training']}; the script ran {d['run_seconds']} s.",
+        "", f"![learning curve]({name}_learning_curve.png)\n"]
 
 
 def _section_adis16405(d: dict) -> str:
@@ -122,12 +126,7 @@ def _section_adis16405(d: dict) -> str:
               "reference filter `torchins.oracle`), so neither it nor its tuning means anything.",
               "", f"Held-out evaluation on recordings 5-6 ({s['test_runs']} runs); ratio against the GMWM fit of "
               "recording 1.\n", HEADER]
-    for k in ("avlr", "gmwm", "tuned"):
-        if k in ev:
-            lines.append(_row(k, ev[k], ref))
-    lines += ["", "Acceptance: " + d["verdict"], "", f"Training: {d['training']}; the script ran "
-              f"{d['run_seconds']} s.", "", "![learning curve](adis16405_learning_curve.png)\n"]
-    return "\n".join(lines)
+    return "\n".join(lines + _results(d, ("avlr", "gmwm", "tuned"), ref, "adis16405"))
 
 
 def _section_memory(d: dict) -> str:
