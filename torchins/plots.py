@@ -23,6 +23,14 @@ DEG = 180.0 / math.pi
 HIGHLIGHT = ("tab:purple", "tab:red", "tab:green", "tab:cyan")
 
 
+def _wv_axes(ax, unit: str, legend_size: float) -> None:
+    """Axis labels (scale in s, WV in the square of `unit`), log grid and legend of a wavelet-variance panel."""
+    ax.set_xlabel("scale tau [s]")
+    ax.set_ylabel(f"wavelet variance [({unit})^2]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=legend_size)
+
+
 def _save(fig, path):
     if path is not None:
         path = pathlib.Path(path)
@@ -250,10 +258,7 @@ def wv_instances_figure(tau: np.ndarray, truth: np.ndarray, params: np.ndarray, 
         ax2.plot([], [], color="k", lw=2, label="true")
         ax2.set_title("fitted models of the highlighted instances")
     for a in axes[0]:
-        a.set_xlabel("scale tau [s]")
-        a.set_ylabel(f"wavelet variance [({unit})^2]")
-        a.grid(True, which="both", alpha=0.3)
-        a.legend(fontsize=8)
+        _wv_axes(a, unit, 8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -278,10 +283,7 @@ def wv_channels_figure(tau: np.ndarray, empirical: np.ndarray, ci: tuple[np.ndar
         for k, (label, v) in enumerate(models.items()):
             ax.loglog(tau, v[i], lw=1.6, color=["saddlebrown", "tab:green", "black", "tab:blue"][k % 4], label=label)
         ax.set_title(channels[i])
-        ax.set_xlabel("scale tau [s]")
-        ax.set_ylabel(f"wavelet variance [({units[i]})^2]")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        _wv_axes(ax, units[i], 7)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
