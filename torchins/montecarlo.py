@@ -175,10 +175,14 @@ def monte_carlo(
     t_ep = t_all[:K]
     m_out = integer_ratio("monte_carlo", "output_rate", output_rate, freq)
     out_epochs = np.arange(0, K, m_out)
+    if not len(out_epochs):
+        raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
     plan = gnss.plan(t_ep, freq, span=(t_all[0], t_all[-1]))
     P0 = initial_covariance(p0)
 
     ekf = ErrorStateEKF(ss, dt, g)
+    if backend not in BACKENDS:
+        raise bad_input("monte_carlo", "backend", backend, " or ".join(repr(b) for b in BACKENDS))
     if shared_gain and backend == "torch":
         raise bad_input("monte_carlo", "shared_gain", True, "backend 'native' or 'auto' (the shared-gain mode "
                         "runs in the compiled filter)")
@@ -203,8 +207,6 @@ def monte_carlo(
         ctx.native_y_true, ctx.native_imu = as_c(ctx.y_true), as_c(ctx.imu)  # (J, m), (K - 1, 6)
     parts = _run_all(ctx, ids_all, chunk_size, workers, threads, bar)
     if native is not None:
-        if not len(out_epochs):
-            raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
         out = _native_results(ctx, ctx.outs)
     else:
         out = {}
@@ -251,8 +253,6 @@ def _compiled_step(ekf: ErrorStateEKF, device: torch.device) -> Callable:
 
 def _native_filter(backend, ss, dt, g, gnss, rows, dtype, device):
     """The compiled filter when `backend` asks for it (or "auto" allows it), else None."""
-    if backend not in BACKENDS:
-        raise bad_input("monte_carlo", "backend", backend, " or ".join(repr(b) for b in BACKENDS))
     if backend == "torch":
         return None
     from .native.filter import NativeFilter, why_not
@@ -384,8 +384,6 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
                 records.append(_record(ctx, st, k))
         _check_finite(ctx, st, ids, records, n_rec0, t0 + Tc)
         report((t0 + Tc) / n_samples)
-    if not records:
-        raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
     return {key: torch.stack([r[key] for r in records], 1).cpu() for key in records[0]}
 
 
