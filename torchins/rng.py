@@ -118,12 +118,6 @@ def _run(tasks) -> None:
             f.result()
 
 
-def parallel_rows(fill, n_rows: int, size: int) -> None:
-    """fill(range) over rows 0..n_rows-1, split across torch's intra-op thread count when the work (`size`
-    values) is large; `fill` must release the GIL (numpy generators and the native kernels do)."""
-    _run([lambda r=r: fill(r) for r in _split(n_rows, _workers(size, n_rows))] if n_rows else [])
-
-
 def parallel_tiles(fill, n_rows: int, n_cols: int, size: int) -> None:
     """fill(rows, cols) over the ranges of a n_rows x n_cols grid of independent work items (replicates x
     time blocks), split across torch's intra-op thread count when the work (`size` values) is large: by rows
@@ -222,7 +216,7 @@ class NormalStream:
                     g = np.random.Generator(np.random.SFC64(derive_seed(self.seed, self.tag, ids[r], b)))
                     out[r, dst] = g.standard_normal((self.block, self.channels), dtype=np_dtype)[src]
 
-        parallel_rows(fill, len(ids), out.size)
+        parallel_tiles(lambda rows, _: fill(rows), len(ids), 1, out.size)
         return out
 
     def _normal_torch(self, ids: list, t0: int, T: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
