@@ -994,10 +994,8 @@ class ProcessStream:
         nS = out.shape[1]
         keys = self._innov.block_keys(ids, t0, nS) if self._innov is not None else np.zeros((len(ids), 1), np.uint64)
         parts = [np.ascontiguousarray(a[rows].numpy()) for a in (self._xi, self._qn_prev, self._rc)]
-        o = out.numpy()
-        if not o.flags.c_contiguous:  # pragma: no cover - buffers are allocated contiguous
-            raise TorchinsError("sampler: internal buffer not contiguous")
-        self._native.add(np.ascontiguousarray(keys), t0, nS, *parts, o, threads=torch.get_num_threads())
+        # (the kernels' pointer() checks that every array, the output buffer included, is C-contiguous)
+        self._native.add(keys, t0, nS, *parts, out.numpy(), threads=torch.get_num_threads())
         self._xi[rows] = torch.from_numpy(parts[0])
         self._qn_prev[rows] = torch.from_numpy(parts[1])
 
