@@ -10,6 +10,10 @@ warm-up run, replicate-steps per second = B x steps / wall time (synchronised). 
 check runs a filter with the true model on a 60 s survey flight with a 20 s outage and reports the
 time-averaged NEES (expected 6) and the fraction of epochs inside the 70% region (expected 0.7) with their
 Monte-Carlo standard errors, as tests/test_consistency.py does.
+
+Next to each figure: the ceiling of the eager step at this batch size (`torchins.roofline`: the step's kernels
+and bytes per replicate-step, counted on the meta device, against the device's copy bandwidth and kernel launch
+latency measured here), and the ceiling of any step that reads and writes the filter state once per step.
 """
 from __future__ import annotations
 
@@ -28,9 +32,11 @@ import torch  # noqa: E402
 from scipy import stats  # noqa: E402
 
 from torchins.aiding import GNSS  # noqa: E402
+from torchins.bench import filter_model  # noqa: E402
 from torchins.generators import figure_eight, fixed_wing_survey  # noqa: E402
 from torchins.montecarlo import monte_carlo  # noqa: E402
 from torchins.processes import AR1, WN  # noqa: E402
+from torchins.roofline import step_cost  # noqa: E402
 from torchins.statespace import ImuModel  # noqa: E402
 
 
@@ -39,8 +45,7 @@ def gm(tau: float, sd: float, f: float = 100.0) -> AR1:
     return AR1(phi, sd * sd * (1 - phi * phi))
 
 
-MODEL24 = ImuModel(gyro=WN(1e-6) + gm(5.0, 5e-5) + gm(200.0, 1e-4),
-                   accel=WN(1e-4) + gm(10.0, 2e-3) + gm(100.0, 5e-3) + gm(1000.0, 5e-3))
+MODEL24 = filter_model(24)
 TRUE = ImuModel(gyro=WN(1e-6) + gm(5.0, 5e-5) + gm(200.0, 1e-4), accel=WN(1e-4) + gm(100.0, 5e-3))
 
 
@@ -59,6 +64,31 @@ def throughput(device: str, B: int, dtype, duration: float, compiled: bool = Fal
     monte_carlo(traj, MODEL24, MODEL24, GNSS(), **kw)
     sync(device)
     return B * (len(traj) - 2) / (time.perf_counter() - t)
+
+
+def bandwidth(device: str, nbytes: int) -> float:
+    """Device memory bandwidth (bytes/s, read + write) of a copy of `nbytes`, best of 5."""
+    a = torch.empty(nbytes // 8, dtype=torch.float64, device=device)
+    b = torch.empty_like(a)
+    best = math.inf
+    for _ in range(5):
+        sync(device)
+        t = time.perf_counter()
+        b.copy_(a)
+        sync(device)
+        best = min(best, time.perf_counter() - t)
+    return 2 * a.numel() * 8 / best
+
+
+def launch_latency(device: str, n: int = 2000) -> float:
+    """Seconds per small kernel issued from Python (the eager step's per-kernel cost when its data is small)."""
+    x = torch.zeros(16, device=device)
+    sync(device)
+    t = time.perf_counter()
+    for _ in range(n):
+        x.add_(1.0)
+    sync(device)
+    return (time.perf_counter() - t) / n
 
 
 def consistency(device: str, n_runs: int) -> dict:
@@ -87,20 +117,27 @@ def main(argv=None) -> int:
     print(f"device: {a.device} ({name}); torch {torch.__version__}; python {platform.python_version()}")
     batches = [64, 256] if a.quick else [b for b in (1024, 4096, 16384, 65536) if b <= a.max_batch]
     duration = 0.3 if a.quick else 2.0
+    bw, launch = bandwidth(a.device, 2**24 if a.quick else 2**30), launch_latency(a.device, 200 if a.quick else 2000)
+    print(f"copy bandwidth {bw / 1e9:.4g} GB/s, kernel launch {launch * 1e6:.3g} us")
     rows = []
-    print(f"{'B':>7} {'dtype':>8} {'step':>9} {'replicate-steps/s':>18}")
+    print(f"{'B':>7} {'dtype':>8} {'step':>9} {'replicate-steps/s':>18} {'eager ceiling':>14} {'fused ceiling':>14}")
     for dtype in (torch.float64, torch.float32):
         # eager at every B; compiled (CUDA graphs on a GPU) at the largest, where it matters most
         for B, compiled in [(b, False) for b in batches] + ([] if a.quick else [(batches[-1], True)]):
             rate = throughput(a.device, B, dtype, duration, compiled)
+            cost = step_cost(MODEL24, B, dtype)
             rows.append(dict(B=B, dtype=str(dtype).replace("torch.", ""), compiled=compiled,
-                             replicate_steps_per_s=rate))
-            print(f"{B:>7} {rows[-1]['dtype']:>8} {'compiled' if compiled else 'eager':>9} {rate:>18.4g}", flush=True)
+                             replicate_steps_per_s=rate, eager_ceiling=cost.bound(bw, launch),
+                             fused_ceiling=cost.fused_bound(bw), bytes_per_replicate_step=cost.per_step().bytes,
+                             kernels_per_step=cost.per_step().kernels))
+            print(f"{B:>7} {rows[-1]['dtype']:>8} {'compiled' if compiled else 'eager':>9} {rate:>18.4g} "
+                  f"{rows[-1]['eager_ceiling']:>14.4g} {rows[-1]['fused_ceiling']:>14.4g}", flush=True)
     c = consistency(a.device, 40 if a.quick else 500)
     print(f"consistency (N = {c['n_runs']}): time-averaged NEES {c['nees']:.3f} +- {c['nees_se']:.3f} (expected 6), "
           f"70% region {c['coverage']:.3f} +- {c['coverage_se']:.3f} (expected 0.7)")
     if a.out:
-        pathlib.Path(a.out).write_text(json.dumps(dict(device=a.device, name=name, rows=rows, consistency=c), indent=1))
+        pathlib.Path(a.out).write_text(json.dumps(dict(device=a.device, name=name, bandwidth=bw, launch=launch, rows=rows,
+                                                   consistency=c), indent=1))
     return 0
 
 

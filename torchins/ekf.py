@@ -24,6 +24,7 @@ Jacobian is taken as I).
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
@@ -204,6 +205,16 @@ class ErrorStateEKF:
         Fnn = torch.eye(NAV, dtype=dtype, device=device)
         Fnn[0:3, 3:6] = dt * torch.eye(3, dtype=dtype, device=device)
         self.Fnn_const = Fnn
+
+    def to(self, device) -> "ErrorStateEKF":
+        """The same filter with its constants on `device`, copied without reading any value (so also onto the
+        meta device, where `torchins.roofline` counts a step's kernels and memory traffic)."""
+        new = copy.copy(self)
+        for k, v in vars(self).items():
+            if isinstance(v, torch.Tensor):
+                setattr(new, k, v.to(device))
+        new.ss = self.ss.to(device)
+        return new
 
     # ---------------------------------------------------------------------------------------------------
     def initial(self, p, v, R, P0nav: torch.Tensor) -> FilterState:

@@ -26,7 +26,7 @@ Everything is built with torch operations from the process parameters, so quanti
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import torch
 
@@ -108,6 +108,11 @@ class StateSpace:
     @property
     def n(self) -> int:
         return len(self.labels)
+
+    def to(self, device) -> "StateSpace":
+        """The same state space with its tensors on `device`."""
+        return replace(self, **{f.name: getattr(self, f.name).to(device) for f in fields(self)
+                                if isinstance(getattr(self, f.name), torch.Tensor)})
 
     def selection(self) -> torch.Tensor:
         """C (6, S): row c holds c_j for the states of channel c, so that e_k = C x_k + w_k."""
