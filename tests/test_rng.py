@@ -373,3 +373,65 @@ def test_derive_seeds_equals_derive_seed_elementwise():
         derive_seeds(1, np.array([-1, 2]))
     with pytest.raises(TorchinsError, match="derive_seeds"):
         derive_seeds(1, np.array([0.5]))
+
+
+def _counter(ids, t0, T, channels=3, dtype=torch.float64, seed=7, block=4096):
+    return NormalStream(seed, "counter", channels, block)._normal_counter(ids, t0, T, dtype, torch.device("cpu"))
+
+
+def test_counter_values_follow_their_definition():
+    """Draw j of a block is SplitMix64 (the pure-Python `_splitmix64`) of key + j increments, through the
+    inverse normal CDF (scipy's) of its top 53 bits; positions on both sides of a block boundary."""
+    import numpy as np
+    from scipy.special import ndtri
+
+    import torchins.rng as rng
+
+    ids, t0, T, C, bl = [0, 5, 9], 250, 20, 3, 256
+    z = _counter(ids, t0, T, C, block=bl).numpy()
+    keys = NormalStream(7, "counter", C, bl).block_keys(ids, t0, T)
+    want = np.empty_like(z)
+    for r in range(len(ids)):
+        for t in range(T):
+            s = t0 + t
+            for c in range(C):
+                x = rng._splitmix64((int(keys[r, s // bl - t0 // bl]) + ((s % bl) * C + c) * rng._GAMMA) & rng._MASK64)
+                want[r, t, c] = ndtri(((x >> 11) + 0.5) * 2.0**-53)
+    np.testing.assert_allclose(z, want, rtol=1e-13, atol=1e-15)
+    assert np.array_equal(_counter(ids, t0, T, C, torch.float32, block=bl).numpy(), z.astype(np.float32))
+
+
+def test_counter_normals_are_standard_normal_and_uncorrelated():
+    """3e6 draws: 100 equiprobable bins (chi-square(99), its 1 - 1e-6 quantile), moments and the tail beyond
+    4 sd with 5-sd bounds, and correlations (sd about 1/sqrt(n)) between neighbours in time, channel and
+    replicate, across a block boundary."""
+    import numpy as np
+
+    x = _counter(list(range(200)), 3000, 5000, channels=3).numpy()
+    v, n = x.ravel(), x.size
+    assert _chi2_normal(v, 100) < stats.chi2.ppf(1 - 1e-6, 99)
+    assert abs(v.mean()) < 5 / n**0.5
+    assert abs(v.var() - 1) < 5 * (2 / n) ** 0.5
+    assert abs((v**4).mean() - 3) < 5 * (96 / n) ** 0.5
+    p = 2 * stats.norm.sf(4.0)
+    assert abs(int((np.abs(v) > 4.0).sum()) - n * p) < 5 * (n * p) ** 0.5 + 1
+    for a, b in ((x[:, :-1], x[:, 1:]), (x[..., 0], x[..., 1]), (x[:-1], x[1:])):
+        bound = 5 / a.size**0.5
+        assert abs(np.corrcoef(a.ravel(), b.ravel())[0, 1]) < bound
+        assert abs(np.corrcoef(a.ravel() ** 2, b.ravel() ** 2)[0, 1]) < bound
+
+
+def test_counter_windows_do_not_depend_on_chunking_batch_or_piece_size(monkeypatch):
+    import torchins.rng as rng
+
+    whole = _counter([1, 2, 3], 0, 9000)
+    part = _counter([3, 1], 4000, 5000)
+    assert torch.equal(part[0], whole[2, 4000:]) and torch.equal(part[1], whole[0, 4000:])
+    monkeypatch.setattr(rng, "_COUNTER_PIECE", 100)  # many row pieces, fewer rows than a piece holds
+    assert torch.equal(_counter([1, 2, 3], 0, 9000), whole)
+
+
+def test_other_devices_draw_without_reading_values_back():
+    """Off the CPU a window is a few kernels (no per-replicate loop, no host read): it runs on the meta device."""
+    z = NormalStream(1, "meta", 6).normal(list(range(1000)), 100, 5000, dtype=torch.float32, device="meta")
+    assert z.shape == (1000, 5000, 6) and z.dtype == torch.float32 and z.device.type == "meta"

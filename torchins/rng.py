@@ -9,9 +9,11 @@ samples and each (tag, replicate, block) gets its own generator, seeded by a 64-
 On CPU each block comes from the compiled generator of `torchins.native` (sampler.c: 8 interleaved
 xoshiro256++ sub-streams per block with exact ziggurat normals, drawn 8 at a time in SIMD vectors; the same
 values on every vector width; float32 values are the float64 draws rounded), or, where those kernels cannot be
-built, from numpy's SFC64 generator (ziggurat normals); on CUDA from torch's generator on the device. Values
-depend on the generator (native, numpy or CUDA) and on the dtype; within one of them they are bit-for-bit
-reproducible, whatever the thread count. Large CPU windows are filled by torch's intra-op thread count
+built, from numpy's SFC64 generator (ziggurat normals). On other devices (CUDA) a block is the SplitMix64
+sequence of its key, which is counter-based (draw j of a block is a hash of key + j), so a whole window of
+every replicate is computed at once by a few elementwise kernels; a normal is the inverse normal CDF of a
+53-bit uniform (|z| < 8.3), computed in float64. Values depend on the generator (native, numpy or counter)
+and on the dtype; within one of them they are bit-for-bit reproducible, whatever the thread count. Large CPU windows are filled by torch's intra-op thread count
 (`torch.get_num_threads()`): by replicates, or by time blocks when there are fewer replicates than threads.
 """
 from __future__ import annotations
@@ -28,15 +30,36 @@ from .errors import bad_input
 
 _MASK64 = (1 << 64) - 1
 _MASK63 = (1 << 63) - 1
+_GAMMA = 0x9E3779B97F4A7C15  # SplitMix64's increment
 _SEED0 = 0x243F6A8885A308D3
 PARALLEL_MIN = 1 << 18  # values per call from which the work is split across threads
 
 
 def _splitmix64(x: int) -> int:
-    x = (x + 0x9E3779B97F4A7C15) & _MASK64
+    x = (x + _GAMMA) & _MASK64
     x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
     x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK64
     return x ^ (x >> 31)
+
+
+_COUNTER_PIECE = 1 << 22  # values per piece of a counter-generator window
+
+
+def _as_int64(x: int) -> int:
+    """The int64 with the bits of the uint64 x (torch has no uint64 arithmetic; int64 wraps alike)."""
+    return x - (1 << 64) if x >= 1 << 63 else x
+
+
+def _shr(x: torch.Tensor, k: int) -> torch.Tensor:
+    """Logical right shift of int64 bits (torch's >> is arithmetic on signed integers)."""
+    return (x >> k) & ((1 << (64 - k)) - 1)
+
+
+def _mix64(x: torch.Tensor) -> torch.Tensor:
+    """The SplitMix64 output function of `_splitmix64` on int64 tensors (wrapping products)."""
+    x = (x ^ _shr(x, 30)) * _as_int64(0xBF58476D1CE4E5B9)
+    x = (x ^ _shr(x, 27)) * _as_int64(0x94D049BB133111EB)
+    return x ^ _shr(x, 31)
 
 
 def _key_int(k: int | str) -> int:
@@ -159,7 +182,7 @@ class NormalStream:
             if native_library() is not None:
                 return torch.from_numpy(self._normal_native(ids, t0, T, dtype))
             return torch.from_numpy(self._normal_numpy(ids, t0, T, dtype))
-        return self._normal_torch(ids, t0, T, dtype, device)
+        return self._normal_counter(ids, t0, T, dtype, device)
 
     def block_keys(self, ids: Sequence[int], t0: int, T: int) -> np.ndarray:
         """(B, nb) uint64 seeds of the blocks covering samples [t0, t0 + T) of replicates `ids`."""
@@ -219,14 +242,22 @@ class NormalStream:
         parallel_tiles(lambda rows, _: fill(rows), len(ids), 1, out.size)
         return out
 
-    def _normal_torch(self, ids: list, t0: int, T: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-        out = torch.empty(len(ids), T, self.channels, dtype=dtype, device=device)
-        gen = torch.Generator(device=device)
-        blocks = self._blocks(t0, T)
-        for r, i in enumerate(ids):
-            for b, src, dst in blocks:
-                gen.manual_seed(derive_seed(self.seed, self.tag, i, b))
-                out[r, dst] = torch.randn(self.block, self.channels, generator=gen, dtype=dtype, device=device)[src]
+    def _normal_counter(self, ids: list, t0: int, T: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+        """(B, T, channels) normals of the counter-based generator (module docstring), on any device."""
+        if dtype not in (torch.float64, torch.float32):
+            raise bad_input("NormalStream", "dtype", dtype, "torch.float64 or torch.float32")
+        C = self.channels
+        keys = torch.from_numpy(self.block_keys(ids, t0, T).view(np.int64)).to(device)  # (B, nb) block seeds
+        s = torch.arange(t0, t0 + T, device=device)  # absolute sample index (T,)
+        block = s // self.block - t0 // self.block  # (T,) column of keys
+        # draw number in the block, times the SplitMix64 increment: the counter part of the state (T, C)
+        step = ((s % self.block)[:, None] * C + torch.arange(C, device=device)) * _as_int64(_GAMMA)
+        out = torch.empty(len(ids), T, C, dtype=dtype, device=device)
+        rows = max(1, _COUNTER_PIECE // max(T * C, 1))  # bounds the int64 temporaries
+        for r in range(0, len(ids), rows):
+            x = _mix64(keys[r : r + rows, block, None] + step + _as_int64(_GAMMA))
+            u = (_shr(x, 11).to(torch.float64) + 0.5) * 2.0**-53  # uniform on (0, 1), 53 bits
+            out[r : r + rows] = torch.special.ndtri(u)
         return out
 
     def initial(self, ids: Sequence[int] | torch.Tensor, dtype=torch.float64, device="cpu") -> torch.Tensor:
