@@ -337,7 +337,7 @@ def _record(ctx: _Context, st: FilterState, k: int) -> dict:
         velocity_error=st.v - ctx.v_ref[k],
         orientation_error=so3.log(st.R.mT @ ctx.R_ref[k]),
         covariance=output_covariance(st.nav_covariance()),
-        sensor_states=st.x,
+        sensor_states=st.x.clone(),  # a copy: under CUDA graphs st.x is a buffer that the next step rewrites
         sensor_variances=st.sensor_variances(),
     )
 
