@@ -203,3 +203,31 @@ def test_compiled_torch_step_equals_the_eager_filter():
         torch.testing.assert_close(getattr(comp, k), getattr(eager, k), rtol=1e-10, atol=1e-12, msg=k)
     with pytest.raises(TorchinsError, match="compile"):
         run(traj, compile=True, backend="native")
+
+
+def test_a_step_that_reuses_its_output_buffers_gives_the_same_results(monkeypatch):
+    """CUDA graphs write each step's outputs into the same static buffers: a step whose results live in buffers
+    rewritten by the next call (as there) must give the eager results, outputs between fixes included."""
+    import torchins.montecarlo as mc
+
+    def buffered_step(ekf, device):
+        buffers = None
+
+        def step(st, gyro, accel):
+            nonlocal buffers
+            new = ekf.propagate(st, gyro, accel)
+            if buffers is None:
+                buffers = type(new)(*(t.clone() for t in new))
+            for b, t in zip(buffers, new):
+                b.copy_(t)
+            return buffers
+
+        return step
+
+    traj = figure_eight(duration=5.0, freq=100.0, altitude_amplitude=3.0)
+    kw = dict(n_runs=3, backend="torch", output_rate=10.0)  # 10 Hz outputs, 2 Hz fixes, an outage
+    eager = run(traj, **kw)
+    monkeypatch.setattr(mc, "_compiled_step", buffered_step)
+    reused = run(traj, compile=True, **kw)
+    for k in ARRAYS:
+        assert torch.equal(getattr(reused, k), getattr(eager, k)), k
