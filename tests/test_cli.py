@@ -1,6 +1,7 @@
 """The command line end to end: every shipped config at reduced size, report, bad input as one-line errors."""
 import json
 import pathlib
+import re
 
 import numpy as np
 import pytest
@@ -98,3 +99,72 @@ def test_folder_of_another_study_is_refused(capsys, tmp_path):
     code, _, err = run(capsys, *q[:-4], "--set", "trajectory.duration=11", "--set", "gnss.outages=[[4, 6]]",
                        "--overwrite")
     assert code == 0, err
+
+
+def one_line_error(capsys, argv, match):
+    """`main(argv)` fails with status 2 and a single `torchins: error:` line matching `match`."""
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("torchins: error: ") and err.count("\n") == 1, err
+    assert re.search(match, err), err
+    return err
+
+
+def test_blocked_output_paths_are_refused_before_any_work(capsys, tmp_path):
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    quick = str(CONFIGS / "quickstart.yaml")
+    for argv in (["run", quick, "--quiet"], ["tune", quick, "--quiet"], ["calibrate", str(tmp_path / "rec.npz")]):
+        one_line_error(capsys, argv + ["--out", str(blocker)], r"--out = '.*afile': expected an output folder, but it "
+                                                                r"is a file")
+        one_line_error(capsys, argv + ["--out", str(blocker / "sub")], r"--out = '.*afile/sub': expected a path inside "
+                                                                       r"a folder, but .*afile is a file")
+    one_line_error(capsys, ["bench", "--quick", "--out", str(tmp_path)], r"--out = '.*': expected a file to write, "
+                                                                         r"but it is a folder")
+    one_line_error(capsys, ["bench", "--quick", "--out", str(blocker / "b.json")], r"but .*afile is a file")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+@pytest.mark.parametrize("error", [PermissionError(13, "Permission denied", "/ro/out/cells"),
+                                   OSError(30, "Read-only file system", "/ro/out/cells"),
+                                   OSError(28, "No space left on device")])
+def test_unwritable_output_is_one_line(capsys, monkeypatch, error):
+    import torchins.scenario
+
+    def fail(*args, **kwargs):
+        raise error
+
+    monkeypatch.setattr(torchins.scenario, "run_scenario", fail)
+    where = f"{error.filename}: " if error.filename else ""
+    one_line_error(capsys, ["run", "--quiet"], re.escape(f"torchins: error: {where}{error.strerror}") + "$")
+
+
+def test_config_given_as_a_folder_or_empty_file(capsys, tmp_path):
+    one_line_error(capsys, ["run", str(tmp_path), "--quiet"], r": is a folder: expected a YAML config file$")
+    (tmp_path / "empty.yaml").write_text("")
+    one_line_error(capsys, ["run", str(tmp_path / "empty.yaml"), "--quiet", "--out", str(tmp_path / "o")],
+                   r"empty.yaml: the file holds nothing \(empty or only comments\)")
+    assert not (tmp_path / "o").exists()
+
+
+def test_calibrate_arguments_are_checked_first(capsys, tmp_path):
+    one_line_error(capsys, ["calibrate", str(tmp_path / "rec.npz"), "--model", "WN + XX", "--out", str(tmp_path / "c")],
+                   r"torchins: error: --model: model string 'WN \+ XX': process = 'XX': expected one of WN")
+    for freq, why in [("0", "0 is not a finite number > 0"), ("-1", "-1 is not a finite number > 0"),
+                      ("nan", "nan is not a finite number > 0"), ("fast", "'fast' is not a number")]:
+        with pytest.raises(SystemExit) as e:
+            main(["calibrate", str(tmp_path / "rec.npz"), "--freq", freq])
+        assert e.value.code == 2 and f"argument --freq: {why}" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()
+
+
+def test_help_texts_name_the_defaults(capsys):
+    parser = build_parser()
+    sub = parser._subparsers._group_actions[0].choices
+    calibrate = {a.dest: a for a in sub["calibrate"]._actions}
+    assert calibrate["method"].default == "both" and "default both" in calibrate["method"].help
+    assert calibrate["out"].default in calibrate["out"].help and calibrate["model"].default in calibrate["model"].help
+    run_ = {a.dest: a for a in sub["run"]._actions}
+    assert run_["config"].default in run_["config"].help and "(default 1)" in run_["workers"].help
+    bench = {a.dest: a for a in sub["bench"]._actions}
+    assert bench["device"].default == "cpu" and "default cpu" in bench["device"].help

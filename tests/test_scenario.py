@@ -66,7 +66,7 @@ def test_unknown_keys_name_the_path_and_suggest(tmp_path):
 
 def test_wrong_types_and_ranges(tmp_path):
     error(tmp_path, merged(n_runs="ten"), r"n_runs: got 'ten': expected an integer")
-    error(tmp_path, merged(n_runs=0), r"n_runs: got 0: expected an integer in \[1, inf\]")
+    error(tmp_path, merged(n_runs=0), r"n_runs: got 0: expected an integer in \[1, inf\)")
     error(tmp_path, merged(output_rate=3), r"output_rate: got 3: expected a rate dividing the IMU rate 100 Hz")
     error(tmp_path, merged(gnss={"rate": 3}), r"gnss.rate: got 3: expected a rate dividing")
     error(tmp_path, merged(gnss={"outages": [8, 12]}), r"gnss.outages: got \[8, 12\]: expected a list of \[t_start")
@@ -126,6 +126,47 @@ def test_placeholders_and_calibration_keys(tmp_path):
     d["calibration"]["avlr"] = {"gyro": {"wn": [1, 0.1]}}
     error(tmp_path, d, r"calibration.avlr.gyro.wn: got \[1, 0.1\]: expected a region")
 
+
+
+def test_each_message_names_the_file_once(tmp_path):
+    """GNSS fields are checked where the other fields are: one `file: path` prefix, not two."""
+    for gnss, match in [({"sigma_h": [1, 2]}, r"gnss.sigma_h: got \[1, 2\]: expected a number$"),
+                        ({"sigma_v": float("nan")}, r"gnss.sigma_v: got nan: expected a finite number in \(0, inf\)$"),
+                        ({"baro": -1}, r"gnss.baro: got -1: expected a number in \(0, inf\)$")]:
+        with pytest.raises(TorchinsError, match=match) as e:
+            load_scenario(write(tmp_path, merged(gnss=gnss)))
+        assert str(e.value).count("s.yaml") == 1, e.value
+
+
+def test_folders_and_unreadable_files_given_as_data_files(tmp_path):
+    (tmp_path / "rec").mkdir()
+    error(tmp_path, merged(trajectory={"file": "rec/"}), r"s.yaml: trajectory.file: file 'rec/' is a folder \(.*rec\): "
+                                                         r"expected a file")
+    error(tmp_path, merged(truth={"static": "rec/"}), r"truth.static: file 'rec/' is a folder")
+    error(tmp_path, sweep(calibration={"methods": "avlr", "static": "rec/"}), r"calibration.static: file 'rec/' is a "
+                                                                              r"folder")
+    (tmp_path / "flight.csv").write_text("a,b\n1,2\n")
+    error(tmp_path, merged(trajectory={"file": "flight.csv"}), r"s.yaml: trajectory.file: .*flight.csv: header = "
+                                                               r"'a,b': expected columns t,north,east,down")
+
+
+def test_outage_windows_and_probabilities_are_checked_before_any_work(tmp_path):
+    error(tmp_path, merged(gnss={"outages": [[12, 8]]}), r"gnss.outages: window \[12, 8\] is empty: expected "
+                                                         r"\[t_start, t_end\] with t_start < t_end")
+    error(tmp_path, merged(gnss={"outages": [[-1, 3]]}), r"window \[-1, 3\] lies outside the trajectory \[0, 20\] s: "
+                                                         r"expected a window inside it")
+    # coverage of the 100% region and NEES bounds of level 0 do not exist: refused here, not in every cell
+    error(tmp_path, merged(outputs={"level": 1}), r"outputs.level: got 1: expected a number in \(0, 1\)$")
+    error(tmp_path, merged(outputs={"alpha": 1.0}), r"outputs.alpha: got 1.0: expected a number in \(0, 1\)$")
+    assert load_scenario(write(tmp_path, merged(outputs={"level": 0.99, "alpha": 0.01}))).outputs["level"] == 0.99
+
+
+def test_exponents_without_decimal_point_are_numbers_in_files_and_overrides(tmp_path):
+    p = tmp_path / "e.yaml"
+    p.write_text(yaml.safe_dump(merged()).replace("rate: 1", "rate: 1\n  sigma_h: 5e-1"))
+    sc = load_scenario(p, overrides=["gnss.sigma_v=3e0"])
+    assert (sc.gnss.sigma_h, sc.gnss.sigma_v) == (0.5, 3.0)
+    assert apply_overrides({}, ["a.b=1e-3", "c='1e-3'"], "f") == {"a": {"b": 1e-3}, "c": "1e-3"}
 
 # ------------------------------------------------------------------------------------------ what it builds
 def test_continuous_gauss_markov_is_the_discrete_ar1():

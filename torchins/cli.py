@@ -2,25 +2,43 @@
 
     torchins run [CONFIG] [--out DIR] [--runs N] [--instances K] [--set KEY=VALUE ...] [--workers W]
     torchins report DIR
-    torchins calibrate DATA [--model M] [--method gmwm|avlr|both]
+    torchins calibrate DATA [--freq F] [--model M] [--method gmwm|avlr|both] [--out DIR] [--seed S]
+    torchins tune CONFIG [--out DIR] [--iterations N] [--set KEY=VALUE ...]
     torchins bench [--quick] [--device D] [--out FILE.json]
 
 `run` validates the whole file first, then runs every cell (instance x filter) the output folder does not hold
-yet and writes the report; rerunning resumes. Bad input is reported as one line `torchins: error: ...` on
-stderr with exit status 2, without a traceback.
+yet and writes the report; rerunning resumes. Bad input, and an output path that cannot be written, are
+reported as one line `torchins: error: ...` on stderr with exit status 2, without a traceback.
 """
 from __future__ import annotations
 
 import argparse
+import math
+import pathlib
 import sys
 
 from . import __version__
 from .errors import TorchinsError
 
 
+def _check_out(path, flag: str = "--out", file: bool = False) -> None:
+    """Refuse, before any work, an output path that something blocks: `path` names a folder to create or reuse
+    (with `file`: a file to write), and none of its existing parents may be a file."""
+    if path is None:
+        return
+    p = pathlib.Path(path).expanduser().absolute()
+    parent = next(q for q in p.parents if q.exists())
+    problem = ("a file to write, but it is a folder" if file and p.is_dir() else
+               "an output folder, but it is a file" if not file and p.exists() and not p.is_dir() else
+               f"a path inside a folder, but {parent} is a file" if not parent.is_dir() else None)
+    if problem:  # the whole path, however long: the user has to find it
+        raise TorchinsError(f"{flag} = {str(path)!r}: expected {problem}")
+
+
 def _run(args) -> int:
     from .scenario import run_scenario
 
+    _check_out(args.out)
     executor = None
     if args.workers > 1:
         from .study import FuturesExecutor
@@ -45,7 +63,13 @@ def _report(args) -> int:
 
 def _calibrate(args) -> int:
     from .calibration.command import calibrate_command
+    from .processes import parse_model
 
+    try:
+        parse_model(args.model)
+    except TorchinsError as e:
+        raise TorchinsError(f"--model: {e}") from None
+    _check_out(args.out)
     summary = calibrate_command(args.data, freq=args.freq, model=args.model, method=args.method, out=args.out,
                                 seed=args.seed)
     print(summary)
@@ -55,6 +79,7 @@ def _calibrate(args) -> int:
 def _tune(args) -> int:
     from .tuning import tune_command
 
+    _check_out(args.out)
     print(tune_command(args.config, out=args.out, iterations=args.iterations, progress=not args.quiet,
                        overrides=args.set))
     return 0
@@ -67,6 +92,7 @@ def _bench(args) -> int:
         if sys.stderr.isatty():
             print(f"  {row['section']}: {row['case']} ({row['backend']}) done", file=sys.stderr)
 
+    _check_out(args.out, file=True)
     rows = run_bench(quick=args.quick, out=args.out, device=args.device, log=log)
     print(format_table(rows))
     if args.out:
@@ -81,6 +107,16 @@ def _positive(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if v < 1:
         raise argparse.ArgumentTypeError(f"{v} is not >= 1")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text} is not a finite number > 0")
     return v
 
 
@@ -104,8 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key of the file, e.g. --set trajectory.duration=120 --set 'gnss.outages=[[30, 60]]' "
                         "(value parsed as YAML; repeatable)")
-    r.add_argument("--seed", type=int, default=None, help="override the seed")
-    r.add_argument("--device", default=None, help="override the device (cpu, cuda)")
+    r.add_argument("--seed", type=int, default=None, help="override the seed (an integer >= 0)")
+    r.add_argument("--device", default=None, help="override the device (cpu, cuda, cuda:N, mps)")
     r.add_argument("--workers", type=_positive, default=1,
                    help="cells run in parallel on this many local processes (default 1)")
     r.add_argument("--overwrite", action="store_true",
@@ -119,10 +155,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("calibrate", help="fit sensor noise models to a static recording (GMWM and/or AVLR)")
     c.add_argument("data", help="static recording: .npz with gyro/accel (N, 3) and freq, or .npy/.csv (N, channels)")
-    c.add_argument("--freq", type=float, default=None, help="sampling rate in Hz (default: read from the file)")
-    c.add_argument("--model", default="WN + 2*AR1", help="model to fit, e.g. 'WN + 2*AR1' or 'WN + QN + RW'")
-    c.add_argument("--method", choices=["gmwm", "avlr", "both"], default="both")
-    c.add_argument("--out", default="torchins-out/calibration", help="output folder")
+    c.add_argument("--freq", type=_positive_float, default=None,
+                   help="sampling rate in Hz (default: read from the file)")
+    c.add_argument("--model", default="WN + 2*AR1", help="GMWM model structure fitted to each channel, e.g. 'WN + QN + RW' "
+                        "(default: 'WN + 2*AR1')")
+    c.add_argument("--method", choices=["gmwm", "avlr", "both"], default="both",
+                   help="GMWM fit of --model, automatic Allan-variance regression (white noise + random walk), or "
+                        "both (default both)")
+    c.add_argument("--out", default="torchins-out/calibration",
+                   help="output folder (default: torchins-out/calibration)")
     c.add_argument("--seed", type=int, default=0, help="seed of the GMWM random starts")
     c.set_defaults(func=_calibrate)
 
@@ -154,8 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     except TorchinsError as e:
         print(f"torchins: error: {e}", file=sys.stderr)
         return 2
-    except (FileNotFoundError, PermissionError, IsADirectoryError) as e:
-        print(f"torchins: error: {e.filename or ''}: {e.strerror}", file=sys.stderr)
+    except OSError as e:  # an output that cannot be written: read-only, full disk, a file in the way
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"torchins: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("torchins: interrupted (finished cells are saved; rerun to resume)", file=sys.stderr)

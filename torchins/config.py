@@ -4,6 +4,7 @@ from __future__ import annotations
 import difflib
 import math
 import pathlib
+import re
 from typing import Any, Iterable
 
 import yaml
@@ -50,7 +51,7 @@ class Section:
         return self.data.get(key, default)
 
     def number(self, key: str, default: Any = None, lo: float = -math.inf, hi: float = math.inf,
-               lo_open: bool = False, integer: bool = False) -> Any:
+               lo_open: bool = False, integer: bool = False, hi_open: bool = False) -> Any:
         v = self.data.get(key, default)
         if v is None:
             if default is None and key not in self.data:
@@ -59,10 +60,13 @@ class Section:
         kind = "an integer" if integer else "a number"
         if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not float(v).is_integer()):
             raise self.error(key, f"got {describe(v)}: expected {kind}")
-        ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
+        ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
         if not ok:
-            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
-            raise self.error(key, f"got {describe(v)}: expected {kind} in {rng}")
+            # infinite bounds are open: the value must be finite
+            left = "(" if lo_open or lo == -math.inf else "["
+            right = ")" if hi_open or hi == math.inf else "]"
+            finite = "a finite " + kind[kind.index(" ") + 1:] if not math.isfinite(v) else kind
+            raise self.error(key, f"got {describe(v)}: expected {finite} in {left}{lo:g}, {hi:g}{right}")
         return int(v) if integer else float(v)
 
     def string(self, key: str, default: Any = None, choices: Iterable[str] | None = None) -> Any:
@@ -91,19 +95,71 @@ class Section:
         p = pathlib.Path(v)
         if not p.is_absolute():
             p = (base / p).resolve()
-        if not p.exists():
-            raise self.error(key, f"file {v!r} does not exist (looked for {p})")
+        problem = file_problem(p)
+        if problem:
+            raise self.error(key, f"file {v!r} {problem}")
         return p
 
 
+def file_problem(p: pathlib.Path) -> str | None:
+    """What keeps `p` from being read as a file (a folder there, or nothing), or None when it is a file."""
+    if p.is_dir():
+        return f"is a folder ({p}): expected a file"
+    if not p.is_file():
+        return f"does not exist (looked for {p})"
+    return None
+
+
+class Loader(yaml.SafeLoader):
+    """YAML 1.1 safe loading with two traps closed: `1e-6` (no decimal point) is a number, as in YAML 1.2 and
+    JSON, not the string '1e-6'; and a key given twice in one mapping is an error, not silently the last."""
+
+    def construct_mapping(self, node, deep=False):
+        first_line: dict = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                if key in first_line:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"key {key!r} given twice (first at line {first_line[key] + 1}): expected "
+                                    "each key once", key_node.start_mark)
+                first_line[key] = key_node.start_mark.line
+            except TypeError:  # an unhashable key: the base class reports it
+                continue
+        return super().construct_mapping(node, deep)
+
+
+Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
+def parse_yaml(text: str):
+    """`text` read as YAML with `Loader`; raises `yaml.YAMLError`."""
+    return yaml.load(text, Loader=Loader)
+
+
 def load_yaml(path: str | pathlib.Path) -> Section:
+    """The top-level mapping of a YAML config file (see `Loader`); an empty file, a folder, an unreadable or
+    non-text file and invalid YAML raise `TorchinsError` naming the file (and the line)."""
     path = pathlib.Path(path)
+    if path.is_dir():
+        raise TorchinsError(f"{path}: is a folder: expected a YAML config file")
     if not path.exists():
         raise TorchinsError(f"{path}: no such config file")
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise TorchinsError(f"{path}: not a text file: expected a YAML config file") from None
+    except OSError as e:
+        raise TorchinsError(f"{path}: cannot read ({e.strerror}): expected a readable YAML config file") from None
+    try:
+        data = parse_yaml(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise TorchinsError(f"{path}: invalid YAML{at}: {getattr(e, 'problem', e)}") from None
+    if data is None:
+        raise TorchinsError(f"{path}: the file holds nothing (empty or only comments): expected a mapping of keys to values")
     return Section(data, str(path))

@@ -33,7 +33,8 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
       methods: [gmwm, avlr]               #   gmwm | avlr | both; filters named GMWM and AVLR
       duration: 10800                     #   s of synthetic recording sampled from the truth, or
       # static: adis16405_imu1            #   a real recording (then duration, if given, keeps its start)
-      gmwm: {gyro: "WN + AR1", accel: "WN", n_starts: 200, weights: ci}
+      gmwm: {gyro: "WN + AR1", accel: "WN", n_starts: 200, weights: ci, robust: false}
+                                          #   weights: ci | diag; robust: robust wavelet variance
       avlr: {gyro: auto, accel: auto}     #   auto (white noise + random walk regions found automatically)
                                           #   or regions {wn: [tau_lo, tau_hi], rw: [...], ...} in s
       seed: 0                             #   default: the top-level seed
@@ -47,12 +48,13 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
     output_rate: 1                        # Hz
     outputs:
       compare: [AVLR, GMWM]               # relative error A / B in the report (default: AVLR vs GMWM)
-      level: 0.7                          # coverage level
-      alpha: 0.05                         # NEES bounds level 1 - alpha
+      level: 0.7                          # coverage level, in (0, 1)
+      alpha: 0.05                         # NEES bounds level 1 - alpha, alpha in (0, 1)
       runs: false                         # also keep every cell's full Monte-Carlo result (large)
     device: cpu
     dtype: float64
     chunk_size: 512                       # replicates per batch (memory only; results do not depend on it)
+    threads: 1                            # intra-op torch threads per batch (null: torch's choice)
     shared_gain: false                    # covariance-analysis mode (see torchins.monte_carlo): one reference
                                           #   covariance and gain per step for all runs; much faster
 
@@ -76,7 +78,7 @@ import numpy as np
 import torch
 import yaml
 
-from .config import Section, load_yaml
+from .config import Section, file_problem, load_yaml, parse_yaml
 from .errors import TorchinsError, describe
 
 GENERATORS = ("figure_eight", "fixed_wing_survey", "static")
@@ -114,7 +116,7 @@ def apply_overrides(data: dict, overrides: Sequence[str], where: str) -> dict:
         if not all(parts):
             raise TorchinsError(f"{where}: override {item!r}: empty key in {key!r}")
         try:
-            value = yaml.safe_load(text)
+            value = parse_yaml(text)
         except yaml.YAMLError:
             raise TorchinsError(f"{where}: override {item!r}: value {text!r} is not valid YAML") from None
         node = data
@@ -229,8 +231,9 @@ def _data_file(sec: Section, key: str, base: pathlib.Path, folder: str, suffix: 
     if _is_path(v):
         p = pathlib.Path(v).expanduser()
         p = p if p.is_absolute() else (base / p).resolve()
-        if not p.is_file():
-            raise sec.error(key, f"file {v!r} does not exist (looked for {p})")
+        problem = file_problem(p)
+        if problem:
+            raise sec.error(key, f"file {v!r} {problem}")
     else:
         try:
             root = data.data_dir()
@@ -290,7 +293,10 @@ def _trajectory(sec: Section, base: pathlib.Path, hashes: dict):
         key_ = (hashes[str(path)], json.dumps(smooth, sort_keys=True), start, duration, freq)
         traj = _TRAJ_CACHE.get(key_)
         if traj is None:
-            traj = Trajectory.from_csv(path)
+            try:
+                traj = Trajectory.from_csv(path)
+            except TorchinsError as e:
+                raise sec.error(key, str(e)) from None
             t0, span = float(traj.t[0]), float(traj.duration)
             if start + (duration or 0.0) > span + 1e-9 or start >= span:
                 raise sec.error("duration" if duration else "start",
@@ -329,20 +335,24 @@ def _gnss(g: Section, traj):
         raise g.error("outages", f"got {describe(outages)}: expected a list of [t_start, t_end] pairs in s")
     t0, t1 = float(traj.t[0]), float(traj.t[-1])
     for o in outages:
-        if not (t0 <= o[0] < o[1] <= t1):
-            raise g.error("outages", f"window {o} lies outside the trajectory [{t0:g}, {t1:g}] s or is empty")
+        if not o[0] < o[1]:
+            raise g.error("outages", f"window {o} is empty: expected [t_start, t_end] with t_start < t_end (s)")
+        if not (t0 <= o[0] and o[1] <= t1):
+            raise g.error("outages", f"window {o} lies outside the trajectory [{t0:g}, {t1:g}] s: expected a "
+                                     "window inside it")
     rate = g.number("rate", 1.0, lo=0, lo_open=True)
     if rate > traj.freq:
         raise g.error("rate", f"got {rate:g}: expected at most the IMU rate {traj.freq:g} Hz")
     ratio = traj.freq / rate
     if abs(ratio - round(ratio)) > 1e-9 * ratio:
         raise g.error("rate", f"got {rate:g}: expected a rate dividing the IMU rate {traj.freq:g} Hz")
+    fields = dict(rate=rate, sigma_h=g.number("sigma_h", 1.0, lo=0, lo_open=True),
+                  sigma_v=g.number("sigma_v", 2.0, lo=0, lo_open=True), velocity=g.boolean("velocity", False),
+                  sigma_vel=g.number("sigma_vel", 0.1, lo=0, lo_open=True),
+                  baro=g.number("baro", None, lo=0, lo_open=True) if g.get("baro") is not None else None,
+                  outages=[tuple(map(float, o)) for o in outages])
     try:
-        return GNSS(rate=rate, sigma_h=g.number("sigma_h", 1.0, lo=0, lo_open=True),
-                    sigma_v=g.number("sigma_v", 2.0, lo=0, lo_open=True), velocity=g.boolean("velocity", False),
-                    sigma_vel=g.number("sigma_vel", 0.1, lo=0, lo_open=True),
-                    baro=g.number("baro", None, lo=0, lo_open=True) if g.get("baro") is not None else None,
-                    outages=[tuple(map(float, o)) for o in outages])
+        return GNSS(**fields)
     except TorchinsError as e:
         raise g.error(None, str(e)) from None
 
@@ -741,8 +751,9 @@ def _outputs(sec: Section, filters: dict) -> dict:
                 raise sec.error("compare", f"{x!r} is not a filter{f' (did you mean {close[0]!r}?)' if close else ''}"
                                            f": expected one of {', '.join(names)}")
         compare = list(c)
-    return dict(compare=compare, level=sec.number("level", 0.7, lo=0, hi=1, lo_open=True),
-                alpha=sec.number("alpha", 0.05, lo=0, hi=1, lo_open=True), runs=sec.boolean("runs", False))
+    return dict(compare=compare, level=sec.number("level", 0.7, lo=0, hi=1, lo_open=True, hi_open=True),
+                alpha=sec.number("alpha", 0.05, lo=0, hi=1, lo_open=True, hi_open=True),
+                runs=sec.boolean("runs", False))
 
 
 def random_generator(device: str) -> str:
