@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from .errors import TorchinsError
+from .files import write_npz
 
 FORMAT = "torchins.MonteCarloResult/1"
 ARRAYS = ("times", "run_ids", "position_error", "velocity_error", "orientation_error", "covariance",
@@ -62,16 +63,14 @@ class MonteCarloResult:
         return MonteCarloResult(times=self.times, state_labels=self.state_labels, metadata=dict(self.metadata), **kw)
 
     def save(self, path: str | os.PathLike) -> pathlib.Path:
-        """Write the `.npz` file described in the module docstring (atomically: temp file, then rename)."""
+        """Write the `.npz` file described in the module docstring (`.npz` appended to a `path` not ending in
+        it) atomically (`torchins.files`: a reader sees the old file or the whole new one); return its path."""
         path = pathlib.Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(path.suffix + ".npz")
         meta = dict(self.metadata, format=FORMAT, state_labels=list(self.state_labels))
         arrays = {k: getattr(self, k).detach().cpu().numpy() for k in ARRAYS}
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, metadata=np.array(json.dumps(meta)), **arrays)
-        os.replace(tmp, path)
-        return path
+        return write_npz(path, dict(metadata=np.array(json.dumps(meta)), **arrays))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MonteCarloResult":

@@ -19,6 +19,7 @@ import re
 import numpy as np
 
 from ..errors import TorchinsError
+from ..files import write_text
 from .store import Store
 
 DEG = 180.0 / math.pi
@@ -273,8 +274,8 @@ def report(out) -> str:
 
 def _write(doc: Doc, root: pathlib.Path, name: str) -> str:
     text = doc.markdown(root)
-    (root / "report.md").write_text(text)
-    (root / "report.html").write_text(doc.html(f"{name}: study report"))
+    write_text(root / "report.md", text)
+    write_text(root / "report.html", doc.html(f"{name}: study report"))
     return text
 
 

@@ -30,10 +30,10 @@ Layout of an output folder `OUT`:
 
 A cell is finished when its `.json` says status "ok" with the study's digest and its `.npz` exists: the
 `.result.npz` and `.npz` are replaced into place first, the `.json` last, each through a temporary file and
-`os.replace`, so a killed run leaves either a whole cell or none (files of a cell without its `.json` are
-ignored and rewritten). Temporaries are hidden names ending in `.tmp` (`.<name>.<random>.tmp`, a file or a
-folder), never `*.npz` or `*.json`. A run removes those a killed run left behind before it starts, hence a
-folder is written by one run at a time.
+`os.replace` (`torchins.files`), so a killed run leaves either a whole cell or none (files of a cell without its
+`.json` are ignored and rewritten). Temporaries are hidden names ending in `.tmp` (`.<name>.<random>.tmp`, a
+file or a folder), never `*.npz` or `*.json`. A run removes those a killed run (or report) left behind before
+it starts, hence a folder is written by one run at a time.
 """
 from __future__ import annotations
 
@@ -49,41 +49,15 @@ import tempfile
 import numpy as np
 
 from ..errors import TorchinsError
+from ..files import SUFFIX, temporary_prefix, write_npz, write_text
 
 STUDY_FORMAT = "torchins.study/1"
 CELL_FORMAT = "torchins.study.cell/1"
 INDEX_COLUMNS = ("cell", "instance", "filter", "kind", "status", "wall_s")
 
 
-def _umask() -> int:
-    m = os.umask(0)
-    os.umask(m)
-    return m
-
-
-_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp files are private (0600)
-
-
-def atomic_write(path: pathlib.Path, write) -> None:
-    """Call `write(file_object)` on a temporary file beside `path`, then rename it over `path`."""
-    path = pathlib.Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, _MODE)
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def write_json(path: pathlib.Path, obj) -> None:
-    text = json.dumps(obj, indent=1, sort_keys=False, default=_jsonable).encode()
-    atomic_write(path, lambda f: f.write(text))
+    write_text(path, json.dumps(obj, indent=1, sort_keys=False, default=_jsonable))
 
 
 def _jsonable(x):
@@ -94,13 +68,6 @@ def _jsonable(x):
     if isinstance(x, (pathlib.Path, tuple)):
         return str(x) if isinstance(x, pathlib.Path) else list(x)
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
-
-
-def write_npz(path: pathlib.Path, arrays: dict) -> None:
-    def write(f):
-        np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
-
-    atomic_write(path, write)
 
 
 class Store:
@@ -157,22 +124,29 @@ class Store:
             return False
         return True
 
-    def clear(self) -> None:
-        """Remove what a study writes here (and nothing else)."""
+    @staticmethod
+    def _files() -> tuple:
+        """Names of the files a study and its report write in the folder itself (beside cells/)."""
         from .report import FIGURES
 
+        return ("study.json", "cells.csv", "report.md", "report.html") + FIGURES
+
+    def clear(self) -> None:
+        """Remove what a study writes here (and nothing else)."""
         if self.cells_dir.is_dir():
             shutil.rmtree(self.cells_dir)
-        for name in ("study.json", "cells.csv", "report.md", "report.html") + FIGURES:
+        for name in self._files():
             p = self.root / name
             if p.is_file():
                 p.unlink()
 
     def temporaries(self) -> list[pathlib.Path]:
-        """Temporary files and folders of unfinished writes (`atomic_write`, `write_cell`) in the folder."""
-        found = [p for p in self.root.glob(".*.tmp")
-                 if p.name.startswith((".study.json.", ".cells.csv."))] if self.root.is_dir() else []
-        return found + (sorted(self.cells_dir.glob(".*.tmp")) if self.cells_dir.is_dir() else [])
+        """Temporary files and folders of unfinished writes (`torchins.files`, `write_cell`) in the folder: in
+        the folder itself those of its own files only, in cells/ all."""
+        own = tuple(temporary_prefix(n) for n in self._files())
+        found = sorted(p for p in self.root.glob(f".*{SUFFIX}") if p.name.startswith(own)) if self.root.is_dir() \
+            else []
+        return found + (sorted(self.cells_dir.glob(f".*{SUFFIX}")) if self.cells_dir.is_dir() else [])
 
     def remove_temporaries(self) -> None:
         """Remove what a killed run was writing (it cannot have cleaned up); not safe while another run writes."""
@@ -212,8 +186,9 @@ class Store:
         """Write a cell: its full result (optional) and arrays first, its metadata (the completion mark) last."""
         self.cells_dir.mkdir(parents=True, exist_ok=True)
         if result is not None:
-            # saved in a private folder: the result's own temporary name ends in .npz, which readers glob
-            with tempfile.TemporaryDirectory(prefix=f".{cell}.result.", suffix=".tmp", dir=self.cells_dir) as tmp:
+            # saved in a private folder, then moved into place: a kill leaves at most that folder behind
+            with tempfile.TemporaryDirectory(prefix=temporary_prefix(f"{cell}.result"), suffix=SUFFIX,
+                                             dir=self.cells_dir) as tmp:
                 os.replace(result.save(pathlib.Path(tmp) / "result.npz"), self.cells_dir / f"{cell}.result.npz")
         if arrays is not None:
             write_npz(self.arrays_path(cell), arrays)
@@ -250,7 +225,4 @@ class Store:
                         f"{m.get('wall_s', {}).get('total', float('nan')):.3f}"]
                        + [repr(m.get("parameters", {}).get(k, "")) if k in m.get("parameters", {}) else ""
                           for k in params])
-        path = self.root / "cells.csv"
-        data = buf.getvalue().encode()
-        atomic_write(path, lambda f: f.write(data))
-        return path
+        return write_text(self.root / "cells.csv", buf.getvalue())

@@ -29,11 +29,11 @@ the validation losses), `history.json` and `learning_curve.png` into the output 
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 
 from ..config import Section, load_yaml
 from ..errors import TorchinsError, describe
+from ..files import write_text
 from .engine import TuningProblem, as_losses
 from .params import LearnableModel, model_yaml
 from .train import plot_learning_curve, train
@@ -170,8 +170,8 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
            "learned": list(res.model.names), "losses": [x.name for x in res.losses],
            "validation": {"start": dict(h0["val"]), "tuned": dict(hb["val"])},
            "best_iteration": res.best_iteration, "iterations": len(res.history) - 1}
-    _write_text(outdir / "tuned_model.yaml", _yaml(doc))
-    _write_text(outdir / "history.json", json.dumps(res.history, indent=1))
+    write_text(outdir / "tuned_model.yaml", _yaml(doc))
+    write_text(outdir / "history.json", json.dumps(res.history, indent=1))
     plot_learning_curve(res.history, outdir / "learning_curve.png", title=f"{sc.name}: {', '.join(doc['losses'])}")
     return "\n".join([f"tuned {sc.name} (experimental) from {init_text}", res.summary(),
                       f"gyro: {doc['tuned']['gyro']}", f"accel: {doc['tuned']['accel']}",
@@ -182,10 +182,3 @@ def _yaml(doc: dict) -> str:
     import yaml
 
     return yaml.safe_dump(doc, sort_keys=False, width=10**6)  # model strings on one line each
-
-
-def _write_text(path: pathlib.Path, text: str) -> None:
-    """Write atomically (a partial file never replaces a good one)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
