@@ -161,6 +161,30 @@ def test_outage_windows_and_probabilities_are_checked_before_any_work(tmp_path):
     assert load_scenario(write(tmp_path, merged(outputs={"level": 0.99, "alpha": 0.01}))).outputs["level"] == 0.99
 
 
+def test_rates_generators_and_names(tmp_path):
+    for key, data in [("output_rate", merged(output_rate=200)), ("gnss.rate", merged(gnss={"rate": 200}))]:
+        error(tmp_path, data, rf"s.yaml: {key}: got 200: expected at most the IMU rate 100 Hz$")
+    error(tmp_path, merged(output_rate=0.3), r"output_rate: got 0.3: expected a rate dividing the IMU rate 100 Hz "
+                                             r"\(IMU rate / rate = 333.333 is not an integer\)$")
+    error(tmp_path, merged(gnss={"rate": 0.3}), r"gnss.rate: got 0.3: expected a rate dividing the IMU rate 100 Hz \(")
+    assert load_scenario(write(tmp_path, merged(output_rate=100, gnss={"rate": 0.1}))).output_rate == 100.0
+    error(tmp_path, merged(trajectory={"generator": "static", "duration": 1, "freq": 1}, gnss={}),
+          r"s.yaml: trajectory: generators.static: duration\*freq = 1.0: expected at least 2 sampling intervals")
+    error(tmp_path, merged(name=" "), r"s.yaml: name: got ' ': expected a non-empty name")
+
+
+def test_per_axis_models_and_empty_data_folders_are_named(tmp_path, monkeypatch):
+    gyro = ["WN(sigma2=1e-6)", "WN(sigma2=1e-6)", "WN(sigma2=-1e-6)"]
+    error(tmp_path, merged(truth={"gyro": gyro, "accel": "WN(sigma2=1e-4)"}),
+          r"s.yaml: truth.gyro\[2\]: WN: sigma2 = -1e-06: expected")
+    error(tmp_path, merged(filters={"f": {"gyro": gyro[:2] + ["GM(tau_c=1)"], "accel": "WN(sigma2=1e-4)"}}),
+          r"filters.f.gyro\[2\]: 'GM\(tau_c=1\)': expected tau_c \(s\) and one of variance")
+    (tmp_path / "data" / "trajectories").mkdir(parents=True)
+    monkeypatch.setenv("TORCHINS_DATA", str(tmp_path / "data"))
+    error(tmp_path, merged(trajectory={"data": "flight"}), r"trajectory.data: no data-set file 'flight' in .*trajectories; "
+                                                           r"expected a path \(the folder holds no .csv files\)$")
+
+
 def test_exponents_without_decimal_point_are_numbers_in_files_and_overrides(tmp_path):
     p = tmp_path / "e.yaml"
     p.write_text(yaml.safe_dump(merged()).replace("rate: 1", "rate: 1\n  sigma_h: 5e-1"))

@@ -4,11 +4,12 @@ A file describes a trajectory, GNSS, the true IMU noise and the candidate filter
 given directly, or produced by stochastic calibration (GMWM, AVLR) of a static recording: a synthetic one
 sampled from the true model, or a real one. With an `instances` section the true model is a template swept
 over parameter values (the paper's sections V-VI); every (instance, filter) pair is one independent cell of
-the study (`torchins.study`). Every key but `truth` has a default; units are SI; model strings are discrete,
+the study (`torchins.study`). Every key but `truth` has a default (in a calibration section: but `methods`, the
+`duration` of a synthetic recording and, for GMWM, the structures); units are SI; model strings are discrete,
 per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov process in continuous form
 `GM(tau_c=100, variance=1e-8)` (correlation time s, stationary variance unit^2).
 
-    name: quickstart                      # default output folder torchins-out/<name>
+    name: quickstart                      # default: the file's name; output folder torchins-out/<name>
     trajectory:                           # a built-in generator ...
       generator: figure_eight             #   figure_eight | fixed_wing_survey | static
       duration: 120                       #   s
@@ -47,7 +48,8 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
     seed: 0
     output_rate: 1                        # Hz
     outputs:
-      compare: [AVLR, GMWM]               # relative error A / B in the report (default: AVLR vs GMWM)
+      compare: [AVLR, GMWM]               # relative error A / B in the report (default: AVLR vs GMWM when
+                                          #   both run, else the first two filters)
       level: 0.7                          # coverage level, in (0, 1)
       alpha: 0.05                         # NEES bounds level 1 - alpha, alpha in (0, 1)
       runs: false                         # also keep every cell's full Monte-Carlo result (large)
@@ -244,8 +246,9 @@ def _data_file(sec: Section, key: str, base: pathlib.Path, folder: str, suffix: 
             known = sorted(q.stem for q in (root / folder).glob(f"*{suffix}"))
             close = difflib.get_close_matches(v, known, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise sec.error(key, f"no data-set file {v!r} in {root / folder}{hint}; expected one of "
-                                 f"{', '.join(known)} or a path")
+            names = f"one of {', '.join(known)}" if known else f"a path (the folder holds no {suffix} files)"
+            raise sec.error(key, f"no data-set file {v!r} in {root / folder}{hint}; expected {names}"
+                                 f"{' or a path' if known else ''}")
     hashes[str(p)] = _file_digest(p)
     return p
 
@@ -321,7 +324,23 @@ def _trajectory(sec: Section, base: pathlib.Path, hashes: dict):
     name = sec.string("generator", "figure_eight", choices=GENERATORS)
     duration = sec.number("duration", 120.0, lo=1.0)
     freq = sec.number("freq", 100.0, lo=1.0)
-    return getattr(generators, name)(duration=duration, freq=freq)
+    try:
+        return getattr(generators, name)(duration=duration, freq=freq)
+    except TorchinsError as e:
+        raise sec.error(None, str(e)) from None
+
+
+def _dividing_rate(sec: Section, key: str, default: float, freq: float) -> float:
+    """`sec[key]`, a rate (Hz) at which every (freq / rate)-th IMU sample is an epoch: at most `freq`, and
+    `freq / rate` an integer."""
+    rate = sec.number(key, default, lo=0, lo_open=True)
+    ratio = freq / rate
+    if rate > freq:
+        raise sec.error(key, f"got {rate:g}: expected at most the IMU rate {freq:g} Hz")
+    if abs(ratio - round(ratio)) > 1e-9 * ratio:
+        raise sec.error(key, f"got {rate:g}: expected a rate dividing the IMU rate {freq:g} Hz (IMU rate / rate "
+                             f"= {ratio:.6g} is not an integer)")
+    return rate
 
 
 def _gnss(g: Section, traj):
@@ -340,12 +359,7 @@ def _gnss(g: Section, traj):
         if not (t0 <= o[0] and o[1] <= t1):
             raise g.error("outages", f"window {o} lies outside the trajectory [{t0:g}, {t1:g}] s: expected a "
                                      "window inside it")
-    rate = g.number("rate", 1.0, lo=0, lo_open=True)
-    if rate > traj.freq:
-        raise g.error("rate", f"got {rate:g}: expected at most the IMU rate {traj.freq:g} Hz")
-    ratio = traj.freq / rate
-    if abs(ratio - round(ratio)) > 1e-9 * ratio:
-        raise g.error("rate", f"got {rate:g}: expected a rate dividing the IMU rate {traj.freq:g} Hz")
+    rate = _dividing_rate(g, "rate", 1.0, traj.freq)
     fields = dict(rate=rate, sigma_h=g.number("sigma_h", 1.0, lo=0, lo_open=True),
                   sigma_v=g.number("sigma_v", 2.0, lo=0, lo_open=True), velocity=g.boolean("velocity", False),
                   sigma_vel=g.number("sigma_vel", 0.1, lo=0, lo_open=True),
@@ -472,12 +486,13 @@ def _model(sec: Section, key: str, freq: float, params: dict | None = None, stru
         raise sec.error(key, f"got {describe(v)}: expected a model string such as 'WN(sigma2=1e-6) + "
                              "AR1(phi=0.999, sigma2=1e-10)' or a list of 3 (one per axis)")
     sums = []
-    for t in texts:
-        t = _continuous(_fill(t, params or {}, sec, key), freq, sec, key)
+    for axis, t in enumerate(texts):
+        at = f"{key}[{axis}]" if len(texts) > 1 else key  # which axis of a per-axis list
+        t = _continuous(_fill(t, params or {}, sec, at), freq, sec, at)
         try:
             sums.append(parse_model(t))
         except TorchinsError as e:
-            raise sec.error(key, str(e)) from None
+            raise sec.error(at, str(e)) from None
     model = SensorModel(sums[0] if len(sums) == 1 else sums)
     if not structure and not model.is_set:
         raise sec.error(key, f"{v!r} has unset parameters: expected every parameter given, e.g. "
@@ -816,9 +831,10 @@ def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
     root.check_keys(TOP_KEYS, required=["truth"])
     hashes: dict = {}
     name = root.string("name", path.stem)
+    if not name.strip():
+        raise root.error("name", f"got {name!r}: expected a non-empty name (it names the output folder)")
     n_runs_ = root.number("n_runs", 200, lo=1, integer=True)
     seed_ = root.number("seed", 0, lo=0, integer=True)
-    output_rate = root.number("output_rate", 1.0, lo=0, lo_open=True)
     dtype = {"float64": torch.float64, "float32": torch.float32}[
         root.string("dtype", "float64", choices=["float64", "float32"])]
     device_ = root.string("device", "cpu")
@@ -831,9 +847,7 @@ def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
     shared_gain = root.boolean("shared_gain", False)
 
     traj = _trajectory(root.section("trajectory"), base, hashes)
-    ratio = traj.freq / output_rate
-    if output_rate > traj.freq or abs(ratio - round(ratio)) > 1e-9 * ratio:
-        raise root.error("output_rate", f"got {output_rate:g}: expected a rate dividing the IMU rate {traj.freq:g} Hz")
+    output_rate = _dividing_rate(root, "output_rate", 1.0, traj.freq)
     gnss = _gnss(root.section("gnss"), traj)
     inst, selected, axis, unit = _instances(root.section("instances"))
     truth = _truth(root.section("truth"), base, traj, inst, hashes)
