@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from .errors import TorchinsError, bad_input
+from .files import write_text
 
 COLUMNS = ("section", "case", "backend", "B", "states", "dtype", "device", "size", "repeats", "seconds",
            "throughput", "unit", "vs_oracle", "note")
@@ -452,8 +453,7 @@ def save_json(path, rows: BenchRows) -> pathlib.Path:
     path = pathlib.Path(path)
     if path.parent != pathlib.Path(""):
         path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(dict(machine=getattr(rows, "machine", {}), rows=list(rows)), indent=1) + "\n")
-    return path
+    return write_text(path, json.dumps(dict(machine=getattr(rows, "machine", {}), rows=list(rows)), indent=1) + "\n")
 
 
 def _si(x: float | None) -> str:

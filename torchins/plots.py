@@ -19,6 +19,8 @@ import numpy as np  # noqa: E402
 import matplotlib.ticker  # noqa: E402
 from matplotlib import colors  # noqa: E402
 
+from .files import write_figure  # noqa: E402
+
 DEG = 180.0 / math.pi
 HIGHLIGHT = ("tab:purple", "tab:red", "tab:green", "tab:cyan")
 
@@ -35,7 +37,7 @@ def _save(fig, path):
     if path is not None:
         path = pathlib.Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=100)
+        write_figure(path, fig, dpi=100)
         plt.close(fig)
     return fig
 

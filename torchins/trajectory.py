@@ -20,6 +20,7 @@ import torch
 
 from . import so3
 from .errors import TorchinsError, bad_input
+from .files import atomic_write
 
 TIME_TOL = 1e-6
 """Largest allowed deviation of a timestamp from the regular grid, relative to dt."""
@@ -245,7 +246,7 @@ class Trajectory:
         att = self.euler if attitude == "euler" else so3.matrix_to_quat(self.R)
         cols = _EULER_COLUMNS if attitude == "euler" else _QUAT_COLUMNS
         data = torch.cat((self.t[:, None], self.p, att), -1).numpy()
-        np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.17g")
+        atomic_write(path, lambda f: np.savetxt(f, data, delimiter=",", header=",".join(cols), comments="", fmt="%.17g"))
 
     # ----------------------------------------------------------------------------------------- properties
     def __len__(self) -> int:

@@ -7,6 +7,7 @@ import pathlib
 import numpy as np
 
 from ..errors import bad_input
+from ..files import write_figure, write_text
 from ..processes import SensorModel
 from .avlr import avlr_auto
 from .gmwm import gmwm
@@ -140,10 +141,10 @@ def calibrate_command(data, freq=None, model: str = "WN + 2*AR1", method: str = 
             lines += [f"{n}: AVLR {a.model!r}" for n, a in zip(names, avl)]
         report["sensors"][sensor] = entry
         _figures(outdir, sensor, wv, fit, avl, av, names, _UNITS.get(sensor))
-    (outdir / "models.json").write_text(json.dumps(report, indent=2))
+    write_text(outdir / "models.json", json.dumps(report, indent=2))
     import yaml
 
-    (outdir / "models.yaml").write_text(yaml.safe_dump(report, sort_keys=False))
+    write_text(outdir / "models.yaml", yaml.safe_dump(report, sort_keys=False))
     lines.append(f"wrote {outdir / 'models.yaml'}, {outdir / 'models.json'} and figures")
     return "\n".join(lines)
 
@@ -159,9 +160,9 @@ def _figures(outdir, sensor, wv, fit, avl, av, names, unit):
         others = {"AVLR": avl[i]} if (avl and fit is not None) else None
         plot_wv(wv, fit if fit is not None else (avl[i] if avl else None), series=i, ax=ax, unit=unit,
                 title=names[i], others=others)
-    fig.savefig(outdir / f"{sensor}_wv.png", dpi=110)
+    write_figure(outdir / f"{sensor}_wv.png", fig, dpi=110)
     if avl:
         fig = Figure(figsize=(5.0 * k, 4.2), layout="constrained")
         for i, ax in enumerate(fig.subplots(1, k, squeeze=False)[0]):
             plot_av(av, avl[i], series=i, ax=ax, unit=unit, title=names[i])
-        fig.savefig(outdir / f"{sensor}_av.png", dpi=110)
+        write_figure(outdir / f"{sensor}_av.png", fig, dpi=110)

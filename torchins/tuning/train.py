@@ -11,6 +11,7 @@ from typing import Callable, Sequence
 import torch
 
 from ..errors import bad_input
+from ..files import write_figure
 from .engine import TuningProblem, as_losses, objective_value, run_losses
 from .params import LearnableModel
 
@@ -192,5 +193,5 @@ def plot_learning_curve(history: list, path, title: str = "tuning") -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    write_figure(path, fig, dpi=120)
     plt.close(fig)
