@@ -3,14 +3,17 @@ import numpy as np
 import pytest
 import torch
 
+from torchins import so3
 from torchins.aiding import GNSS
+from torchins.ekf import ErrorStateEKF, output_covariance
 from torchins.errors import TorchinsError
 from torchins.generators import figure_eight
 from torchins.montecarlo import monte_carlo
 from torchins.native import LANES
+from torchins.native.filter import NativeFilter, as_c
 from torchins.noise import ModelNoise
 from torchins.processes import AR1, DR, QN, RC, RW, WN
-from torchins.statespace import ImuModel
+from torchins.statespace import ImuModel, build_state_space
 
 ARRAYS = ("position_error", "velocity_error", "orientation_error", "covariance", "sensor_states", "sensor_variances")
 EVERY = ImuModel(gyro=[WN(1e-6) + AR1(0.995, 1e-10) + RW(1e-14), WN(1e-6) + QN(1e-9), WN(2e-6) + RC(1e-8)],
@@ -133,3 +136,80 @@ def test_shared_gain_needs_the_native_filter():
     model = ImuModel(gyro=WN(1e-6), accel=WN(1e-4))
     with pytest.raises(TorchinsError, match="shared_gain"):
         monte_carlo(traj, model, model, GNSS(), n_runs=1, seed=0, shared_gain=True, backend="torch")
+
+
+
+# gyro z with a fast-decaying AR1 (phi = 0.5): 333 steps without an update take its lazy decay 0.5^k below the
+# kernel's floor (1e-100), where the sensor block is formed and its lazy form restarted
+FAST = ImuModel(gyro=[WN(1e-6) + AR1(0.995, 1e-10) + RW(1e-14), WN(1e-6) + QN(1e-9),
+                      WN(2e-6) + RC(1e-8) + AR1(0.5, 1e-9)], accel=EVERY.accel)
+ROWS = ("pn", "pe", "pd", "vn", "alt")
+SIGMAS = (0.5, 0.6, 0.8, 0.05, 0.4)
+
+
+def _torch_reference(ekf, p, v, R, P0nav, imu, fix_step, y, out_step):
+    """The torch filter through the kernel's schedule: step i propagates with imu[i] (T, 6), then applies the
+    fixes y[:, j] (B, m) with fix_step[j] == i in order, then records the outputs with out_step == i (step -1:
+    before the first sample). Returns the kernel's output arrays (B, E, ...)."""
+    st = ekf.initial(p, v, R, P0nav)
+    H = ekf.measurement_matrix(ROWS)
+    Rm = torch.diag(torch.tensor(SIGMAS, dtype=torch.float64) ** 2)
+    B, rec = p.shape[0], []
+    for i in range(-1, imu.shape[0]):
+        if i >= 0:
+            st = ekf.propagate(st, imu[i, :3].expand(B, 3), imu[i, 3:].expand(B, 3))
+        for j in np.flatnonzero(fix_step == i):
+            st = ekf.update(st, y[:, j], H, Rm, ROWS)
+        for _ in range(int((out_step == i).sum())):
+            rec.append(dict(p=st.p, v=st.v, R=st.R, x=st.x, cov=output_covariance(st.nav_covariance()),
+                            var=st.sensor_variances()))
+    return {k: torch.stack([r[k] for r in rec], 1).numpy() for k in rec[0]}
+
+
+def test_kernel_schedule_equals_torch_filter():
+    """Two fixes at epoch 0 and two at a later step with no propagation between, an outage long enough to restart
+    the sensor block's lazy form, and the run split into two calls (bit for bit the same as one call): the
+    kernel's outputs equal the torch filter's."""
+    dt, g, B, T, split = 0.01, 9.80665, LANES + 2, 400, 370
+    ss = build_state_space(FAST)
+    S, m = ss.n, len(ROWS)
+    gen = torch.Generator().manual_seed(5)
+    randn = lambda *shape: torch.randn(*shape, generator=gen, dtype=torch.float64)  # noqa: E731
+    t = torch.arange(T, dtype=torch.float64)[:, None] * dt
+    phase = torch.tensor([0.0, 1.0, 2.0])
+    imu = torch.cat([0.2 * torch.sin(t + phase), torch.tensor([0.3, -0.2, -g]) + 0.5 * torch.cos(2 * t + phase)], 1)
+    p, v, R = randn(B, 3), randn(B, 3), so3.exp(0.3 * randn(B, 3))
+    P0nav = torch.diag(torch.tensor([1.0, 1, 2, 0.1, 0.1, 0.2, 1e-4, 1e-4, 4e-4], dtype=torch.float64))
+    fix_step = np.array([-1, -1, 5, 5, 30, 390], dtype=np.int64)  # none from step 31 to 389: restart at 363
+    out_step = np.array([-1, 0, 5, 200, 362, 363, 364, 369, 370, 399], dtype=np.int64)
+    y = randn(B, len(fix_step), m)
+    ytrue, ynoise = y.mean(0).contiguous(), (y - y.mean(0)).contiguous()
+    ref = _torch_reference(ErrorStateEKF(ss, dt, g), p, v, R, P0nav, imu, fix_step, y, out_step)
+
+    nf = NativeFilter(ss, dt, g, ROWS, SIGMAS)
+    P0, x0 = torch.block_diag(P0nav, torch.diag(ss.p0)), ss.x0.expand(B, S)
+    z = int(np.flatnonzero(ss.phi.numpy() == 0.5)[0])
+
+    def run(bounds):
+        """Outputs of the kernel run in calls over steps [bounds[i], bounds[i + 1]), and the decay d_z of the fast
+        state in every lane after each call (the group state's layout in ekf.c: p v R x, then the decays d)."""
+        state, E = nf.start(p, v, R, x0, P0), len(out_step)
+        o = dict(p=np.empty((B, E, 3)), v=np.empty((B, E, 3)), R=np.empty((B, E, 3, 3)), x=np.empty((B, E, S)),
+                 cov=np.empty((B, E, 6, 6)), var=np.empty((B, E, S)))
+        decays = []
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            f = (fix_step < hi) & ((fix_step >= lo) | (lo == 0))
+            e = (out_step < hi) & ((out_step >= lo) | (lo == 0))
+            nf.run(state, B, None, as_c(imu[lo:hi]), fix_step[f] - lo, as_c(ytrue[f]), as_c(ynoise[:, f]),
+                   out_step[e] - lo, int(np.argmax(e)), o)
+            decays.append(state[:, 15 + S + z].copy())
+        return o, decays
+
+    whole, _ = run([0, T])
+    parts, decays = run([0, split, T])
+    for k, a in whole.items():
+        assert np.array_equal(a, parts[k]), k
+        np.testing.assert_allclose(a, ref[k], rtol=1e-9, atol=1e-9 * np.abs(ref[k]).max(), err_msg=k)
+    # restarted after step 30 + 333: 6 steps later the decay is 0.5^6, not 0.5^339 (both exact powers of 2)
+    assert np.all(decays[0] == 0.5**6)
+    assert float(np.abs(whole["p"][:, -1] - p.numpy()).max()) > 0.1  # the schedule moved the states

@@ -8,8 +8,17 @@
  *
  * Layout: one group holds TINS_L replicates as the lanes of every quantity (a vd), so each group is an
  * independent, fully vectorised filter; a replicate's results do not depend on its lane or its group.
- * Group state (vd units): p[3] v[3] R[9] x[S] P[n*n], n = 9 + S, P full and symmetric.
+ * Group state (vd units): p[3] v[3] R[9] x[S] d[S] qacc[S] P[n*n], n = 9 + S. As in the torch filter the
+ * sensor block is kept lazily: every sensor state's transition is diagonal (phi_s), so between two updates
+ * Pss = D Pss_ref D + diag(qacc), D = diag(d), with d' = d phi and qacc' = qacc phi^2 + q (the same in every
+ * lane) stepped instead of Pss itself. P's nav rows [Pnn | Pns] are current, its sensor block holds Pss_ref,
+ * and its block Psn below the nav rows is filled only when P is made full (`settle`, at updates); P is full
+ * and symmetric at the start of a run (d = 1, qacc = 0).
  */
+#if defined(__GNUC__) && !defined(__clang__)
+/* -std=c11 turns contraction off in GCC; fused multiply-adds are both faster and more accurate */
+#pragma GCC optimize("fp-contract=fast")
+#endif
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -95,24 +104,53 @@ static inline void channel_sums(const tins_model *md, const vd *v, int64_t strid
     }
 }
 
-/* y = [F v]_nav (9) for a column v (n) of a symmetric product, and the sensor sums used by it. */
-static inline void nav_rows(const tins_model *md, const tins_jac *J, const vd *v, int64_t stride, vd *y,
-                            int64_t ystride) {
-    const double dt = md->dt;
-    vd e[6];
-    channel_sums(md, v + 9 * stride, stride, e);
-    for (int k = 0; k < 6; k++) e[k] *= -dt;
-    vd vp[3], vv[3], vt[3];
+/* E[c es + j] += sum of (-dt c_s) X[j n + 9 + s] over the states s of channel c, for the 9 rows j of X (n wide):
+ * the sensor products (-dt C) X_s^T of the sensor columns of X's nav rows, state by state so that each state's
+ * coefficient is loaded once and the 9 accumulations are independent. */
+static void nav_row_sums(const tins_model *md, const vd *X, vd *E, int64_t es) {
+    const int64_t n = md->n;
+    for (int64_t s = 0; s < md->S; s++) {
+        const double k = -md->dt * md->c[s];
+        vd *e = E + md->chan[s] * es;
+        for (int j = 0; j < 9; j++) e[j] += k * X[j * n + 9 + s];
+    }
+}
+
+/* E (6, n) = (-dt C) times the sensor rows of P: E[c n + j] for column j, with Psn = Pns^T read from the nav
+ * rows and Pss = D Pss_ref D + diag(qacc), whose product is ((-dt C) D Pss_ref) D + (-dt C) diag(qacc) (the
+ * torch filter's order). Pss_ref is symmetric, so its rows stand for its columns and every read is contiguous. */
+static void sensor_products(const tins_model *md, const vd *P, const vd *d, const vd *qacc, vd *E) {
+    const int64_t S = md->S, n = md->n;
+    for (int64_t k = 0; k < 6 * n; k++) E[k] = splat(0.0);
+    nav_row_sums(md, P, E, n);
+    for (int64_t s = 0; s < S; s++) {
+        const vd kd = (-md->dt * md->c[s]) * d[s];
+        const vd *ref = P + (9 + s) * n + 9;
+        vd *e = E + md->chan[s] * n + 9;
+        for (int64_t t = 0; t < S; t++) e[t] += kd * ref[t];
+    }
+    for (int c = 0; c < 6; c++)
+        for (int64_t t = 0; t < S; t++) E[c * n + 9 + t] *= d[t];
+    for (int64_t t = 0; t < S; t++) E[md->chan[t] * n + 9 + t] += (-md->dt * md->c[t]) * qacc[t];
+}
+
+/* y = [F v]_nav (9) for a column v of a symmetric product, from its nav entries v[i stride] (i < 9) and its
+ * sensor products e[c es] = [(-dt C) v_s]_c. */
+static inline void nav_rows(const tins_jac *J, double dt, const vd *v, int64_t stride, const vd *e, int64_t es,
+                            vd *y, int64_t ystride) {
+    vd vp[3], vv[3], vt[3], eg[3], ea[3];
     for (int a = 0; a < 3; a++) {
         vp[a] = v[a * stride];
         vv[a] = v[(3 + a) * stride];
         vt[a] = v[(6 + a) * stride];
+        eg[a] = e[a * es];
+        ea[a] = e[(3 + a) * es];
     }
     for (int a = 0; a < 3; a++) {
         y[a * ystride] = vp[a] + dt * vv[a];
         y[(3 + a) * ystride] = vv[a] + J->M[3 * a] * vt[0] + J->M[3 * a + 1] * vt[1] + J->M[3 * a + 2] * vt[2] +
-                               J->R[3 * a] * e[3] + J->R[3 * a + 1] * e[4] + J->R[3 * a + 2] * e[5];
-        y[(6 + a) * ystride] = J->D[3 * a] * vt[0] + J->D[3 * a + 1] * vt[1] + J->D[3 * a + 2] * vt[2] + e[a];
+                               J->R[3 * a] * ea[0] + J->R[3 * a + 1] * ea[1] + J->R[3 * a + 2] * ea[2];
+        y[(6 + a) * ystride] = J->D[3 * a] * vt[0] + J->D[3 * a + 1] * vt[1] + J->D[3 * a + 2] * vt[2] + eg[a];
     }
 }
 
@@ -155,34 +193,61 @@ static void nav_step(const tins_model *md, vd *p, vd *v, vd *R, vd *x, const vd 
     }
 }
 
-/* One IMU sample of the full filter: nominal step and P' = F P F^T + Q. */
-static void propagate(const tins_model *md, vd *p, vd *v, vd *R, vd *x, vd *P, const vd wm[3], const vd fm[3]) {
+typedef struct { /* the parts of one group's state (see the layout above) */
+    vd *p, *v, *R, *x, *d, *qacc, *P;
+} tins_group;
+
+static tins_group group_view(const tins_model *md, vd *st) {
+    const int64_t S = md->S;
+    tins_group g = {st, st + 3, st + 6, st + 15, st + 15 + S, st + 15 + 2 * S, st + 15 + 3 * S};
+    return g;
+}
+
+/* Pss formed from its lazy form into P's sensor block and Psn = Pns^T below the nav rows, so that P is full and
+ * symmetric; d = 1 and qacc = 0 restart the lazy form from it. */
+static void settle(const tins_model *md, const tins_group *g) {
+    const int64_t S = md->S, n = md->n;
+    vd *P = g->P;
+    for (int64_t s = 0; s < S; s++) {
+        for (int64_t t = 0; t < S; t++) P[(9 + s) * n + 9 + t] *= g->d[s] * g->d[t];
+        P[(9 + s) * n + 9 + s] += g->qacc[s];
+        for (int i = 0; i < 9; i++) P[(9 + s) * n + i] = P[i * n + 9 + s];
+    }
+    for (int64_t s = 0; s < S; s++) {
+        g->d[s] = splat(1.0);
+        g->qacc[s] = splat(0.0);
+    }
+}
+
+/* Below this decay Pss is formed and the lazy form restarted: products d_s d_t Pss_ref of smaller decays could
+ * reach the subnormal range, where arithmetic is slow (a decay of exactly 0, phi = 0, is harmless). */
+#define TINS_MIN_DECAY 1e-100
+
+/* One IMU sample of the full filter: nominal step and P' = F P F^T + Q; scratch E (6 n). */
+static void propagate(const tins_model *md, const tins_group *g, const vd wm[3], const vd fm[3], vd *E) {
     const int64_t S = md->S, n = md->n;
     const double dt = md->dt;
+    vd *P = g->P;
     tins_jac J;
-    nav_step(md, p, v, R, x, wm, fm, &J);
-    /* covariance: G = nav rows of F P (9 x n), column by column from the columns of P, written in place of
-     * P's nav rows (a column is read whole before it is written; the sensor rows keep the old P_sn), so the
-     * group's working set is P alone and stays in the L1 cache */
+    nav_step(md, g->p, g->v, g->R, g->x, wm, fm, &J);
+    /* covariance: G = nav rows of F P (9 x n), column by column, written in place of P's nav rows once the
+     * sensor products E of every column have been taken (the nav columns' ones read the old Pns) */
+    sensor_products(md, P, g->d, g->qacc, E);
     vd y[9];
     for (int64_t j = 0; j < n; j++) {
-        nav_rows(md, &J, P + j, n, y, 1);
+        nav_rows(&J, dt, P + j, n, E + j, n, y, 1);
         for (int i = 0; i < 9; i++) P[i * n + j] = y[i];
     }
     /* nav block of F P F^T = rows of F applied to the rows of G */
-    vd Pnn[81];
-    for (int i = 0; i < 9; i++) nav_rows(md, &J, P + i * n, 1, Pnn + i, 9);
+    vd Pnn[81], E2[54];
+    for (int k = 0; k < 54; k++) E2[k] = splat(0.0);
+    nav_row_sums(md, P, E2, 9);
+    for (int i = 0; i < 9; i++) nav_rows(&J, dt, P + i * n, 1, E2 + i, 9, Pnn + i, 9);
     for (int i = 0; i < 9; i++)
         for (int j = i; j < 9; j++) P[i * n + j] = P[j * n + i] = Pnn[i * 9 + j];
+    /* Pns' = G2 Phi (+ Qns below) */
     for (int i = 0; i < 9; i++)
-        for (int64_t s = 0; s < S; s++) P[i * n + 9 + s] = P[(9 + s) * n + i] = P[i * n + 9 + s] * md->phi[s];
-    for (int64_t s = 0; s < S; s++) {
-        for (int64_t t = s; t < S; t++) {
-            vd y = P[(9 + s) * n + 9 + t] * (md->phi[s] * md->phi[t]);
-            if (t == s) y = y + md->q[s];
-            P[(9 + s) * n + 9 + t] = P[(9 + t) * n + 9 + s] = y;
-        }
-    }
+        for (int64_t s = 0; s < S; s++) P[i * n + 9 + s] *= md->phi[s];
     /* process noise of the nav block: dt^2 R diag(white_a) R^T on dv, dt^2 white_g on dtheta */
     const double dt2 = dt * dt;
     for (int a = 0; a < 3; a++) {
@@ -201,16 +266,19 @@ static void propagate(const tins_model *md, vd *p, vd *v, vd *R, vd *x, vd *P, c
             double k = -dt * md->xq[s];
             if (ch < 3) {
                 P[(6 + ch) * n + 9 + s] += splat(k);
-                P[(9 + s) * n + 6 + ch] += splat(k);
             } else {
-                for (int a = 0; a < 3; a++) {
-                    vd y = J.R[3 * a + ch - 3] * k;
-                    P[(3 + a) * n + 9 + s] += y;
-                    P[(9 + s) * n + 3 + a] += y;
-                }
+                for (int a = 0; a < 3; a++) P[(3 + a) * n + 9 + s] += J.R[3 * a + ch - 3] * k;
             }
         }
     }
+    /* the sensor block steps its lazy form (d and qacc are the same in every lane: lane 0 decides) */
+    int settle_now = 0;
+    for (int64_t s = 0; s < S; s++) {
+        g->d[s] *= md->phi[s];
+        g->qacc[s] = g->qacc[s] * (md->phi[s] * md->phi[s]) + md->q[s];
+        settle_now |= g->d[s][0] != 0.0 && fabs(g->d[s][0]) < TINS_MIN_DECAY;
+    }
+    if (settle_now) settle(md, g);
 }
 
 /* Innovations y - h(nominal) (m). */
@@ -246,10 +314,12 @@ static void apply_gain(const tins_model *md, vd *p, vd *v, vd *R, vd *x, const v
     feedback(md, p, v, R, x, dx);
 }
 
-/* Joseph-form update with y (m) and the model's H, Rm; feedback into the nominal state; scratch W (3 n m +
- * n n + n). The gain of lane 0 goes to Kout (n, m) unless it is NULL. */
-static void update(const tins_model *md, vd *p, vd *v, vd *R, vd *x, vd *P, const vd *y, vd *W, double *Kout) {
+/* Joseph-form update with y (m) and the model's H, Rm on the full P; feedback into the nominal state; scratch
+ * W (3 n m + n n + n). The gain of lane 0 goes to Kout (n, m) unless it is NULL. */
+static void update(const tins_model *md, const tins_group *g, const vd *y, vd *W, double *Kout) {
     const int64_t n = md->n, m = md->m;
+    vd *P = g->P;
+    settle(md, g);
     vd *PH = W, *K = W + n * m, *A = W + 2 * n * m, *Pn = W + 3 * n * m; /* (n m), (n m), (n m), (n n) */
     vd *dx = W + 3 * n * m + n * n;                                       /* (n) */
     vd Sm[64], Lc[64];
@@ -303,16 +373,18 @@ static void update(const tins_model *md, vd *p, vd *v, vd *R, vd *x, vd *P, cons
         for (int64_t j = i; j < n; j++) P[i * n + j] = P[j * n + i] = 0.5 * (Pn[i * n + j] + Pn[j * n + i]);
     if (Kout)
         for (int64_t i = 0; i < n * m; i++) Kout[i] = K[i][0];
-    apply_gain(md, p, v, R, x, K, y, dx);
+    apply_gain(md, g->p, g->v, g->R, g->x, K, y, dx);
 }
 
 static const int OUT_IDX[6] = {0, 1, 2, 6, 7, 8};
 static const double OUT_SIGN[6] = {-1.0, -1.0, -1.0, 1.0, 1.0, 1.0};
 
-/* Output covariance (36) of [p_hat - p, dtheta] and sensor variances (S) of lane l of P. */
-static void cov_out(const tins_model *md, const vd *P, int l, double *cov, double *var) {
+/* Output covariance (36) of [p_hat - p, dtheta] and sensor variances (S) of lane l of group g. */
+static void cov_out(const tins_model *md, const tins_group *g, int l, double *cov, double *var) {
     const int64_t n = md->n;
-    for (int64_t s = 0; s < md->S; s++) var[s] = P[(9 + s) * n + 9 + s][l];
+    const vd *P = g->P;
+    for (int64_t s = 0; s < md->S; s++)
+        var[s] = P[(9 + s) * n + 9 + s][l] * (g->d[s][l] * g->d[s][l]) + g->qacc[s][l];
     for (int a = 0; a < 6; a++)
         for (int c = 0; c < 6; c++) {
             int ia = OUT_IDX[a], ic = OUT_IDX[c];
@@ -330,29 +402,30 @@ typedef struct { /* outputs (B, E, .) and where this call writes them */
     double *p, *v, *R, *x, *cov, *var;
 } tins_out;
 
-/* Lane states at output epoch e0 + je; the covariance outputs from P, or copied from shared (36 + S) values. */
-static void record(const tins_model *md, const tins_out *o, int64_t je, int64_t b0, int64_t nl, const vd *p,
-                   const vd *v, const vd *R, const vd *x, const vd *P, const double *shared) {
+/* Lane states of group g at output epoch e0 + je; the covariance outputs from its P, or copied from shared
+ * (36 + S) values. */
+static void record(const tins_model *md, const tins_out *o, int64_t je, int64_t b0, int64_t nl, const tins_group *g,
+                   const double *shared) {
     const int64_t S = md->S;
     for (int64_t l = 0; l < nl; l++) {
         int64_t k = (b0 + l) * o->E + o->e0 + je;
         for (int a = 0; a < 3; a++) {
-            o->p[k * 3 + a] = p[a][l];
-            o->v[k * 3 + a] = v[a][l];
+            o->p[k * 3 + a] = g->p[a][l];
+            o->v[k * 3 + a] = g->v[a][l];
         }
-        for (int i = 0; i < 9; i++) o->R[k * 9 + i] = R[i][l];
-        for (int64_t s = 0; s < S; s++) o->x[k * S + s] = x[s][l];
+        for (int i = 0; i < 9; i++) o->R[k * 9 + i] = g->R[i][l];
+        for (int64_t s = 0; s < S; s++) o->x[k * S + s] = g->x[s][l];
         if (shared) {
             memcpy(o->cov + k * 36, shared, 36 * sizeof(double));
             memcpy(o->var + k * S, shared + 36, S * sizeof(double));
         } else {
-            cov_out(md, P, (int)l, o->cov + k * 36, o->var + k * S);
+            cov_out(md, g, (int)l, o->cov + k * 36, o->var + k * S);
         }
     }
 }
 
 /* Group stride in vd units. */
-int64_t tins_ekf_stride(int64_t S) { return 15 + S + (9 + S) * (9 + S); }
+int64_t tins_ekf_stride(int64_t S) { return 15 + 3 * S + (9 + S) * (9 + S); }
 
 int64_t tins_lanes(void) { return TINS_L; }
 
@@ -368,7 +441,7 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
                       const tins_out *o, vd *W, const double *gains, double *Kout, const double *shared,
                       double *cov_store) {
     const int64_t S = md->S, n = md->n, m = md->m, ns = 36 + S;
-    vd *p = st, *v = st + 3, *R = st + 6, *x = st + 15, *P = st + 15 + S;
+    const tins_group g = group_view(md, st);
     int64_t rb[TINS_L];
     for (int l = 0; l < TINS_L; l++) rb[l] = b0 + (l < nl ? l : nl - 1);
     int64_t jf = 0, je = 0;
@@ -386,32 +459,33 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
                 }
             }
             if (gains)
-                nav_step(md, p, v, R, x, w, f, NULL);
+                nav_step(md, g.p, g.v, g.R, g.x, w, f, NULL);
             else
-                propagate(md, p, v, R, x, P, w, f);
+                propagate(md, &g, w, f, W);
         }
         for (; jf < nfix && fix_step[jf] == i; jf++) {
             for (int64_t r = 0; r < m; r++)
                 for (int l = 0; l < TINS_L; l++)
                     y[r][l] = ytrue[jf * m + r] + (ynoise ? ynoise[(rb[l] * nfix + jf) * m + r] : 0.0);
             if (!gains) {
-                update(md, p, v, R, x, P, y, W, Kout ? Kout + jf * n * m : NULL);
+                update(md, &g, y, W, Kout ? Kout + jf * n * m : NULL);
                 continue;
             }
             const double *K = gains + jf * n * m;
             for (int64_t k = 0; k < n * m; k++) W[n + k] = splat(K[k]);
-            apply_gain(md, p, v, R, x, W + n, y, W);
+            apply_gain(md, g.p, g.v, g.R, g.x, W + n, y, W);
         }
         for (; je < nout && out_step[je] == i; je++) {
             if (cov_store) {
-                cov_out(md, P, 0, cov_store + je * ns, cov_store + je * ns + 36);
+                cov_out(md, &g, 0, cov_store + je * ns, cov_store + je * ns + 36);
                 continue;
             }
-            record(md, o, je, b0, nl, p, v, R, x, P, shared ? shared + je * ns : NULL);
+            record(md, o, je, b0, nl, &g, shared ? shared + je * ns : NULL);
         }
     }
 }
 
+/* Scratch of one group step: the update's (3 n m + n n + n), which also holds propagate's (6 n). */
 static vd *scratch(const tins_model *md) {
     int64_t n = md->n, m = md->m, k = 3 * n * m + n * n + n;
     return aligned_alloc(64, sizeof(vd) * k); /* whole cache lines: no vector load straddles two */

@@ -88,10 +88,12 @@ class NativeFilter:
         self.stride = int(self.lib.tins_ekf_stride(_c_i64(self.S)))
 
     def start(self, p: torch.Tensor, v: torch.Tensor, R: torch.Tensor, x: torch.Tensor, P: torch.Tensor) -> np.ndarray:
-        """Group state (ng, stride, LANES) from p (B, 3), v (B, 3), R (B, 3, 3), x (B, S), P (n, n) common."""
+        """Group state (ng, stride, LANES) from p (B, 3), v (B, 3), R (B, 3, 3), x (B, S), P (n, n) common; the
+        sensor block's lazy form starts at P itself (decay 1, accumulated noise 0, see ekf.c)."""
         B = p.shape[0]
         ng = -(-B // LANES)
-        cols = torch.cat([p, v, R.reshape(B, 9), x.reshape(B, self.S),
+        lazy = torch.cat([torch.ones(self.S), torch.zeros(self.S)]).to(p).expand(B, 2 * self.S)
+        cols = torch.cat([p, v, R.reshape(B, 9), x.reshape(B, self.S), lazy,
                           P.reshape(1, -1).expand(B, self.n * self.n)], 1).to(torch.float64)  # (B, stride)
         pad = ng * LANES - B
         if pad:
