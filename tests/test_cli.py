@@ -168,3 +168,22 @@ def test_help_texts_name_the_defaults(capsys):
     assert run_["config"].default in run_["config"].help and "(default 1)" in run_["workers"].help
     bench = {a.dest: a for a in sub["bench"]._actions}
     assert bench["device"].default == "cpu" and "default cpu" in bench["device"].help
+
+
+
+def test_report_of_a_file_and_interrupts(capsys, monkeypatch, tmp_path):
+    (tmp_path / "study.json").write_text("{}")
+    one_line_error(capsys, ["report", str(tmp_path / "study.json")], r"study.json: is a file: expected a study output "
+                                                                     r"folder \(torchins run --out\)$")
+    import torchins.calibration.command
+    import torchins.scenario
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torchins.scenario, "run_scenario", interrupt)
+    monkeypatch.setattr(torchins.calibration.command, "calibrate_command", interrupt)
+    assert main(["run", "--quiet"]) == 130
+    assert capsys.readouterr().err == "torchins: interrupted (finished cells are saved; rerun to resume)\n"
+    assert main(["calibrate", str(tmp_path / "rec.npz"), "--out", str(tmp_path / "c")]) == 130
+    assert capsys.readouterr().err == "torchins: interrupted\n"

@@ -185,6 +185,18 @@ def test_per_axis_models_and_empty_data_folders_are_named(tmp_path, monkeypatch)
                                                            r"expected a path \(the folder holds no .csv files\)$")
 
 
+def test_devices_are_checked_against_this_machine(tmp_path, monkeypatch):
+    if not (torch.backends.mps.is_available() or torch.cuda.is_available()):
+        error(tmp_path, merged(device="mps"), r"s.yaml: device: got 'mps', but no MPS \(Apple GPU\) device is "
+                                              r"available here: expected cpu")
+        error(tmp_path, merged(device="cuda:1"), r"device: got 'cuda:1', but no CUDA device is available here")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    error(tmp_path, merged(device="cuda:2"), r"device: got 'cuda:2', but this machine has 2 CUDA device\(s\): "
+                                             r"expected cuda:0 .. cuda:1$")
+    assert load_scenario(write(tmp_path, merged(device="cuda:1"))).device == "cuda:1"
+
+
 def test_exponents_without_decimal_point_are_numbers_in_files_and_overrides(tmp_path):
     p = tmp_path / "e.yaml"
     p.write_text(yaml.safe_dump(merged()).replace("rate: 1", "rate: 1\n  sigma_h: 5e-1"))

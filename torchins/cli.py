@@ -55,6 +55,8 @@ def _run(args) -> int:
 def _report(args) -> int:
     from .study import report
 
+    if pathlib.Path(args.dir).is_file():
+        raise TorchinsError(f"{args.dir}: is a file: expected a study output folder (torchins run --out)")
     text = report(args.dir)
     print(text)
     print(f"wrote {args.dir}/report.md, {args.dir}/report.html and figures", file=sys.stderr)
@@ -200,5 +202,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"torchins: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("torchins: interrupted (finished cells are saved; rerun to resume)", file=sys.stderr)
+        resume = " (finished cells are saved; rerun to resume)" if args.command == "run" else ""
+        print(f"torchins: interrupted{resume}", file=sys.stderr)
         return 130

@@ -795,6 +795,24 @@ def _digest(config: dict, hashes: dict, generator: str) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
+def _device(root: Section) -> str:
+    """The `device` key: a torch device that exists on this machine (checked here, not in every cell)."""
+    device = root.string("device", "cpu")
+    if not re.fullmatch(r"cpu|cuda(:\d+)?|mps", device):
+        raise root.error("device", f"got {device!r}: expected cpu, cuda, cuda:N or mps")
+    if device.startswith("cuda"):
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise root.error("device", f"got {device!r}, but no CUDA device is available here: expected cpu")
+        if device != "cuda" and int(device[5:]) >= count:
+            raise root.error("device", f"got {device!r}, but this machine has {count} CUDA device(s): expected "
+                                       f"cuda:0 .. cuda:{count - 1}")
+    mps = getattr(torch.backends, "mps", None)
+    if device == "mps" and not (mps is not None and mps.is_available()):
+        raise root.error("device", "got 'mps', but no MPS (Apple GPU) device is available here: expected cpu")
+    return device
+
+
 def load_scenario(config: str | pathlib.Path, n_runs: int | None = None, seed: int | None = None,
                   device: str | None = None, overrides: Sequence[str] = (), instances=None) -> Scenario:
     """Read and validate a scenario or study file (or a built-in name) before any work starts.
@@ -837,11 +855,7 @@ def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
     seed_ = root.number("seed", 0, lo=0, integer=True)
     dtype = {"float64": torch.float64, "float32": torch.float32}[
         root.string("dtype", "float64", choices=["float64", "float32"])]
-    device_ = root.string("device", "cpu")
-    if not re.fullmatch(r"cpu|cuda(:\d+)?|mps", device_):
-        raise root.error("device", f"got {device_!r}: expected cpu, cuda, cuda:N or mps")
-    if device_.startswith("cuda") and not torch.cuda.is_available():
-        raise root.error("device", f"got {device_!r}, but no CUDA device is available here: expected cpu")
+    device_ = _device(root)
     chunk = root.number("chunk_size", 512, lo=1, integer=True)
     threads = root.number("threads", 1, lo=1, integer=True)  # an explicit null keeps torch's choice
     shared_gain = root.boolean("shared_gain", False)
