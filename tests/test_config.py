@@ -1,4 +1,6 @@
 """Config validation names the file, the key path and what was expected."""
+import pathlib
+
 import pytest
 import yaml
 
@@ -78,9 +80,10 @@ def test_load_yaml_refuses_empty_folder_binary_and_repeated_keys(tmp_path):
     (tmp_path / "flow.yaml").write_text("gnss: {rate: 1, rate: 2}\n")
     with pytest.raises(TorchinsError, match=r"key 'rate' given twice"):
         load_yaml(tmp_path / "flow.yaml")
-    # the same key in two different mappings is fine
-    (tmp_path / "ok.yaml").write_text("a: {rate: 1}\nb: {rate: 2}\n")
-    assert load_yaml(tmp_path / "ok.yaml").data == {"a": {"rate": 1}, "b": {"rate": 2}}
+    # the same key in two different mappings is fine, and so is a key that overrides a merged anchor's
+    (tmp_path / "ok.yaml").write_text("a: &m {rate: 1, sigma_h: 2}\nb: {rate: 2}\nc: {<<: *m, rate: 3}\nd: *m\n")
+    assert load_yaml(tmp_path / "ok.yaml").data == {"a": {"rate": 1, "sigma_h": 2}, "b": {"rate": 2},
+                                                    "c": {"rate": 3, "sigma_h": 2}, "d": {"rate": 1, "sigma_h": 2}}
 
 
 def test_exponent_without_decimal_point_is_a_number():
@@ -97,3 +100,13 @@ def test_path_value_names_a_folder_as_a_folder(tmp_path):
         Section({"file": "sub"}, "b.yaml").path_value("file", tmp_path)
     (tmp_path / "f.csv").write_text("t\n")
     assert Section({"file": "f.csv"}, "b.yaml").path_value("file", tmp_path) == tmp_path / "f.csv"
+
+
+def test_shipped_configs_read_as_pyyaml_reads_them():
+    """The loader only adds numbers and refusals: the shipped files (and so their studies' digests) are unchanged."""
+    root = pathlib.Path(__file__).resolve().parent.parent
+    files = sorted(root.glob("configs/*.yaml")) + sorted(root.glob("torchins/scenarios/*.yaml"))
+    assert len(files) >= 6
+    for f in files:
+        text = f.read_text()
+        assert parse_yaml(text) == yaml.safe_load(text), f
