@@ -1,6 +1,6 @@
 # Built-in quickstart: a 2-minute figure-eight flight, MEMS-like IMU, one 30 s GNSS outage.
 # Compares a filter that knows the true noise model with one that models white noise only.
-# Runs in about a minute on a laptop CPU:  torchins run quickstart
+# Runs in about 6 s on a 2-core CPU (the first run also compiles the CPU kernels):  torchins run quickstart
 name: quickstart
 trajectory:
   generator: figure_eight
