@@ -106,6 +106,13 @@ def test_placeholders_and_calibration_keys(tmp_path):
     error(tmp_path, d, r"truth.gyro: placeholder \{tauc\} is not an instance parameter; did you mean \{tau_c\}")
     error(tmp_path, merged(truth={"gyro": "GM(tau_c={x}, variance=1)", "accel": "WN(sigma2=1)"}),
           r"parameters: none; add an instances section")
+    # a filter model is the same for every instance, even in a sweep
+    d = sweep(filters={"f": {"gyro": "WN(sigma2=1e-6) + GM(tau_c={tau_c}, variance=1e-8)", "accel": "WN(sigma2=1)"}})
+    error(tmp_path, d, r"filters.f.gyro: placeholder \{tau_c\}: instance parameters are allowed in truth models "
+                       r"only: expected fixed values")
+    d = sweep()
+    d["calibration"]["gmwm"]["gyro"] = "WN + AR1({tau_c})"
+    error(tmp_path, d, r"calibration.gmwm.gyro: placeholder \{tau_c\}: instance parameters are allowed in truth")
     error(tmp_path, merged(truth={"gyro": "GM(tau_c=1, sigma2=1)", "accel": "WN(sigma2=1)"}),
           r"expected tau_c \(s\) and one of variance")
     d = sweep()

@@ -174,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("config", help="YAML scenario file with a tuning section")
     t.add_argument("--out", default=None, help="output folder (default: torchins-out/tune/<name>)")
     t.add_argument("--iterations", type=_positive, default=None, help="override tuning.iterations")
-    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a key of the file")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key of the file, e.g. --set tuning.lr=0.1 (value parsed as YAML; repeatable)")
     t.add_argument("--quiet", action="store_true", help="no progress output")
     t.set_defaults(func=_tune)
 

@@ -434,9 +434,15 @@ _PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
 _CONTINUOUS_GM = re.compile(r"\b(GM|AR1)\s*\(([^()]*\btau_c\b[^()]*)\)", re.IGNORECASE)
 
 
-def _fill(text: str, params: dict, sec: Section, key: str) -> str:
+def _fill(text: str, params: dict | None, sec: Section, key: str) -> str:
+    """`text` with each `{name}` replaced by the instance's value; params None: a model that is the same for
+    every instance (a filter's, a GMWM structure), where a placeholder is an error."""
     def sub(m):
         name = m.group(1).strip()
+        if params is None:
+            raise sec.error(key, f"placeholder {{{name}}}: instance parameters are allowed in truth models only: "
+                                 "expected fixed values (a filter that follows the instance is `truth` or a "
+                                 "calibrated one)")
         if name not in params:
             known = sorted(params)
             close = difflib.get_close_matches(name, known, n=1)
@@ -488,7 +494,7 @@ def _model(sec: Section, key: str, freq: float, params: dict | None = None, stru
     sums = []
     for axis, t in enumerate(texts):
         at = f"{key}[{axis}]" if len(texts) > 1 else key  # which axis of a per-axis list
-        t = _continuous(_fill(t, params or {}, sec, at), freq, sec, at)
+        t = _continuous(_fill(t, params, sec, at), freq, sec, at)
         try:
             sums.append(parse_model(t))
         except TorchinsError as e:
