@@ -187,3 +187,11 @@ def test_report_of_a_file_and_interrupts(capsys, monkeypatch, tmp_path):
     assert capsys.readouterr().err == "torchins: interrupted (finished cells are saved; rerun to resume)\n"
     assert main(["calibrate", str(tmp_path / "rec.npz"), "--out", str(tmp_path / "c")]) == 130
     assert capsys.readouterr().err == "torchins: interrupted\n"
+
+
+def test_default_output_folder_blocked_by_a_file(capsys, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "torchins-out").write_text("x")
+    one_line_error(capsys, ["run", "--quiet"], r"torchins-out/quickstart: expected a path inside a folder, but "
+                                               r".*torchins-out is a file$")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["torchins-out"]

@@ -18,19 +18,13 @@ import pathlib
 import sys
 
 from . import __version__
+from .config import output_problem
 from .errors import TorchinsError
 
 
 def _check_out(path, flag: str = "--out", file: bool = False) -> None:
-    """Refuse, before any work, an output path that something blocks: `path` names a folder to create or reuse
-    (with `file`: a file to write), and none of its existing parents may be a file."""
-    if path is None:
-        return
-    p = pathlib.Path(path).expanduser().absolute()
-    parent = next(q for q in p.parents if q.exists())
-    problem = ("a file to write, but it is a folder" if file and p.is_dir() else
-               "an output folder, but it is a file" if not file and p.exists() and not p.is_dir() else
-               f"a path inside a folder, but {parent} is a file" if not parent.is_dir() else None)
+    """Refuse, before any work, an output path that something blocks (see `torchins.config.output_problem`)."""
+    problem = None if path is None else output_problem(path, file)
     if problem:  # the whole path, however long: the user has to find it
         raise TorchinsError(f"{flag} = {str(path)!r}: expected {problem}")
 

@@ -110,6 +110,20 @@ def file_problem(p: pathlib.Path) -> str | None:
     return None
 
 
+def output_problem(path, file: bool = False) -> str | None:
+    """What blocks writing `path`, a folder to create or reuse (with `file`: a file to write), as the
+    "expected ..." part of a message: `path` itself of the wrong kind, or a file among its parents; else None."""
+    p = pathlib.Path(path).expanduser().absolute()
+    parent = next(q for q in p.parents if q.exists())
+    if file and p.is_dir():
+        return "a file to write, but it is a folder"
+    if not file and p.exists() and not p.is_dir():
+        return "an output folder, but it is a file"
+    if not parent.is_dir():
+        return f"a path inside a folder, but {parent} is a file"
+    return None
+
+
 class Loader(yaml.SafeLoader):
     """YAML 1.1 safe loading with two traps closed: `1e-6` (no decimal point) is a number, as in YAML 1.2 and
     JSON, not the string '1e-6'; and a key given twice in one mapping is an error, not silently the last."""

@@ -80,7 +80,7 @@ import numpy as np
 import torch
 import yaml
 
-from .config import Section, file_problem, load_yaml, parse_yaml
+from .config import Section, file_problem, load_yaml, output_problem, parse_yaml
 from .errors import TorchinsError, describe
 
 GENERATORS = ("figure_eight", "fixed_wing_survey", "static")
@@ -901,6 +901,9 @@ def run_scenario(config, out=None, n_runs=None, seed=None, device=None, progress
 
     sc = load_scenario(config, n_runs=n_runs, seed=seed, device=device, overrides=overrides, instances=instances)
     out = pathlib.Path(out) if out is not None else default_out(sc)
+    problem = output_problem(out)
+    if problem:
+        raise TorchinsError(f"{out}: expected {problem}")
     summary = run_study(sc, out, executor=executor, progress=progress, overwrite=overwrite)
     text = report(out)
     raise_failures(summary)
