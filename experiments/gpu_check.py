@@ -4,12 +4,12 @@
     python experiments/gpu_check.py --device cpu --quick   # the same script on the CPU, tiny sizes (smoke test)
 
 Throughput: the batched torch filter (the compiled kernels are CPU-only) on the 24-state model (gyro WN + 2 AR1,
-accel WN + 3 AR1 per axis), float64 and float32, B from 1024 to 65536 (or up to --max-batch), eager, and at
-the largest B also with `compile=True` (torch.compile; CUDA graphs on a GPU), a 2 s flight at 100 Hz after a
-warm-up run, replicate-steps per second = B x steps / wall time (synchronised). The consistency
-check runs a filter with the true model on a 60 s survey flight with a 20 s outage and reports the
-time-averaged NEES (expected 6) and the fraction of epochs inside the 70% region (expected 0.7) with their
-Monte-Carlo standard errors, as tests/test_consistency.py does.
+accel WN + 3 AR1 per axis), float64 and float32, B from 1024 to 65536 (or up to --max-batch), eager, at the
+largest B also with `compile=True` (torch.compile; CUDA graphs on a GPU), and its shared-gain mode at B from
+65536 to 16 x --max-batch; a 2 s flight at 100 Hz after a warm-up run, replicate-steps per second = B x steps /
+wall time (synchronised). The consistency check runs a filter with the true model on a 60 s survey flight with
+a 20 s outage and reports the time-averaged NEES (expected 6) and the fraction of epochs inside the 70% region
+(expected 0.7) with their Monte-Carlo standard errors, as tests/test_consistency.py does.
 
 Next to each figure: the ceiling of the eager step at this batch size (`torchins.roofline`: the step's kernels
 and bytes per replicate-step, counted on the meta device, against the device's copy bandwidth and kernel launch
@@ -54,10 +54,11 @@ def sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def throughput(device: str, B: int, dtype, duration: float, compiled: bool = False) -> float:
+def throughput(device: str, B: int, dtype, duration: float, mode: str = "eager") -> float:
+    """Replicate-steps/s of `monte_carlo` on the torch backend, `mode` "eager", "compiled" or "shared-gain"."""
     traj = figure_eight(duration=duration, freq=100.0)
     kw = dict(n_runs=B, seed=0, device=device, dtype=dtype, chunk_size=B, backend="torch", progress=False,
-              compile=compiled)
+              compile=mode == "compiled", shared_gain=mode == "shared-gain")
     monte_carlo(figure_eight(duration=0.5, freq=100.0), MODEL24, MODEL24, GNSS(), **kw)  # warm-up
     sync(device)
     t = time.perf_counter()
@@ -116,28 +117,32 @@ def main(argv=None) -> int:
     name = torch.cuda.get_device_name(a.device) if a.device.startswith("cuda") else platform.processor() or "cpu"
     print(f"device: {a.device} ({name}); torch {torch.__version__}; python {platform.python_version()}")
     batches = [64, 256] if a.quick else [b for b in (1024, 4096, 16384, 65536) if b <= a.max_batch]
+    # the shared-gain step has per-replicate data of 3 KB: it needs far larger batches to hide its launches
+    shared = [256] if a.quick else [b for b in (65536, 262144, 1048576) if b <= 16 * a.max_batch]
     duration = 0.3 if a.quick else 2.0
     bw, launch = bandwidth(a.device, 2**24 if a.quick else 2**30), launch_latency(a.device, 200 if a.quick else 2000)
     print(f"copy bandwidth {bw / 1e9:.4g} GB/s, kernel launch {launch * 1e6:.3g} us")
     rows = []
-    print(f"{'B':>7} {'dtype':>8} {'step':>9} {'replicate-steps/s':>18} {'eager ceiling':>14} {'fused ceiling':>14}")
+    print(f"{'B':>7} {'dtype':>8} {'step':>11} {'replicate-steps/s':>18} {'eager ceiling':>14} {'fused ceiling':>14}")
     for dtype in (torch.float64, torch.float32):
         # eager at every B; compiled (CUDA graphs on a GPU) at the largest, where it matters most
-        for B, compiled in [(b, False) for b in batches] + ([] if a.quick else [(batches[-1], True)]):
-            rate = throughput(a.device, B, dtype, duration, compiled)
+        cases = [(b, "eager") for b in batches] + ([] if a.quick else [(batches[-1], "compiled")])
+        for B, mode in cases + [(b, "shared-gain") for b in shared]:
+            rate = throughput(a.device, B, dtype, duration, mode)
             cost = step_cost(MODEL24, B, dtype)
-            rows.append(dict(B=B, dtype=str(dtype).replace("torch.", ""), compiled=compiled,
-                             replicate_steps_per_s=rate, eager_ceiling=cost.bound(bw, launch),
-                             fused_ceiling=cost.fused_bound(bw), bytes_per_replicate_step=cost.per_step().bytes,
-                             kernels_per_step=cost.per_step().kernels))
-            print(f"{B:>7} {rows[-1]['dtype']:>8} {'compiled' if compiled else 'eager':>9} {rate:>18.4g} "
-                  f"{rows[-1]['eager_ceiling']:>14.4g} {rows[-1]['fused_ceiling']:>14.4g}", flush=True)
+            per = cost.per_step(mode == "shared-gain")
+            rows.append(dict(B=B, dtype=str(dtype).replace("torch.", ""), mode=mode, replicate_steps_per_s=rate,
+                             eager_ceiling=cost.bound(bw, launch, mode == "shared-gain"),
+                             fused_ceiling=cost.fused_bound(bw), bytes_per_replicate_step=per.bytes,
+                             kernels_per_step=per.kernels))
+            print(f"{B:>7} {rows[-1]['dtype']:>8} {mode:>11} {rate:>18.4g} {rows[-1]['eager_ceiling']:>14.4g} "
+                  f"{rows[-1]['fused_ceiling'] if mode != 'shared-gain' else math.nan:>14.4g}", flush=True)
     c = consistency(a.device, 40 if a.quick else 500)
     print(f"consistency (N = {c['n_runs']}): time-averaged NEES {c['nees']:.3f} +- {c['nees_se']:.3f} (expected 6), "
           f"70% region {c['coverage']:.3f} +- {c['coverage_se']:.3f} (expected 0.7)")
     if a.out:
-        pathlib.Path(a.out).write_text(json.dumps(dict(device=a.device, name=name, bandwidth=bw, launch=launch, rows=rows,
-                                                   consistency=c), indent=1))
+        out = dict(device=a.device, name=name, bandwidth=bw, launch=launch, rows=rows, consistency=c)
+        pathlib.Path(a.out).write_text(json.dumps(out, indent=1))
     return 0
 
 

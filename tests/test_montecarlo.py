@@ -231,3 +231,23 @@ def test_a_step_that_reuses_its_output_buffers_gives_the_same_results(monkeypatc
     reused = run(traj, compile=True, **kw)
     for k in ARRAYS:
         assert torch.equal(getattr(reused, k), getattr(eager, k)), k
+
+
+def test_torch_shared_gain_mode_equals_the_native_one(traj):
+    """The shared-gain mode of the torch filter (any device and dtype) against the compiled filter's, on every
+    process type with velocity, baro and an outage; auto picks torch where the compiled filter cannot run."""
+    from torchins.native import unavailable
+
+    if unavailable():
+        pytest.skip(f"native kernels unavailable: {unavailable()}")
+    kw = dict(n_runs=10, shared_gain=True, output_rate=10.0)
+    native, ours = run(traj, backend="native", **kw), run(traj, backend="torch", **kw)
+    assert ours.metadata["config"]["backend"] == "torch" and ours.metadata["config"]["shared_gain"] is True
+    for k in ARRAYS:
+        x = getattr(native, k)
+        torch.testing.assert_close(getattr(ours, k), x, rtol=1e-9, atol=1e-9 * float(x.abs().max()), msg=k)
+    assert torch.equal(ours.covariance, ours.covariance[:1].expand_as(ours.covariance))
+    single = run(traj, dtype=torch.float32, **kw)
+    assert single.metadata["config"]["backend"] == "torch"
+    err = (single.position_error.double() - native.position_error).abs().max()
+    assert float(err) < 1e-3 * float(native.position_error.abs().max())

@@ -75,3 +75,13 @@ def test_outputs_of_an_epoch_need_no_host_read():
     assert so3.log(st.R.mT @ st.R).shape == (B, 3)
     assert st.sensor_variances().shape == (B, 15)
     assert not math.isnan(roofline.step_cost(batch=B).update.bytes)
+
+
+def test_shared_gain_step_moves_a_replicate_nominal_state_only():
+    c = roofline.step_cost(batch=65536)
+    shared, full = c.per_step(shared_gain=True), c.per_step()
+    # per replicate: the nominal state (p, v, R, x: 30 words) and the IMU sample, a few times over; the
+    # covariance traffic is the reference replicate's, spread over the batch
+    assert 8 * 2 * 30 < shared.bytes < full.bytes / 10
+    assert shared.kernels > c.propagate.kernels + c.nominal.kernels - 1  # the reference's full step besides
+    assert c.bound(1e12, shared_gain=True) > 10 * c.bound(1e12)

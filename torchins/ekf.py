@@ -263,6 +263,19 @@ class ErrorStateEKF:
         """(-dt C) X^T (6, m, B) for a batch-last X (m, S, B): one batched GEMM."""
         return torch.matmul(self.Cdt, X).permute(1, 0, 2)
 
+    def _sensor_step(self, x: torch.Tensor) -> torch.Tensor:
+        """Sensor-error estimates (B, S) one sample later: x' = phi x (+ drift)."""
+        x = x * self.phi
+        return x + self.ss.drift if self.ss.has_drift else x
+
+    def propagate_nominal(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """The nominal state of `propagate` (p, v, R, x) one IMU sample later; the covariance fields are kept."""
+        from .imu import mechanize_step
+
+        w, f = self.corrected(st, gyro, accel)
+        p1, v1, R1 = mechanize_step(st.p, st.v, st.R, w, f, self.dt, self.g)
+        return st._replace(p=p1, v=v1, R=R1, x=self._sensor_step(st.x))
+
     def propagate(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
         """One IMU sample: measured gyro (B, 3) rad/s and accel (B, 3) m/s^2 take epoch k to k + 1."""
         from .imu import mechanize_step
@@ -303,10 +316,8 @@ class ErrorStateEKF:
             Qns = torch.cat([torch.zeros_like(self.Qns_g).expand(3, S, B),
                              _mul3(Rc, self.Qns_a.expand(3, S, B).unbind(0)), self.Qns_g.expand(3, S, B)], 0)
             Pn1 = Pn1 + torch.nn.functional.pad(Qns, (0, 0, NAV, 0))
-        x = st.x * self.phi
-        if self.ss.has_drift:
-            x = x + self.ss.drift
-        return FilterState(p1, v1, R1, x, Pn1, st.Pss_ref, d * self.phi, st.qacc * self.phi2 + self.ss.q)
+        return FilterState(p1, v1, R1, self._sensor_step(st.x), Pn1, st.Pss_ref, d * self.phi,
+                           st.qacc * self.phi2 + self.ss.q)
 
     # ---------------------------------------------------------------------------------------------------
     def measurement_matrix(self, rows: Sequence[str]) -> torch.Tensor:
@@ -328,6 +339,25 @@ class ErrorStateEKF:
 
     def update(self, st: FilterState, y: torch.Tensor, H: torch.Tensor, Rm: torch.Tensor, rows) -> FilterState:
         """Measurement update with y (B, m), H (m, n), noise covariance Rm (m, m); feedback and reset."""
+        return self.update_with_gain(st, y, H, Rm, rows)[0]
+
+    def update_with_gain(self, st: FilterState, y, H, Rm, rows) -> tuple[FilterState, torch.Tensor]:
+        """`update`, and the gain K (B, n, m) it applied."""
+        K, P = self.gain(st, H, Rm)
+        st = self.correct(st, K, y, rows)
+        return make_state(st.p, st.v, st.R, st.x, P, symmetrise=True), K
+
+    def correct(self, st: FilterState, K: torch.Tensor, y: torch.Tensor, rows) -> FilterState:
+        """The nominal state corrected by gain K (B or 1, n, m) and measurement y (B, m): the error estimate
+        dx = K (y - h(x)) fed back (R <- R Exp(dtheta)); the covariance fields are kept."""
+        innov = y - self.predict_measurement(st, rows)
+        dx = (K @ innov[:, :, None])[:, :, 0]
+        R = st.R @ so3.exp(dx[:, 6:9])
+        return st._replace(p=st.p + dx[:, 0:3], v=st.v + dx[:, 3:6], R=R, x=st.x + dx[:, NAV:])
+
+    def gain(self, st: FilterState, H: torch.Tensor, Rm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Kalman gain K (B, n, m) and updated covariance (B, n, n), before symmetrisation, for H (m, n) and
+        noise covariance Rm (m, m)."""
         P = st.covariance()
         PH = P @ H.T  # (B, n, m), one GEMM over the batch; H P = PH^T since P is symmetric
         Sm = PH.mT @ H.T + Rm
@@ -338,11 +368,7 @@ class ErrorStateEKF:
         K = Kt.mT.contiguous()
         # Joseph form (I - K H) P (I - K H)^T + K Rm K^T, with the products by H taken through PH:
         # A P = P - K H P;  (A P) H^T - K Rm = PH - K S;  result = A P - (PH - K S) K^T
-        P = P - K @ PH.mT - (PH - K @ Sm) @ Kt
-        innov = y - self.predict_measurement(st, rows)
-        dx = (K @ innov[:, :, None])[:, :, 0]
-        R = st.R @ so3.exp(dx[:, 6:9])
-        return make_state(st.p + dx[:, 0:3], st.v + dx[:, 3:6], R, st.x + dx[:, NAV:], P, symmetrise=True)
+        return K, P - K @ PH.mT - (PH - K @ Sm) @ Kt
 
 
 def output_covariance(P: torch.Tensor) -> torch.Tensor:

@@ -130,7 +130,7 @@ def monte_carlo(
     backend: "torch" (batched torch filter: any device and dtype, differentiable), "native" (the compiled CPU
         filter of `torchins.native`, float64; an error where it cannot run) or "auto" (native where it can run,
         else torch). Both give the same results up to rounding (about 1e-12 relative).
-    shared_gain: covariance-analysis mode (native backend): the covariance and the gains are those of one
+    shared_gain: covariance-analysis mode (either backend): the covariance and the gains are those of one
         noise-free replicate linearised along the true trajectory, computed once per step and shared by every
         replicate, which then only propagates and corrects its own nominal state. Valid while the estimation
         errors stay small enough that the filter's Jacobians at the estimate equal those at the truth (the
@@ -183,16 +183,12 @@ def monte_carlo(
     ekf = ErrorStateEKF(ss, dt, g)
     if backend not in BACKENDS:
         raise bad_input("monte_carlo", "backend", backend, " or ".join(repr(b) for b in BACKENDS))
-    if shared_gain and backend == "torch":
-        raise bad_input("monte_carlo", "shared_gain", True, "backend 'native' or 'auto' (the shared-gain mode "
-                        "runs in the compiled filter)")
     if compile and (backend == "native" or shared_gain):
         raise bad_input("monte_carlo", "compile", True, "backend 'torch' or 'auto' without shared_gain (the native "
                         "filter is compiled already)")
     if compile and workers is None:
         workers = 1  # one thread: compilation is per process, and one batch at a time keeps the shapes static
-    native = None if compile else _native_filter("native" if shared_gain else backend, ss, dt, g, gnss, plan.rows,
-                                                 dtype, device)
+    native = None if compile else _native_filter(backend, ss, dt, g, gnss, plan.rows, dtype, device)
     ctx = _Context(ekf=ekf, source=source, seed=seed, gyro=gyro, accel=accel, p_ref=p_ref, v_ref=v_ref,
                    R_ref=R_ref, t=t_ep, gnss=gnss, plan=plan, out_epochs=out_epochs, P0=P0, dtype=dtype,
                    device=device, time_chunk=time_chunk, native=native, shared_gain=bool(shared_gain),
@@ -330,16 +326,41 @@ class _Context:
         self.imu = torch.cat([self.gyro, self.accel], 1)  # (K - 1, 6) noise-free readings
 
 
-def _record(ctx: _Context, st: FilterState, k: int) -> dict:
-    """Outputs of one epoch k (each (B, ...)), errors against the reference state of epoch k."""
+def _record(ctx: _Context, st: FilterState, k: int, cov: FilterState | None = None) -> dict:
+    """Outputs of one epoch k (each (B, ...)), errors against the reference state of epoch k; the covariance
+    outputs from `cov` (one replicate's, for all) when given, else from `st`."""
+    B = st.p.shape[0]
+    cov = st if cov is None else cov
     return dict(
         position_error=st.p - ctx.p_ref[k],
         velocity_error=st.v - ctx.v_ref[k],
         orientation_error=so3.log(st.R.mT @ ctx.R_ref[k]),
-        covariance=output_covariance(st.nav_covariance()),
+        covariance=output_covariance(cov.nav_covariance()).expand(B, 6, 6),
         sensor_states=st.x.clone(),  # a copy: under CUDA graphs st.x is a buffer that the next step rewrites
-        sensor_variances=st.sensor_variances(),
+        sensor_variances=cov.sensor_variances().expand(B, -1),
     )
+
+
+class _SharedGain:
+    """The shared-gain mode of the torch filter (see `monte_carlo`): `ref`, one noise-free replicate started
+    on the truth and fed noise-free fixes, runs the full filter; its gains correct every replicate's nominal
+    state, and its covariance is every replicate's. The replicates' own covariance fields are never used."""
+
+    def __init__(self, ctx: _Context):
+        self.ctx = ctx
+        self.ref = ctx.ekf.initial(ctx.p_ref[:1], ctx.v_ref[:1], ctx.R_ref[:1], ctx.P0_t)
+
+    def step(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor, k: int) -> FilterState:
+        """IMU sample k - 1 (measured gyro, accel (B, 3)) takes epoch k - 1 to k."""
+        imu = self.ctx.imu[k - 1 : k]
+        self.ref = self.ctx.ekf.propagate(self.ref, imu[:, :3], imu[:, 3:])
+        return self.ctx.ekf.propagate_nominal(st, gyro, accel)
+
+    def fix(self, st: FilterState, y: torch.Tensor, j: int) -> FilterState:
+        """Fix number j of the plan, measured y (B, m)."""
+        c, ekf = self.ctx, self.ctx.ekf
+        self.ref, K = ekf.update_with_gain(self.ref, c.y_true[j : j + 1], c.H, c.Rm, c.plan.rows)
+        return ekf.correct(st, K, y, c.plan.rows)
 
 
 def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
@@ -351,20 +372,30 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
     stream = ctx.source.open(ids, ctx.seed, n_samples, ctx.dtype, ctx.device)
     err0 = initial_errors(ctx.seed, ids, ctx.P0, ctx.dtype, ctx.device)
     p, v, R = perturbed_start(ctx.p_ref[0], ctx.v_ref[0], ctx.R_ref[0], err0)
-    st = ekf.initial(p, v, R, ctx.P0_t)
+    shared = _SharedGain(ctx) if ctx.shared_gain else None
+    if shared is None:
+        st = ekf.initial(p, v, R, ctx.P0_t)
+        step = lambda st, gyro, accel, k: ctx.step(st, gyro, accel)  # noqa: E731
+    else:  # the replicates keep only their nominal states; the covariance fields are the reference's
+        st = shared.ref._replace(p=p, v=v, R=R, x=ekf.ss.x0.expand(B, ekf.S))
+        step = shared.step
     records: list[dict] = []
-    gnss_noise_cache = None
 
     def fix(st, k, noise, j0):
         j = ctx.fix_at[k]
         y = ctx.y_true[j] + noise[:, j - j0]
+        if shared is not None:
+            return shared.fix(st, y, j)
         return ekf.update(st, y, ctx.H, ctx.Rm, ctx.plan.rows)
+
+    def record(st, k):
+        records.append(_record(ctx, st, k, None if shared is None else shared.ref))
 
     # epoch 0 (a fix there updates the prior before the first output)
     if 0 in ctx.fix_at:
         st = fix(st, 0, ctx.gnss.noise(ctx.seed, ids, ctx.plan.index[:1], ctx.dtype, ctx.device), 0)
     if 0 in ctx.out_at:
-        records.append(_record(ctx, st, 0))
+        record(st, 0)
     epochs = ctx.plan.epochs
     for t0 in range(0, n_samples, ctx.time_chunk):
         Tc = min(ctx.time_chunk, n_samples - t0)
@@ -377,11 +408,11 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
         n_rec0 = len(records)
         for i in range(Tc):
             k = t0 + i + 1
-            st = ctx.step(st, meas[i, :, :3], meas[i, :, 3:])
+            st = step(st, meas[i, :, :3], meas[i, :, 3:], k)
             if k in ctx.fix_at:
                 st = fix(st, k, noise, lo)
             if k in ctx.out_at:
-                records.append(_record(ctx, st, k))
+                record(st, k)
         _check_finite(ctx, st, ids, records, n_rec0, t0 + Tc)
         report((t0 + Tc) / n_samples)
     return {key: torch.stack([r[key] for r in records], 1).cpu() for key in records[0]}

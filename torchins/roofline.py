@@ -59,24 +59,34 @@ class OpCount:
 @dataclass(frozen=True)
 class StepCost:
     """Costs of the torch filter at batch size `batch`: `propagate` (one IMU step), `update` (one GNSS fix, one
-    per `fix_every` steps), `state_bytes` (per replicate, see the module docstring)."""
+    per `fix_every` steps), `state_bytes` (per replicate, see the module docstring); in the shared-gain mode
+    `nominal` (a replicate's IMU step) and `correct` (its fix), besides one replicate's full filter."""
 
     batch: int
     states: int
     dtype: torch.dtype
     propagate: OpCount
     update: OpCount
+    nominal: OpCount
+    correct: OpCount
     fix_every: int
     state_bytes: float
 
-    def per_step(self) -> OpCount:
-        """Per replicate and IMU step, the update's share included."""
-        return self.propagate + self.update * (1.0 / self.fix_every)
+    def per_step(self, shared_gain: bool = False) -> OpCount:
+        """Per replicate and IMU step, the update's share included (kernels: per step, for the whole batch)."""
+        f = 1.0 / self.fix_every
+        if not shared_gain:
+            return self.propagate + self.update * f
+        # the reference replicate's full filter adds its kernels, and bytes that no longer scale with the batch
+        ref = (self.propagate + self.update * f) * (1.0 / self.batch)
+        c = self.nominal + self.correct * f
+        return OpCount(c.kernels + self.propagate.kernels + self.update.kernels * f, c.bytes + ref.bytes,
+                       c.flops + ref.flops)
 
-    def bound(self, bandwidth: float, launch: float = 0.0) -> float:
+    def bound(self, bandwidth: float, launch: float = 0.0, shared_gain: bool = False) -> float:
         """Ceiling (replicate-steps/s) of the eager step at memory `bandwidth` (bytes/s) and `launch` latency
         (s per kernel)."""
-        c = self.per_step()
+        c = self.per_step(shared_gain)
         return self.batch / max(self.batch * c.bytes / bandwidth, c.kernels * launch)
 
     def fused_bound(self, bandwidth: float) -> float:
@@ -138,5 +148,8 @@ def step_cost(model=None, batch: int = 65536, dtype: torch.dtype = torch.float64
     Rm = torch.empty(len(rows), len(rows), **kw)
     y = torch.empty(batch, len(rows), **kw)
     _, upd = _count(lambda: ekf.update(st, y, H, Rm, rows), batch)
+    _, nominal = _count(lambda: ekf.propagate_nominal(st, gyro, accel), batch)
+    K = torch.empty(1, ekf.n, len(rows), **kw)
+    _, correct = _count(lambda: ekf.correct(st, K, y, rows), batch)
     words = 2 * (3 + 3 + 9 + ekf.S + NAV * ekf.n) + 6
-    return StepCost(batch, ekf.n, dtype, prop, upd, fix_every, words * torch.finfo(dtype).bits / 8)
+    return StepCost(batch, ekf.n, dtype, prop, upd, nominal, correct, fix_every, words * torch.finfo(dtype).bits / 8)
