@@ -126,6 +126,8 @@ def test_placeholders_and_calibration_keys(tmp_path):
                                                     r"string \(quote it")
     error(tmp_path, sweep(outputs={"compare": ["AVLR", "GMVM"]}), r"outputs.compare: 'GMVM' is not a filter "
                                                                   r"\(did you mean 'GMWM'\?\)")
+    error(tmp_path, sweep(outputs={"compare": ["GMWM", "GMWM"]}), r"outputs.compare: got \['GMWM', 'GMWM'\]: "
+                                                                   r"expected two different filters")
     error(tmp_path, sweep(calibration={"methods": "avlr", "duration": 10, "max_tau_c": "data"}),
           r"calibration.max_tau_c: got 'data': expected a time in s, 'recording' or null")
     assert load_scenario(write(tmp_path, sweep(calibration={"methods": "avlr", "duration": 10, "max_tau_c": 5}))
@@ -279,6 +281,11 @@ def test_overrides():
         apply_overrides(d, ["a.b.c=1"], "f")
     with pytest.raises(TorchinsError, match="expected KEY.PATH=VALUE"):
         apply_overrides(d, ["n_runs"], "f")
+    with pytest.raises(TorchinsError, match=r"f: override 'gnss=\{rate: 1, rate: 2\}': value .* is not valid YAML "
+                                            r"\(key 'rate' given twice"):
+        apply_overrides(d, ["gnss={rate: 1, rate: 2}"], "f")
+    with pytest.raises(TorchinsError, match=r"value '\[\[1, 2\]' is not valid YAML \(expected ',' or '\]'"):
+        apply_overrides(d, ["gnss.outages=[[1, 2]"], "f")
 
 
 def test_builtin_quickstart_validates():

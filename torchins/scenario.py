@@ -119,8 +119,9 @@ def apply_overrides(data: dict, overrides: Sequence[str], where: str) -> dict:
             raise TorchinsError(f"{where}: override {item!r}: empty key in {key!r}")
         try:
             value = parse_yaml(text)
-        except yaml.YAMLError:
-            raise TorchinsError(f"{where}: override {item!r}: value {text!r} is not valid YAML") from None
+        except yaml.YAMLError as e:
+            raise TorchinsError(f"{where}: override {item!r}: value {text!r} is not valid YAML "
+                                f"({getattr(e, 'problem', None) or e})") from None
         node = data
         for i, k in enumerate(parts[:-1]):
             nxt = node.get(k)
@@ -771,6 +772,8 @@ def _outputs(sec: Section, filters: dict) -> dict:
                 close = difflib.get_close_matches(x, names, n=1)
                 raise sec.error("compare", f"{x!r} is not a filter{f' (did you mean {close[0]!r}?)' if close else ''}"
                                            f": expected one of {', '.join(names)}")
+        if c[0] == c[1]:
+            raise sec.error("compare", f"got {c}: expected two different filters (relative error A / B)")
         compare = list(c)
     return dict(compare=compare, level=sec.number("level", 0.7, lo=0, hi=1, lo_open=True, hi_open=True),
                 alpha=sec.number("alpha", 0.05, lo=0, hi=1, lo_open=True, hi_open=True),
