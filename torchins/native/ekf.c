@@ -104,34 +104,51 @@ static inline void channel_sums(const tins_model *md, const vd *v, int64_t strid
     }
 }
 
-/* E[c es + j] += sum of (-dt c_s) X[j n + 9 + s] over the states s of channel c, for the 9 rows j of X (n wide):
+/* Whether state s is the first of its channel (states are numbered channel by channel): sums over a channel's
+ * states are written, not accumulated, there, so that sum buffers need no clearing. */
+static inline int opens_channel(const tins_model *md, int64_t s) { return s == 0 || md->chan[s - 1] != md->chan[s]; }
+
+/* Rows c (es apart, w wide) of E set to zero for the channels that have no sensor state. */
+static void clear_empty_channels(const tins_model *md, vd *E, int64_t es, int64_t w) {
+    int64_t s = 0;
+    for (int c = 0; c < 6; c++) {
+        if (s < md->S && md->chan[s] == c) {
+            while (s < md->S && md->chan[s] == c) s++;
+            continue;
+        }
+        for (int64_t j = 0; j < w; j++) E[c * es + j] = splat(0.0);
+    }
+}
+
+/* E[c es + j] = sum of (-dt c_s) X[j n + 9 + s] over the states s of channel c, for the 9 rows j of X (n wide):
  * the sensor products (-dt C) X_s^T of the sensor columns of X's nav rows, state by state so that each state's
  * coefficient is loaded once and the 9 accumulations are independent. */
 static void nav_row_sums(const tins_model *md, const vd *X, vd *E, int64_t es) {
     const int64_t n = md->n;
+    clear_empty_channels(md, E, es, 9);
     for (int64_t s = 0; s < md->S; s++) {
         const double k = -md->dt * md->c[s];
+        const int open = opens_channel(md, s);
         vd *e = E + md->chan[s] * es;
-        for (int j = 0; j < 9; j++) e[j] += k * X[j * n + 9 + s];
+        for (int j = 0; j < 9; j++) e[j] = (open ? splat(0.0) : e[j]) + k * X[j * n + 9 + s];
     }
 }
 
-/* E (6, n) = (-dt C) times the sensor rows of P: E[c n + j] for column j, with Psn = Pns^T read from the nav
- * rows and Pss = D Pss_ref D + diag(qacc), whose product is ((-dt C) D Pss_ref) D + (-dt C) diag(qacc) (the
- * torch filter's order). Pss_ref is symmetric, so its rows stand for its columns and every read is contiguous. */
-static void sensor_products(const tins_model *md, const vd *P, const vd *d, const vd *qacc, vd *E) {
+/* E (6, n) = (-dt C) times the sensor rows of P, E[c n + j] for column j: with Psn = Pns^T read from the nav
+ * rows for the nav columns; (-dt C) D Pss_ref for the sensor columns, the part of
+ * (-dt C) Pss = ((-dt C) D Pss_ref) D + (-dt C) diag(qacc) that needs a sum (Pss_ref is symmetric, so its
+ * rows stand for its columns and every read is contiguous). */
+static void sensor_products(const tins_model *md, const vd *P, const vd *d, vd *E) {
     const int64_t S = md->S, n = md->n;
-    for (int64_t k = 0; k < 6 * n; k++) E[k] = splat(0.0);
     nav_row_sums(md, P, E, n);
+    clear_empty_channels(md, E + 9, n, S);
     for (int64_t s = 0; s < S; s++) {
         const vd kd = (-md->dt * md->c[s]) * d[s];
+        const int open = opens_channel(md, s);
         const vd *ref = P + (9 + s) * n + 9;
         vd *e = E + md->chan[s] * n + 9;
-        for (int64_t t = 0; t < S; t++) e[t] += kd * ref[t];
+        for (int64_t t = 0; t < S; t++) e[t] = (open ? splat(0.0) : e[t]) + kd * ref[t];
     }
-    for (int c = 0; c < 6; c++)
-        for (int64_t t = 0; t < S; t++) E[c * n + 9 + t] *= d[t];
-    for (int64_t t = 0; t < S; t++) E[md->chan[t] * n + 9 + t] += (-md->dt * md->c[t]) * qacc[t];
 }
 
 /* y = [F v]_nav (9) for a column v of a symmetric product, from its nav entries v[i stride] (i < 9) and its
@@ -230,24 +247,35 @@ static void propagate(const tins_model *md, const tins_group *g, const vd wm[3],
     vd *P = g->P;
     tins_jac J;
     nav_step(md, g->p, g->v, g->R, g->x, wm, fm, &J);
-    /* covariance: G = nav rows of F P (9 x n), column by column, written in place of P's nav rows once the
-     * sensor products E of every column have been taken (the nav columns' ones read the old Pns) */
-    sensor_products(md, P, g->d, g->qacc, E);
-    vd y[9];
-    for (int64_t j = 0; j < n; j++) {
+    /* covariance: G = [G1 | G2] = nav rows of F P (9 x n), column by column, written in place of P's nav rows
+     * once the sensor products E of every column have been taken (the nav columns' ones read the old Pns);
+     * G2 is written as Pns' = G2 Phi (+ Qns below), and E2 = (-dt C) G2^T, the sensor products of the rows of G,
+     * is summed on the way */
+    sensor_products(md, P, g->d, E);
+    vd y[9], E2[54];
+    clear_empty_channels(md, E2, 9, 9);
+    for (int64_t j = 0; j < 9; j++) {
         nav_rows(&J, dt, P + j, n, E + j, n, y, 1);
         for (int i = 0; i < 9; i++) P[i * n + j] = y[i];
     }
+    for (int64_t t = 0; t < S; t++) {
+        const double k = -dt * md->c[t];
+        const int open = opens_channel(md, t);
+        vd e[6];
+        for (int c = 0; c < 6; c++) e[c] = E[c * n + 9 + t] * g->d[t];
+        e[md->chan[t]] += k * g->qacc[t];
+        nav_rows(&J, dt, P + 9 + t, n, e, 1, y, 1);
+        vd *e2 = E2 + md->chan[t] * 9;
+        for (int i = 0; i < 9; i++) {
+            e2[i] = (open ? splat(0.0) : e2[i]) + k * y[i];
+            P[i * n + 9 + t] = y[i] * md->phi[t];
+        }
+    }
     /* nav block of F P F^T = rows of F applied to the rows of G */
-    vd Pnn[81], E2[54];
-    for (int k = 0; k < 54; k++) E2[k] = splat(0.0);
-    nav_row_sums(md, P, E2, 9);
+    vd Pnn[81];
     for (int i = 0; i < 9; i++) nav_rows(&J, dt, P + i * n, 1, E2 + i, 9, Pnn + i, 9);
     for (int i = 0; i < 9; i++)
         for (int j = i; j < 9; j++) P[i * n + j] = P[j * n + i] = Pnn[i * 9 + j];
-    /* Pns' = G2 Phi (+ Qns below) */
-    for (int i = 0; i < 9; i++)
-        for (int64_t s = 0; s < S; s++) P[i * n + 9 + s] *= md->phi[s];
     /* process noise of the nav block: dt^2 R diag(white_a) R^T on dv, dt^2 white_g on dtheta */
     const double dt2 = dt * dt;
     for (int a = 0; a < 3; a++) {
