@@ -150,7 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_report)
 
     c = sub.add_parser("calibrate", help="fit sensor noise models to a static recording (GMWM and/or AVLR)")
-    c.add_argument("data", help="static recording: .npz with gyro/accel (N, 3) and freq, or .npy/.csv (N, channels)")
+    c.add_argument("data", help="static recording: .npz with gyro/accel (N, 3) and freq; .npy (N, channels) with "
+                                "--freq; .csv with a header (gyro_x, ...) and a t column or --freq")
     c.add_argument("--freq", type=_positive_float, default=None,
                    help="sampling rate in Hz (default: read from the file)")
     c.add_argument("--model", default="WN + 2*AR1", help="GMWM model structure fitted to each channel, e.g. 'WN + QN + RW' "
@@ -160,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "both (default both)")
     c.add_argument("--out", default="torchins-out/calibration",
                    help="output folder (default: torchins-out/calibration)")
-    c.add_argument("--seed", type=int, default=0, help="seed of the GMWM random starts")
+    c.add_argument("--seed", type=int, default=0, help="seed of the GMWM random starts (default 0)")
     c.set_defaults(func=_calibrate)
 
     t = sub.add_parser("tune", help="(experimental) tune filter noise parameters through the EKF; needs a "
