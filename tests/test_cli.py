@@ -113,6 +113,7 @@ def one_line_error(capsys, argv, match):
 def test_blocked_output_paths_are_refused_before_any_work(capsys, tmp_path):
     blocker = tmp_path / "afile"
     blocker.write_text("x")
+    (tmp_path / "rec.npz").write_text("x")  # the recording is checked first
     quick = str(CONFIGS / "quickstart.yaml")
     for argv in (["run", quick, "--quiet"], ["tune", quick, "--quiet"], ["calibrate", str(tmp_path / "rec.npz")]):
         one_line_error(capsys, argv + ["--out", str(blocker)], r"--out = '.*afile': expected an output folder, but it "
@@ -122,7 +123,7 @@ def test_blocked_output_paths_are_refused_before_any_work(capsys, tmp_path):
     one_line_error(capsys, ["bench", "--quick", "--out", str(tmp_path)], r"--out = '.*': expected a file to write, "
                                                                          r"but it is a folder")
     one_line_error(capsys, ["bench", "--quick", "--out", str(blocker / "b.json")], r"but .*afile is a file")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "rec.npz"]
 
 
 @pytest.mark.parametrize("error", [PermissionError(13, "Permission denied", "/ro/out/cells"),
@@ -148,6 +149,10 @@ def test_config_given_as_a_folder_or_empty_file(capsys, tmp_path):
 
 
 def test_calibrate_arguments_are_checked_first(capsys, tmp_path):
+    one_line_error(capsys, ["calibrate", str(tmp_path)], r"error: .*: is a folder \(.*\): expected a recording file "
+                                                         r"\(.npz, .npy, .csv\)$")
+    one_line_error(capsys, ["calibrate", str(tmp_path / "rec.npz")], r"rec.npz: does not exist \(looked for .*rec.npz\)$")
+    (tmp_path / "rec.npz").write_text("x")
     one_line_error(capsys, ["calibrate", str(tmp_path / "rec.npz"), "--model", "WN + XX", "--out", str(tmp_path / "c")],
                    r"torchins: error: --model: model string 'WN \+ XX': process = 'XX': expected one of WN")
     for freq, why in [("0", "0 is not a finite number > 0"), ("-1", "-1 is not a finite number > 0"),
@@ -183,6 +188,7 @@ def test_report_of_a_file_and_interrupts(capsys, monkeypatch, tmp_path):
 
     monkeypatch.setattr(torchins.scenario, "run_scenario", interrupt)
     monkeypatch.setattr(torchins.calibration.command, "calibrate_command", interrupt)
+    (tmp_path / "rec.npz").write_text("x")
     assert main(["run", "--quiet"]) == 130
     assert capsys.readouterr().err == "torchins: interrupted (finished cells are saved; rerun to resume)\n"
     assert main(["calibrate", str(tmp_path / "rec.npz"), "--out", str(tmp_path / "c")]) == 130

@@ -18,7 +18,7 @@ import pathlib
 import sys
 
 from . import __version__
-from .config import output_problem
+from .config import file_problem, output_problem
 from .errors import TorchinsError
 
 
@@ -61,6 +61,9 @@ def _calibrate(args) -> int:
     from .calibration.command import calibrate_command
     from .processes import parse_model
 
+    problem = file_problem(pathlib.Path(args.data))
+    if problem:
+        raise TorchinsError(f"{args.data}: {problem.replace('a file', 'a recording file (.npz, .npy, .csv)')}")
     try:
         parse_model(args.model)
     except TorchinsError as e:
