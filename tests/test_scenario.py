@@ -191,8 +191,9 @@ def test_per_axis_models_and_empty_data_folders_are_named(tmp_path, monkeypatch)
           r"filters.f.gyro\[2\]: 'GM\(tau_c=1\)': expected tau_c \(s\) and one of variance")
     (tmp_path / "data" / "trajectories").mkdir(parents=True)
     monkeypatch.setenv("TORCHINS_DATA", str(tmp_path / "data"))
-    error(tmp_path, merged(trajectory={"data": "flight"}), r"trajectory.data: no data-set file 'flight' in .*trajectories; "
-                                                           r"expected a path \(the folder holds no .csv files\)$")
+    error(tmp_path, merged(trajectory={"data": "flight"}),
+          r"trajectory.data: no data-set file 'flight' in .*trajectories; expected a path \(the folder holds no .csv "
+          r"files\)$")
 
 
 def test_devices_are_checked_against_this_machine(tmp_path, monkeypatch):

@@ -61,9 +61,9 @@ def _calibrate(args) -> int:
     from .calibration.command import calibrate_command
     from .processes import parse_model
 
-    problem = file_problem(pathlib.Path(args.data))
+    problem = file_problem(pathlib.Path(args.data), "a recording file (.npz, .npy, .csv)")
     if problem:
-        raise TorchinsError(f"{args.data}: {problem.replace('a file', 'a recording file (.npz, .npy, .csv)')}")
+        raise TorchinsError(f"{args.data}: {problem}")
     try:
         parse_model(args.model)
     except TorchinsError as e:
@@ -99,24 +99,20 @@ def _bench(args) -> int:
     return 0
 
 
-def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{v} is not >= 1")
-    return v
+def _positive(cast):
+    """An argparse type: `cast(text)`, finite and > 0 (>= 1 for integers)."""
+    kind = "an integer" if cast is int else "a number"
 
+    def convert(text: str):
+        try:
+            v = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{text} is not {'>= 1' if cast is int else 'a finite number > 0'}")
+        return v
 
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text} is not a finite number > 0")
-    return v
+    return convert
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -133,15 +129,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("config", nargs="?", default="quickstart",
                    help="YAML scenario file, or the name of a built-in scenario (default: quickstart)")
     r.add_argument("--out", default=None, help="output folder (default: torchins-out/<scenario name>)")
-    r.add_argument("--runs", type=_positive, default=None, help="override the number of Monte-Carlo runs")
-    r.add_argument("--instances", type=_positive, default=None,
+    r.add_argument("--runs", type=_positive(int), default=None, help="override the number of Monte-Carlo runs")
+    r.add_argument("--instances", type=_positive(int), default=None,
                    help="run only K instances of a sweep, spread evenly over it")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key of the file, e.g. --set trajectory.duration=120 --set 'gnss.outages=[[30, 60]]' "
                         "(value parsed as YAML; repeatable)")
     r.add_argument("--seed", type=int, default=None, help="override the seed (an integer >= 0)")
     r.add_argument("--device", default=None, help="override the device (cpu, cuda, cuda:N, mps)")
-    r.add_argument("--workers", type=_positive, default=1,
+    r.add_argument("--workers", type=_positive(int), default=1,
                    help="cells run in parallel on this many local processes (default 1)")
     r.add_argument("--overwrite", action="store_true",
                    help="discard results of another study found in the output folder")
@@ -155,10 +151,10 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="fit sensor noise models to a static recording (GMWM and/or AVLR)")
     c.add_argument("data", help="static recording: .npz with gyro/accel (N, 3) and freq; .npy (N, channels) with "
                                 "--freq; .csv with a header (gyro_x, ...) and a t column or --freq")
-    c.add_argument("--freq", type=_positive_float, default=None,
+    c.add_argument("--freq", type=_positive(float), default=None,
                    help="sampling rate in Hz (default: read from the file)")
-    c.add_argument("--model", default="WN + 2*AR1", help="GMWM model structure fitted to each channel, e.g. 'WN + QN + RW' "
-                        "(default: 'WN + 2*AR1')")
+    c.add_argument("--model", default="WN + 2*AR1",
+                   help="GMWM model structure fitted to each channel, e.g. 'WN + QN + RW' (default: 'WN + 2*AR1')")
     c.add_argument("--method", choices=["gmwm", "avlr", "both"], default="both",
                    help="GMWM fit of --model, automatic Allan-variance regression (white noise + random walk), or "
                         "both (default both)")
@@ -171,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "'tuning' section in the scenario file")
     t.add_argument("config", help="YAML scenario file with a tuning section")
     t.add_argument("--out", default=None, help="output folder (default: torchins-out/tune/<name>)")
-    t.add_argument("--iterations", type=_positive, default=None, help="override tuning.iterations")
+    t.add_argument("--iterations", type=_positive(int), default=None, help="override tuning.iterations")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key of the file, e.g. --set tuning.lr=0.1 (value parsed as YAML; repeatable)")
     t.add_argument("--quiet", action="store_true", help="no progress output")

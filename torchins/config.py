@@ -101,10 +101,10 @@ class Section:
         return p
 
 
-def file_problem(p: pathlib.Path) -> str | None:
+def file_problem(p: pathlib.Path, expected: str = "a file") -> str | None:
     """What keeps `p` from being read as a file (a folder there, or nothing), or None when it is a file."""
     if p.is_dir():
-        return f"is a folder ({p}): expected a file"
+        return f"is a folder ({p}): expected {expected}"
     if not p.is_file():
         return f"does not exist (looked for {p})"
     return None
@@ -177,5 +177,6 @@ def load_yaml(path: str | pathlib.Path) -> Section:
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise TorchinsError(f"{path}: invalid YAML{at}: {getattr(e, 'problem', e)}") from None
     if data is None:
-        raise TorchinsError(f"{path}: the file holds nothing (empty or only comments): expected a mapping of keys to values")
+        raise TorchinsError(f"{path}: the file holds nothing (empty or only comments): expected a mapping of keys "
+                            "to values")
     return Section(data, str(path))
