@@ -122,6 +122,11 @@ def test_placeholders_and_calibration_keys(tmp_path):
     del d["calibration"]["gmwm"]["accel"]
     error(tmp_path, d, r"calibration.gmwm.accel: missing: expected the model structure")
     error(tmp_path, sweep(filters={"GMWM": BASE["filters"]["wn"]}), r"filters.GMWM: the name 'GMWM' is taken")
+    wn = BASE["filters"]["wn"]
+    error(tmp_path, merged(filters={"a b": wn, "a_b": wn}), r"filters.a_b: its results file name 'a_b' is that of "
+                                                            r"filter 'a b': expected names that differ")
+    error(tmp_path, sweep(filters={"gmwm": wn}), r"filters.gmwm: its results file name 'gmwm' is that of filter 'GMWM'")
+    assert list(load_scenario(write(tmp_path, merged(filters={"a b": wn, "a-b": wn}))).filters) == ["a b", "a-b"]
     error(tmp_path, sweep(filters={True: "truth"}), r"filters.True: filter name True is read as bool: expected a "
                                                     r"string \(quote it")
     error(tmp_path, sweep(outputs={"compare": ["AVLR", "GMVM"]}), r"outputs.compare: 'GMVM' is not a filter "

@@ -755,6 +755,14 @@ def _filters(sec: Section, calib: CalibrationSpec | None, truth, freq: float) ->
     if not filters:
         raise sec.error(None, "expected at least one filter: named models {name: {gyro: ..., accel: ...}} and/or "
                               "calibration.methods")
+    # each filter's results are stored under its slug: two names with one file name would share a cell (and
+    # names differing only in case do on case-insensitive file systems)
+    owner: dict = {}
+    for name in filters:
+        first = owner.setdefault(_slug(name).casefold(), name)
+        if first != name:
+            raise sec.error(name, f"its results file name {_slug(name)!r} is that of filter {first!r}: expected "
+                                  "names that differ in letters, digits or _ . - (not only in case)")
     return filters
 
 
