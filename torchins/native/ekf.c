@@ -120,33 +120,31 @@ static void clear_empty_channels(const tins_model *md, vd *E, int64_t es, int64_
     }
 }
 
-/* E[c es + j] = sum of (-dt c_s) X[j n + 9 + s] over the states s of channel c, for the 9 rows j of X (n wide):
- * the sensor products (-dt C) X_s^T of the sensor columns of X's nav rows, state by state so that each state's
- * coefficient is loaded once and the 9 accumulations are independent. */
-static void nav_row_sums(const tins_model *md, const vd *X, vd *E, int64_t es) {
+/* E (6, 9), E[9 c + j] = sum of (-dt c_s) P[j n + 9 + s] over the states s of channel c: the sensor products
+ * (-dt C) Psn of the nav columns j, from Pns = Psn^T, state by state so that each state's coefficient is loaded
+ * once and the 9 accumulations are independent. */
+static void nav_column_products(const tins_model *md, const vd *P, vd *E) {
     const int64_t n = md->n;
-    clear_empty_channels(md, E, es, 9);
+    clear_empty_channels(md, E, 9, 9);
     for (int64_t s = 0; s < md->S; s++) {
         const double k = -md->dt * md->c[s];
         const int open = opens_channel(md, s);
-        vd *e = E + md->chan[s] * es;
-        for (int j = 0; j < 9; j++) e[j] = (open ? splat(0.0) : e[j]) + k * X[j * n + 9 + s];
+        vd *e = E + md->chan[s] * 9;
+        for (int j = 0; j < 9; j++) e[j] = (open ? splat(0.0) : e[j]) + k * P[j * n + 9 + s];
     }
 }
 
-/* E (6, n) = (-dt C) times the sensor rows of P, E[c n + j] for column j: with Psn = Pns^T read from the nav
- * rows for the nav columns; (-dt C) D Pss_ref for the sensor columns, the part of
- * (-dt C) Pss = ((-dt C) D Pss_ref) D + (-dt C) diag(qacc) that needs a sum (Pss_ref is symmetric, so its
- * rows stand for its columns and every read is contiguous). */
+/* E (6, S) = (-dt C) D Pss_ref, E[c S + t] for sensor column t: the part of the sensor products of the sensor
+ * columns, (-dt C) Pss = ((-dt C) D Pss_ref) D + (-dt C) diag(qacc), that needs a sum (Pss_ref is symmetric,
+ * so its rows stand for its columns and every read is contiguous). */
 static void sensor_products(const tins_model *md, const vd *P, const vd *d, vd *E) {
     const int64_t S = md->S, n = md->n;
-    nav_row_sums(md, P, E, n);
-    clear_empty_channels(md, E + 9, n, S);
+    clear_empty_channels(md, E, S, S);
     for (int64_t s = 0; s < S; s++) {
         const vd kd = (-md->dt * md->c[s]) * d[s];
         const int open = opens_channel(md, s);
         const vd *ref = P + (9 + s) * n + 9;
-        vd *e = E + md->chan[s] * n + 9;
+        vd *e = E + md->chan[s] * S;
         for (int64_t t = 0; t < S; t++) e[t] = (open ? splat(0.0) : e[t]) + kd * ref[t];
     }
 }
@@ -240,29 +238,30 @@ static void settle(const tins_model *md, const tins_group *g) {
  * reach the subnormal range, where arithmetic is slow (a decay of exactly 0, phi = 0, is harmless). */
 #define TINS_MIN_DECAY 1e-100
 
-/* One IMU sample of the full filter: nominal step and P' = F P F^T + Q; scratch E (6 n). */
+/* One IMU sample of the full filter: nominal step and P' = F P F^T + Q; scratch E (6 S). */
 static void propagate(const tins_model *md, const tins_group *g, const vd wm[3], const vd fm[3], vd *E) {
     const int64_t S = md->S, n = md->n;
     const double dt = md->dt;
     vd *P = g->P;
     tins_jac J;
     nav_step(md, g->p, g->v, g->R, g->x, wm, fm, &J);
-    /* covariance: G = [G1 | G2] = nav rows of F P (9 x n), column by column, written in place of P's nav rows
-     * once the sensor products E of every column have been taken (the nav columns' ones read the old Pns);
-     * G2 is written as Pns' = G2 Phi (+ Qns below), and E2 = (-dt C) G2^T, the sensor products of the rows of G,
-     * is summed on the way */
-    sensor_products(md, P, g->d, E);
+    /* covariance: G = [G1 | G2] = nav rows of F P (9 x n), column by column, written in place of P's nav rows;
+     * the nav columns first, from their sensor products (-dt C) Psn = (-dt C) Pns^T in E2, then the sensor
+     * columns, from E (6, S), reading the old Pns that only they overwrite. G2 is written as
+     * Pns' = G2 Phi (+ Qns below), and E2 then becomes (-dt C) G2^T, the sensor products of the rows of G (its
+     * rows of channels without states stay zero) */
     vd y[9], E2[54];
-    clear_empty_channels(md, E2, 9, 9);
+    nav_column_products(md, P, E2);
+    sensor_products(md, P, g->d, E);
     for (int64_t j = 0; j < 9; j++) {
-        nav_rows(&J, dt, P + j, n, E + j, n, y, 1);
+        nav_rows(&J, dt, P + j, n, E2 + j, 9, y, 1);
         for (int i = 0; i < 9; i++) P[i * n + j] = y[i];
     }
     for (int64_t t = 0; t < S; t++) {
         const double k = -dt * md->c[t];
         const int open = opens_channel(md, t);
-        vd e[6];
-        for (int c = 0; c < 6; c++) e[c] = E[c * n + 9 + t] * g->d[t];
+        vd e[6]; /* (-dt C) Pss column t: E's scaled by d_t, plus (-dt c_t) qacc_t in its channel */
+        for (int c = 0; c < 6; c++) e[c] = E[c * S + t] * g->d[t];
         e[md->chan[t]] += k * g->qacc[t];
         nav_rows(&J, dt, P + 9 + t, n, e, 1, y, 1);
         vd *e2 = E2 + md->chan[t] * 9;
@@ -271,11 +270,12 @@ static void propagate(const tins_model *md, const tins_group *g, const vd wm[3],
             P[i * n + 9 + t] = y[i] * md->phi[t];
         }
     }
-    /* nav block of F P F^T = rows of F applied to the rows of G */
-    vd Pnn[81];
-    for (int i = 0; i < 9; i++) nav_rows(&J, dt, P + i * n, 1, E2 + i, 9, Pnn + i, 9);
-    for (int i = 0; i < 9; i++)
-        for (int j = i; j < 9; j++) P[i * n + j] = P[j * n + i] = Pnn[i * 9 + j];
+    /* nav block of F P F^T = rows of F applied to the rows of G: row j gives column j, whose upper part (rows
+     * i <= j) is kept for both triangles; in place, since it overwrites only row j itself and rows done */
+    for (int j = 0; j < 9; j++) {
+        nav_rows(&J, dt, P + j * n, 1, E2 + j, 9, y, 1);
+        for (int i = 0; i <= j; i++) P[i * n + j] = P[j * n + i] = y[i];
+    }
     /* process noise of the nav block: dt^2 R diag(white_a) R^T on dv, dt^2 white_g on dtheta */
     const double dt2 = dt * dt;
     for (int a = 0; a < 3; a++) {
@@ -513,7 +513,7 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
     }
 }
 
-/* Scratch of one group step: the update's (3 n m + n n + n), which also holds propagate's (6 n). */
+/* Scratch of one group step: the update's (3 n m + n n + n), which also holds propagate's (6 S). */
 static vd *scratch(const tins_model *md) {
     int64_t n = md->n, m = md->m, k = 3 * n * m + n * n + n;
     return aligned_alloc(64, sizeof(vd) * k); /* whole cache lines: no vector load straddles two */
