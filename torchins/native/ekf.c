@@ -425,6 +425,27 @@ typedef struct { /* IMU noise: sample t of replicate b, axis a at gyro[b * gyro_
     int64_t gyro_row, accel_row;
 } tins_noise;
 
+/* Measured gyro w (rad/s) and accel f (m/s^2) of sample i for the replicates rb of the lanes: the noise-free
+ * reading im (6) plus each replicate's noise (none when noise is NULL). Each vector is assembled in registers
+ * and stored whole (lane by lane stores would stall the vector loads that read them back). */
+static inline void imu_sample(const tins_noise *noise, const double *im, const int64_t rb[TINS_L], int64_t i,
+                              vd w[3], vd f[3]) {
+    for (int a = 0; a < 3; a++) {
+        if (!noise) {
+            w[a] = splat(im[a]);
+            f[a] = splat(im[3 + a]);
+            continue;
+        }
+        vd ng, na;
+        for (int l = 0; l < TINS_L; l++) {
+            ng[l] = noise->gyro[rb[l] * noise->gyro_row + 3 * i + a];
+            na[l] = noise->accel[rb[l] * noise->accel_row + 3 * i + a];
+        }
+        w[a] = im[a] + ng;
+        f[a] = im[3 + a] + na;
+    }
+}
+
 typedef struct { /* outputs (B, E, .) and where this call writes them */
     int64_t E, e0;
     double *p, *v, *R, *x, *cov, *var;
@@ -477,15 +498,7 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
     for (int64_t i = -1; i < T; i++) {
         if (i >= 0) {
             vd w[3], f[3];
-            const double *im = imu + 6 * i;
-            for (int l = 0; l < TINS_L; l++) {
-                const double *ng = noise ? noise->gyro + rb[l] * noise->gyro_row + 3 * i : NULL;
-                const double *na = noise ? noise->accel + rb[l] * noise->accel_row + 3 * i : NULL;
-                for (int a = 0; a < 3; a++) {
-                    w[a][l] = ng ? im[a] + ng[a] : im[a];
-                    f[a][l] = na ? im[3 + a] + na[a] : im[3 + a];
-                }
-            }
+            imu_sample(noise, imu + 6 * i, rb, i, w, f);
             if (gains)
                 nav_step(md, g.p, g.v, g.R, g.x, w, f, NULL);
             else
