@@ -494,3 +494,17 @@ def test_torch_operations_give_the_same_samples_as_numpy_on_cpu(monkeypatch):
     ref = sm.sample([2, 0], T, seed=4, tag="ops")
     monkeypatch.setattr(P, "_ops_for", lambda device: P._TORCH_OPS)
     assert torch.equal(sm.sample([2, 0], T, seed=4, tag="ops"), ref)
+
+
+def test_unknown_parameter_names_the_accepted_ones_plainly():
+    from torchins.errors import one_of
+
+    with pytest.raises(TorchinsError) as e:
+        WN(gamma2=1.0)
+    assert str(e.value) == "WN: unknown parameter 'gamma2'; expected sigma2"
+    with pytest.raises(TorchinsError) as e:
+        AR1(phi=0.5, tau=3.0)
+    assert str(e.value) == "AR1: unknown parameter 'tau'; expected phi or sigma2"
+    with pytest.raises(TorchinsError, match=r"unknown parameter 'sigma2'; expected gamma2$"):
+        parse_model("RW(sigma2=1e-9)")
+    assert [one_of(n) for n in ([], ["a"], ["a", "b"], ("a", "b", "c"))] == ["(none)", "a", "a or b", "a, b or c"]

@@ -41,7 +41,7 @@ from typing import ClassVar, Iterable, Sequence
 import numpy as np
 import torch
 
-from .errors import TorchinsError, bad_input
+from .errors import TorchinsError, bad_input, one_of
 from .rng import NormalStream, native_library, check_seed
 
 Value = "float | torch.Tensor | None"
@@ -174,7 +174,7 @@ class Process:
         values = dict(zip(self.param_names, args))
         for k, v in kwargs.items():
             if k not in self.param_names:
-                raise TorchinsError(f"{self.name}: unknown parameter {k!r}; expected one of {self.param_names}")
+                raise TorchinsError(f"{self.name}: unknown parameter {k!r}; expected {one_of(self.param_names)}")
             if k in values:
                 raise TorchinsError(f"{self.name}: parameter {k!r} given twice")
             values[k] = v
