@@ -61,14 +61,44 @@ def test_load_static_errors(tmp_path, shared_data):
         with pytest.raises(TorchinsError, match=re.escape(str(path)) + ": " + pattern):
             data.load_static(path)
     with pytest.raises(TorchinsError, match=r"load_static: name = 'adis_imu9': expected an existing file or one of "
-                                            r"\['adis16405_imu1'"):
+                                            r"adis16405_imu1, "):
         data.load_static("adis_imu9")
     with pytest.raises(TorchinsError, match=r"load_static: path = '.*absent.npz': expected an existing file"):
         data.load_static(tmp_path / "absent.npz")
-    bad = tmp_path / "junk.npz"
-    bad.write_text("not a zip")
-    with pytest.raises(TorchinsError, match=re.escape(str(bad)) + ": cannot read as .npz"):
-        data.load_static(bad)
+
+
+def _damaged(tmp_path) -> dict:
+    """{fault: path} of files named .npz that are not readable archives."""
+    np.savez(tmp_path / "whole.npz", gyro=np.zeros((10, 3)), accel=np.zeros((10, 3)), freq=100.0)
+    whole = (tmp_path / "whole.npz").read_bytes()
+    contents = {"text": b"not a zip", "empty": b"", "truncated": whole[: len(whole) // 2]}
+    paths = {}
+    for fault, content in contents.items():
+        paths[fault] = tmp_path / f"{fault}.npz"
+        paths[fault].write_bytes(content)
+    paths["objects"] = tmp_path / "objects.npz"
+    np.savez(paths["objects"], gyro=np.array([{}], dtype=object))
+    return paths
+
+
+def test_damaged_npz_is_named_with_the_reason(tmp_path):
+    paths = _damaged(tmp_path)
+    reasons = {"text": "not a zip archive: it begins with b'not '", "empty": "the file is empty",
+               "truncated": "File is not a zip file", "objects": "Object arrays cannot be loaded"}
+    for fault, path in paths.items():
+        with pytest.raises(TorchinsError) as e:
+            data.load_static(path)
+        assert str(e.value).startswith(f"load_static: {path}: cannot read as an .npz file (")
+        assert reasons[fault] in str(e.value) and "pickled" not in str(e.value)
+        with pytest.raises(TorchinsError, match=re.escape(f"where: {path}: cannot read as an .npz file")):
+            data.read_npz(path, "where")
+    npy = tmp_path / "text.npy"
+    npy.write_text("1 2 3")
+    with pytest.raises(TorchinsError, match=re.escape(f"w: {npy}: cannot read as an .npy file (no .npy header")):
+        data.read_npy(npy, "w")
+    np.save(npy, np.arange(4.0))
+    assert data.read_npy(npy, "w").tolist() == [0.0, 1.0, 2.0, 3.0]
+    assert sorted(data.read_npz(tmp_path / "whole.npz", "w")) == ["accel", "freq", "gyro"]
 
 
 # ------------------------------------------------------------------------------------------ trajectories
@@ -139,5 +169,5 @@ def test_load_variances_errors(tmp_path, shared_data):
         data.load_variances(path)
     with pytest.raises(TorchinsError, match=r"load_variances: kind = 'psd'"):
         data.load_variances("kvh1750", kind="psd")
-    with pytest.raises(TorchinsError, match=r"channel = 'Mag. X': expected one of"):
+    with pytest.raises(TorchinsError, match=r"channel = 'Mag. X': expected 'Gyro. X', 'Gyro. Y', .* or 'Accel. Z'$"):
         data.load_variances("kvh1750").channel("Mag. X")

@@ -112,6 +112,20 @@ def test_from_npz(tmp_path):
         StaticNoise.from_npz(tmp_path / "missing.npz")
 
 
+def test_damaged_npz_reads_as_in_load_static(tmp_path):
+    from test_data import _damaged
+    from torchins.data import load_static
+
+    for fault, path in _damaged(tmp_path).items():
+        messages = []
+        for where, load in (("StaticNoise.from_npz", StaticNoise.from_npz), ("load_static", load_static)):
+            with pytest.raises(TorchinsError) as e:
+                load(path)
+            assert str(e.value).startswith(f"{where}: {path}: cannot read as an .npz file ("), fault
+            messages.append(str(e.value)[len(where):])
+        assert messages[0] == messages[1] and "pickled" not in messages[0]
+
+
 def test_real_static_recording(shared_data):
     path = shared_data / "static" / "adis16405_imu1.npz"
     if not path.exists():

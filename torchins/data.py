@@ -15,7 +15,7 @@ import pathlib
 import numpy as np
 import torch
 
-from .errors import TorchinsError, bad_input
+from .errors import TorchinsError, bad_input, one_of
 from .trajectory import Trajectory
 
 
@@ -47,7 +47,7 @@ def _resolve(name_or_path, folder: str, suffix: str, where: str) -> pathlib.Path
         if candidate.is_file():
             return candidate
         available = sorted(p.stem for p in (data_dir() / folder).glob(f"*{suffix}"))
-        raise bad_input(where, "name", str(name_or_path), f"an existing file or one of {available}")
+        raise bad_input(where, "name", str(name_or_path), f"an existing file or one of {one_of(available)}")
     raise TorchinsError(f"{where}: path = {str(name_or_path)!r}: expected an existing file")
 
 
@@ -74,16 +74,57 @@ class StaticRecording:
         return len(self) / self.freq
 
 
+# a zip begins with a local file header, or, when empty, with its end record
+_SIGNATURES = {".npz": ((b"PK\x03\x04", b"PK\x05\x06"), "not a zip archive"),
+               ".npy": ((b"\x93NUMPY",), "no .npy header")}
+
+
+def _read_numpy(path, where: str, kind: str, take):
+    """`take(np.load(path))`; a file that cannot be read as a `kind` file raises a TorchinsError
+    `<where>: <path>: cannot read as an <kind> file (<reason>)`."""
+    def unreadable(reason) -> TorchinsError:
+        return TorchinsError(f"{where}: {path}: cannot read as an {kind} file ({reason})")
+
+    signatures, wrong = _SIGNATURES[kind]
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(signatures[0]))
+    except OSError as exc:
+        raise unreadable(exc.strerror or exc) from None
+    # numpy takes any other file for a pickle and, pickles being refused, blames "pickled data"
+    if not head:
+        raise unreadable("the file is empty")
+    if not head.startswith(signatures):
+        raise unreadable(f"{wrong}: it begins with {head!r}")
+    try:
+        return take(np.load(path, allow_pickle=False))
+    except Exception as exc:  # numpy, zipfile and zlib raise many types for a damaged file
+        raise unreadable(exc) from None
+
+
+def _members(z) -> dict:
+    with z:
+        return {k: z[k] for k in z.files}
+
+
+def read_npz(path, where: str) -> dict[str, np.ndarray]:
+    """Every array of the .npz archive `path`, as {name: array}. A file that is not one (a text file
+    renamed, a truncated archive, object arrays, which would need pickle) raises a TorchinsError
+    `<where>: <path>: cannot read as an .npz file (<reason>)`."""
+    return _read_numpy(path, where, ".npz", _members)
+
+
+def read_npy(path, where: str) -> np.ndarray:
+    """The array of the .npy file `path`; a file that is not one raises a TorchinsError as `read_npz` does."""
+    return _read_numpy(path, where, ".npy", np.asarray)
+
+
 def load_static(name_or_path) -> StaticRecording:
     """Load a static recording, e.g. `load_static('adis16405_imu1')` or a path to an `.npz` file holding
     `gyro (N, 3)` rad/s, `accel (N, 3)` m/s^2 and `freq` Hz."""
     path = _resolve(name_or_path, "static", ".npz", "load_static")
     where = str(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise TorchinsError(f"{where}: cannot read as .npz ({exc})") from None
+    arrays = read_npz(path, "load_static")
     for key in ("gyro", "accel", "freq"):
         if key not in arrays:
             raise bad_input(where, key, "missing", f"arrays gyro, accel, freq (found {sorted(arrays)})")
@@ -147,7 +188,7 @@ class VarianceData:
     def channel(self, name: str) -> int:
         """Row index of channel `name`."""
         if name not in self.channels:
-            raise bad_input(str(self.path or self.sensor), "channel", name, f"one of {list(self.channels)}")
+            raise bad_input(str(self.path or self.sensor), "channel", name, one_of(map(repr, self.channels)))
         return self.channels.index(name)
 
 

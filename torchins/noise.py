@@ -25,7 +25,8 @@ import pathlib
 import numpy as np
 import torch
 
-from .errors import TorchinsError, bad_input
+from .data import read_npz
+from .errors import bad_input, one_of
 from .processes import Process, SensorModel, Sum, check_ids
 from .rng import check_seed, derive_seed
 
@@ -99,7 +100,7 @@ class ModelChannel:
 
     def __init__(self, model, sensor: str):
         if sensor not in SENSORS:
-            raise bad_input("ModelChannel", "sensor", sensor, f"one of {SENSORS}")
+            raise bad_input("ModelChannel", "sensor", sensor, one_of(SENSORS))
         self.sensor = sensor
         self.model = model if isinstance(model, SensorModel) else SensorModel(model)
 
@@ -127,7 +128,7 @@ class StaticChannel:
         if not isinstance(name, str) or not name:
             raise bad_input("StaticChannel", "name", name, "a non-empty string naming the recording")
         if sensor not in SENSORS:
-            raise bad_input(where, "sensor", sensor, f"one of {SENSORS}")
+            raise bad_input(where, "sensor", sensor, one_of(SENSORS))
         if isinstance(freq, bool) or not isinstance(freq, (int, float, np.floating)) or not math.isfinite(freq) or freq <= 0:
             raise bad_input(where, "freq", freq, "the recording rate in Hz (> 0)")
         if isinstance(data, torch.Tensor):
@@ -275,11 +276,7 @@ class StaticNoise(ImuNoise):
         path = pathlib.Path(path)
         if not path.is_file():
             raise bad_input("StaticNoise.from_npz", "path", str(path), "an existing .npz file")
-        try:
-            with np.load(path) as f:
-                arrays = {k: f[k] for k in f.files}
-        except Exception as exc:  # numpy raises several types for a corrupt file
-            raise TorchinsError(f"StaticNoise.from_npz: {path}: cannot read ({exc})") from None
+        arrays = read_npz(path, "StaticNoise.from_npz")
         missing = [k for k in ("gyro", "accel", "freq") if k not in arrays]
         if missing:
             raise bad_input(f"StaticNoise.from_npz: {path}", "arrays", sorted(arrays), f"also {missing}")
