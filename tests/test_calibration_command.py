@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -47,7 +48,9 @@ def test_csv_npy_and_channel_choice(recording, tmp_path):
     sensors, f = load_recording(recording / "static.csv")
     assert f == pytest.approx(100.0) and sensors["gyro"][1] == ["gyro 0", "gyro 1"]
     out = calibrate_command(recording / "static.csv", model="WN + AR1", out=tmp_path, channels=["gyro 1"])
-    assert out.splitlines()[0].startswith("gyro 1: GMWM")
+    # the default method is the CLI's: both fits, both figures
+    assert out.splitlines()[0].startswith("gyro 1: GMWM") and "gyro 1: AVLR" in out
+    assert (tmp_path / "gyro_wv.png").stat().st_size > 10_000 and (tmp_path / "gyro_av.png").stat().st_size > 10_000
     js = json.loads((tmp_path / "models.json").read_text())
     (only,) = js["sensors"]["gyro"]["gmwm"]["model"]["channels"]
     assert [t["type"] for t in Sum.from_dict(only).to_dict()["terms"]] == ["WN", "AR1"]
@@ -69,3 +72,61 @@ def test_bad_input(recording, tmp_path):
     (tmp_path / "x.txt").write_text("1\n2\n")
     with pytest.raises(TorchinsError, match=r"\.npz, \.npy or \.csv"):
         calibrate_command(tmp_path / "x.txt", out=tmp_path)
+
+
+def test_default_method_is_the_cli_default():
+    import inspect
+
+    from torchins.cli import build_parser
+
+    cli = build_parser().parse_args(["calibrate", "rec.npz"]).method
+    assert inspect.signature(calibrate_command).parameters["method"].default == cli == "both"
+
+
+def test_unreadable_recordings_are_named(recording, tmp_path):
+    text = tmp_path / "notes.npz"
+    text.write_text("gyro, accel\n1, 2\n")
+    with pytest.raises(TorchinsError) as e:
+        load_recording(text)
+    assert str(e.value) == f"calibrate: {text}: cannot read as an .npz file (not a zip archive: it begins with b'gyro')"
+    whole = (recording / "static.npz").read_bytes()
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(whole[: len(whole) // 3])
+    with pytest.raises(TorchinsError, match=re.escape(f"calibrate: {cut}: cannot read as an .npz file (")):
+        load_recording(cut)
+    npy = tmp_path / "notes.npy"
+    npy.write_text("1 2 3")
+    with pytest.raises(TorchinsError, match=re.escape(f"calibrate: {npy}: cannot read as an .npy file (no .npy header")):
+        load_recording(npy, freq=100.0)
+    np.savez(tmp_path / "rates.npz", gyro=np.zeros((10, 3)), freq=[100.0, 200.0])
+    with pytest.raises(TorchinsError, match=r"rates.npz: freq.shape = \(2,\): expected a scalar"):
+        load_recording(tmp_path / "rates.npz")
+
+
+def test_missing_rate_names_the_freq_option(recording, tmp_path):
+    for path, why in ((recording / "static.npy", "an .npy file holds samples only (an .npz can store the rate"),
+                      (_write_npz(tmp_path / "norate.npz", gyro=np.zeros((10, 3))), "the file has no scalar array freq")):
+        with pytest.raises(TorchinsError) as e:
+            load_recording(path)
+        msg = str(e.value)
+        assert msg.startswith(f"calibrate: {path}: no sampling rate: expected --freq (the freq argument in Python)")
+        assert "the rate in Hz" in msg and why in msg and "None" not in msg
+
+
+def _write_npz(path, **arrays):
+    np.savez(path, **arrays)
+    return path
+
+
+def test_long_paths_are_shown_whole(tmp_path):
+    from torchins.errors import describe
+
+    deep = tmp_path.joinpath(*[f"folder-{i:02d}-of-a-long-tree" for i in range(8)], "recording.npz")
+    with pytest.raises(TorchinsError) as e:
+        calibrate_command(deep, out=tmp_path / "out")
+    assert f"calibrate: data = {str(deep)!r}: expected" in str(e.value)
+    assert describe(deep) == repr(str(deep))
+    long = list(range(100))
+    short = describe(long)
+    assert len(short) == 60 and short.startswith("[0, 1, 2, ") and short.endswith(", 98, 99]") and "..." in short
+    assert describe("line\n" * 40).endswith("line\\n'") and len(describe("line\n" * 40)) == 60

@@ -6,7 +6,8 @@ import pathlib
 
 import numpy as np
 
-from ..errors import bad_input
+from ..data import read_npy, read_npz
+from ..errors import TorchinsError, bad_input
 from ..files import write_figure, write_text
 from ..processes import SensorModel
 from .avlr import avlr_auto
@@ -16,6 +17,8 @@ from .variance import allan_variance, wavelet_variance
 _WHERE = "calibrate"
 _UNITS = {"gyro": "rad/s", "accel": "m/s^2"}
 _AXES = ("x", "y", "z")
+_NO_RATE = {".npy": "an .npy file holds samples only (an .npz can store the rate as a scalar array freq)",
+            ".npz": "the file has no scalar array freq", ".csv": "the file has no t or time column (s)"}
 
 
 def _channel_names(sensor: str, k: int) -> list[str]:
@@ -36,15 +39,15 @@ def load_recording(data, freq=None) -> tuple[dict, float]:
     sensors, file_freq = {}, None
     suffix = p.suffix.lower()
     if suffix == ".npz":
-        with np.load(p) as z:
-            for k in z.files:
-                a = np.asarray(z[k])
-                if k == "freq":
-                    file_freq = float(a)
-                elif a.ndim in (1, 2) and a.shape[0] > 3:
-                    sensors[k] = a.reshape(a.shape[0], -1)
+        for k, a in read_npz(p, _WHERE).items():
+            if k == "freq":
+                if a.size != 1:
+                    raise bad_input(f"{_WHERE}: {p}", "freq.shape", a.shape, "a scalar, the sampling rate in Hz")
+                file_freq = float(a.reshape(()))
+            elif a.ndim in (1, 2) and a.shape[0] > 3:
+                sensors[k] = a.reshape(a.shape[0], -1)
     elif suffix == ".npy":
-        a = np.load(p)
+        a = read_npy(p, _WHERE)
         if a.ndim not in (1, 2):
             raise bad_input(_WHERE, f"{p.name} shape", a.shape, "(N,) or (N, channels)")
         sensors["data"] = a.reshape(a.shape[0], -1)
@@ -67,7 +70,8 @@ def load_recording(data, freq=None) -> tuple[dict, float]:
         raise bad_input(_WHERE, p.name, "no sample arrays", "arrays such as gyro (N, 3) and accel (N, 3)")
     f = freq if freq is not None else file_freq
     if f is None:
-        raise bad_input(_WHERE, "freq", None, f"the sampling rate in Hz ({p.name} does not store one)")
+        raise TorchinsError(f"{_WHERE}: {p}: no sampling rate: expected --freq (the freq argument in Python), "
+                            f"the rate in Hz, since {_NO_RATE[suffix]}")
     out = {s: (np.ascontiguousarray(a.T, dtype=np.float64), _channel_names(s, a.shape[1])) for s, a in sensors.items()}
     return out, float(f)
 
@@ -99,7 +103,7 @@ def _models_dict(models: list) -> dict:
     return {"channels": [m.to_dict() for m in models]}
 
 
-def calibrate_command(data, freq=None, model: str = "WN + 2*AR1", method: str = "gmwm", out="calibration",
+def calibrate_command(data, freq=None, model: str = "WN + 2*AR1", method: str = "both", out="calibration",
                       channels=None, seed: int = 0, robust: bool = False) -> str:
     """Calibrate every channel of a static recording and write models and figures to `out`.
 
@@ -107,7 +111,7 @@ def calibrate_command(data, freq=None, model: str = "WN + 2*AR1", method: str = 
         data: path of a .npz/.npy/.csv recording (see `load_recording`).
         freq: sampling rate in Hz when the file does not give it (or to override it).
         model: GMWM model for each channel, e.g. "WN + 2*AR1".
-        method: "gmwm", "avlr" (automatic WN + RW regions, `avlr_auto`) or "both".
+        method: "gmwm", "avlr" (automatic WN + RW regions, `avlr_auto`) or "both" (the default, as in the CLI).
         out: output folder: ``models.yaml``, ``models.json`` and one ``<sensor>_wv.png`` (and, with AVLR,
             ``<sensor>_av.png``) per sensor.
         channels: sensors ("gyro") or channels ("gyro x") to calibrate; all by default.
