@@ -35,7 +35,7 @@ from ..config import Section, load_yaml
 from ..errors import TorchinsError, describe
 from ..files import write_text
 from .engine import TuningProblem, as_losses
-from .params import LearnableModel, model_yaml
+from .params import LearnableModel, matches, model_yaml
 from .train import plot_learning_curve, train
 
 TUNING_KEYS = ("instance", "init", "structure", "learn", "freeze", "tie_axes", "ar1", "losses", "train", "validation",
@@ -59,6 +59,28 @@ def _patterns(sec: Section, key: str, default):
     if not (isinstance(v, list) and all(isinstance(p, str) for p in v)):
         raise sec.error(key, f"got {describe(v)}: expected a list of parameter name patterns, e.g. ['gyro.*']")
     return v
+
+
+def _learnable_model(t: Section, init, structure) -> LearnableModel:
+    """The model to tune, as tuning.learn, freeze, tie_axes and ar1 say. Every learn pattern must name a
+    parameter and freeze must leave one to learn: a pattern that matches nothing is a typo, and tuning would
+    silently leave out what it meant."""
+    learn, freeze = _patterns(t, "learn", ["*"]), _patterns(t, "freeze", [])
+    try:
+        model = LearnableModel.from_model(init, structure, learn=learn, freeze=freeze,
+                                          tie_axes=t.boolean("tie_axes", False),
+                                          ar1=t.string("ar1", "variance", choices=["variance", "sigma2"]))
+    except TorchinsError as e:
+        raise t.error(None, str(e)) from None
+    names = [*model.names, *model.fixed_names]
+    known = f"the model's parameters: {', '.join(names)}"
+    for pattern in learn:
+        if not any(matches(n, [pattern]) for n in names):
+            raise t.error("learn", f"pattern {pattern!r} matches no parameter: expected patterns over {known}")
+    if not model.names:
+        raise t.error("freeze", f"{freeze} freezes every parameter that learn selects: expected at least one "
+                                f"left to learn among {known}")
+    return model
 
 
 def _noise(sec: Section, default, freq: float):
@@ -142,10 +164,8 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
     if window is not None:
         window = t.number("window", None, lo=0, lo_open=True)
     n_iter = iterations if iterations is not None else t.number("iterations", 20, lo=0, integer=True)
+    model = _learnable_model(t, init, structure)
     try:
-        model = LearnableModel.from_model(init, structure, learn=_patterns(t, "learn", ["*"]),
-                                          freeze=_patterns(t, "freeze", []), tie_axes=t.boolean("tie_axes", False),
-                                          ar1=t.string("ar1", "variance", choices=["variance", "sigma2"]))
         kw = dict(p0=sc.initial, output_rate=sc.output_rate, dtype=sc.dtype, device=sc.device)
         start_model = model.export()
         problem = TuningProblem(sc.trajectory, sc.gnss, tr_noise, **kw)
