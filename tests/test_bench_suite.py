@@ -215,6 +215,22 @@ def test_cli_bench(capsys, tmp_path, monkeypatch):
     assert "torchins: error:" in capsys.readouterr().err
 
 
+def test_cli_bench_names_the_device_flag_and_its_values(capsys):
+    for device in ("gpu", "cpu:0", ""):
+        assert main(["bench", "--device", device]) == 2
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert line == (f"torchins: error: bench: --device (device in Python) = {device!r}: expected cpu, cuda or "
+                        "cuda:N (N: the index of a CUDA device)")
+    if not torch.cuda.is_available():
+        assert main(["bench", "--device", "cuda:1"]) == 2
+        assert "--device (device in Python) = 'cuda:1': expected cpu: torch sees no CUDA device here" in \
+            capsys.readouterr().err
+    else:
+        n = torch.cuda.device_count()
+        with pytest.raises(TorchinsError, match=f"expected cpu, cuda or cuda:0 to cuda:{n - 1}"):
+            bench.run_bench(device=f"cuda:{n}")
+
+
 def test_cli_bench_help():
     p = subprocess.run([sys.executable, "-m", "torchins", "bench", "--help"], capture_output=True, text=True,
                        timeout=60, cwd=ROOT)

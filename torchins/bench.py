@@ -403,6 +403,26 @@ def _grid(quick: bool, override: dict | None) -> dict:
     return grid
 
 
+def _bench_device(device) -> torch.device:
+    """The torch device of `device` ("cpu", "cuda", "cuda:N"), named as the CLI flag in errors."""
+    def bad(expected: str):
+        return bad_input("bench", "--device (device in Python)", device, expected)
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        dev = None
+    if dev is None or dev.type not in ("cpu", "cuda") or (dev.type == "cpu" and dev.index is not None):
+        raise bad("cpu, cuda or cuda:N (N: the index of a CUDA device)")
+    if dev.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise bad("cpu: torch sees no CUDA device here")
+        if dev.index is not None and dev.index >= count:
+            raise bad(f"cpu, cuda or cuda:0 to cuda:{count - 1} ({count} CUDA device(s) here)")
+    return dev
+
+
 def run_bench(quick: bool = False, out=None, device: str = "cpu", target_s: float | None = None,
               repeats: int | None = None, chunk_size: int | None = None, workers: int | None = None,
               log: Callable[[dict], None] | None = None, _grid_override: dict | None = None) -> BenchRows:
@@ -414,14 +434,7 @@ def run_bench(quick: bool = False, out=None, device: str = "cpu", target_s: floa
     0.4); repeats: runs per figure, the best reported (default 3, quick 2). chunk_size, workers: passed to
     `monte_carlo` (default: the engine's). log: called with each row as it is measured.
     """
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError):
-        dev = None
-    if dev is None or dev.type not in ("cpu", "cuda"):
-        raise bad_input("run_bench", "device", device, "'cpu' or 'cuda[:N]'")
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise bad_input("run_bench", "device", device, "'cpu' (no CUDA device is available here)")
+    dev = _bench_device(device)
     target_s = (0.4 if quick else 1.0) if target_s is None else float(target_s)
     repeats = (2 if quick else 3) if repeats is None else repeats
     if not (math.isfinite(target_s) and target_s > 0):
