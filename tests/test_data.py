@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchins import data
+from torchins import data, files
 from torchins.errors import TorchinsError
 from torchins.imu import GRAVITY
 
@@ -91,14 +91,14 @@ def test_damaged_npz_is_named_with_the_reason(tmp_path):
         assert str(e.value).startswith(f"load_static: {path}: cannot read as an .npz file (")
         assert reasons[fault] in str(e.value) and "pickled" not in str(e.value)
         with pytest.raises(TorchinsError, match=re.escape(f"where: {path}: cannot read as an .npz file")):
-            data.read_npz(path, "where")
+            files.read_npz(path, "where")
     npy = tmp_path / "text.npy"
     npy.write_text("1 2 3")
     with pytest.raises(TorchinsError, match=re.escape(f"w: {npy}: cannot read as an .npy file (no .npy header")):
-        data.read_npy(npy, "w")
+        files.read_npy(npy, "w")
     np.save(npy, np.arange(4.0))
-    assert data.read_npy(npy, "w").tolist() == [0.0, 1.0, 2.0, 3.0]
-    assert sorted(data.read_npz(tmp_path / "whole.npz", "w")) == ["accel", "freq", "gyro"]
+    assert files.read_npy(npy, "w").tolist() == [0.0, 1.0, 2.0, 3.0]
+    assert sorted(files.read_npz(tmp_path / "whole.npz", "w")) == ["accel", "freq", "gyro"]
 
 
 # ------------------------------------------------------------------------------------------ trajectories

@@ -251,3 +251,13 @@ def test_torch_shared_gain_mode_equals_the_native_one(traj):
     assert single.metadata["config"]["backend"] == "torch"
     err = (single.position_error.double() - native.position_error).abs().max()
     assert float(err) < 1e-3 * float(native.position_error.abs().max())
+
+
+def test_loading_a_file_that_is_not_a_result_says_why(tmp_path):
+    bad = tmp_path / "run.npz"
+    bad.write_text("not an archive")
+    with pytest.raises(TorchinsError, match=r"MonteCarloResult.load: .*run.npz: cannot read as an .npz file \(not a zip"):
+        MonteCarloResult.load(bad)
+    np.savez(tmp_path / "other.npz", x=np.zeros(2))
+    with pytest.raises(TorchinsError, match="missing entries"):
+        MonteCarloResult.load(tmp_path / "other.npz")

@@ -14,6 +14,9 @@ folder's default ACL), not the private 0o600 of `tempfile.mkstemp`.
     from torchins.files import write_text, write_npz
     write_text("out/report.md", text)
     write_npz("out/summary.npz", {"times": t, "error": e})
+
+`read_npz` and `read_npy` read back with a clear error for a file that is not one (numpy alone takes any
+other file for a pickle and blames "pickled data").
 """
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ import secrets
 
 import numpy as np
 
-from .errors import bad_input
+from .errors import TorchinsError, bad_input
 
 SUFFIX = ".tmp"
 # O_EXCL: never reuse a name another writer holds; O_NOFOLLOW: never write through a planted link
@@ -91,3 +94,48 @@ def write_figure(path: str | os.PathLike, fig, dpi: float = 100) -> pathlib.Path
     if not path.suffix:
         raise bad_input("write_figure", "path", str(path), "a name ending in the image format, e.g. '.png'")
     return atomic_write(path, lambda f: fig.savefig(f, format=path.suffix[1:], dpi=dpi))
+
+
+# a zip begins with a local file header, or, when empty, with its end record
+_SIGNATURES = {".npz": ((b"PK\x03\x04", b"PK\x05\x06"), "not a zip archive"),
+               ".npy": ((b"\x93NUMPY",), "no .npy header")}
+
+
+def _read_numpy(path, where: str, kind: str, take):
+    """`take(np.load(path))`; a file that cannot be read as a `kind` file raises a TorchinsError
+    `<where>: <path>: cannot read as an <kind> file (<reason>)`."""
+    def unreadable(reason) -> TorchinsError:
+        return TorchinsError(f"{where}: {path}: cannot read as an {kind} file ({reason})")
+
+    signatures, wrong = _SIGNATURES[kind]
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(signatures[0]))
+    except OSError as exc:
+        raise unreadable(exc.strerror or exc) from None
+    # numpy takes any other file for a pickle and, pickles being refused, blames "pickled data"
+    if not head:
+        raise unreadable("the file is empty")
+    if not head.startswith(signatures):
+        raise unreadable(f"{wrong}: it begins with {head!r}")
+    try:
+        return take(np.load(path, allow_pickle=False))
+    except Exception as exc:  # numpy, zipfile and zlib raise many types for a damaged file
+        raise unreadable(exc) from None
+
+
+def _members(z) -> dict:
+    with z:
+        return {k: z[k] for k in z.files}
+
+
+def read_npz(path, where: str) -> dict[str, np.ndarray]:
+    """Every array of the .npz archive `path`, as {name: array}. A file that is not one (a text file
+    renamed, a truncated archive, object arrays, which would need pickle) raises a TorchinsError
+    `<where>: <path>: cannot read as an .npz file (<reason>)`."""
+    return _read_numpy(path, where, ".npz", _members)
+
+
+def read_npy(path, where: str) -> np.ndarray:
+    """The array of the .npy file `path`; a file that is not one raises a TorchinsError as `read_npz` does."""
+    return _read_numpy(path, where, ".npy", np.asarray)

@@ -25,8 +25,8 @@ import pathlib
 import numpy as np
 import torch
 
-from .data import read_npz
 from .errors import bad_input, one_of
+from .files import read_npz
 from .processes import Process, SensorModel, Sum, check_ids
 from .rng import check_seed, derive_seed
 

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .errors import TorchinsError
-from .files import write_npz
+from .files import read_npz, write_npz
 
 FORMAT = "torchins.MonteCarloResult/1"
 ARRAYS = ("times", "run_ids", "position_error", "velocity_error", "orientation_error", "covariance",
@@ -75,19 +75,14 @@ class MonteCarloResult:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MonteCarloResult":
         path = pathlib.Path(path)
-        try:
-            z = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise TorchinsError(f"{path}: cannot read a Monte-Carlo result: {e}") from None
-        with z:
-            missing = [k for k in ARRAYS + ("metadata",) if k not in z.files]
-            if missing:
-                raise TorchinsError(f"{path}: missing entries {missing}: "
-                                    "expected a file written by MonteCarloResult.save")
-            meta = json.loads(str(z["metadata"]))
-            if meta.get("format") != FORMAT:
-                raise TorchinsError(f"{path}: format = {meta.get('format')!r}: expected {FORMAT!r}")
-            arrays = {k: torch.from_numpy(np.array(z[k])) for k in ARRAYS}
+        z = read_npz(path, "MonteCarloResult.load")
+        missing = [k for k in ARRAYS + ("metadata",) if k not in z]
+        if missing:
+            raise TorchinsError(f"{path}: missing entries {missing}: expected a file written by MonteCarloResult.save")
+        meta = json.loads(str(z["metadata"]))
+        if meta.get("format") != FORMAT:
+            raise TorchinsError(f"{path}: format = {meta.get('format')!r}: expected {FORMAT!r}")
+        arrays = {k: torch.from_numpy(np.array(z[k])) for k in ARRAYS}
         labels = tuple(meta.pop("state_labels", ()))
         meta.pop("format", None)
         return cls(state_labels=labels, metadata=meta, **arrays)

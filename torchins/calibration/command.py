@@ -6,9 +6,8 @@ import pathlib
 
 import numpy as np
 
-from ..data import read_npy, read_npz
 from ..errors import TorchinsError, bad_input
-from ..files import write_figure, write_text
+from ..files import read_npy, read_npz, write_figure, write_text
 from ..processes import SensorModel
 from .avlr import avlr_auto
 from .gmwm import gmwm

@@ -49,7 +49,7 @@ import tempfile
 import numpy as np
 
 from ..errors import TorchinsError
-from ..files import SUFFIX, temporary_prefix, write_npz, write_text
+from ..files import SUFFIX, read_npz, temporary_prefix, write_npz, write_text
 
 STUDY_FORMAT = "torchins.study/1"
 CELL_FORMAT = "torchins.study.cell/1"
@@ -206,8 +206,7 @@ class Store:
         return out
 
     def arrays(self, cell: str) -> dict:
-        with np.load(self.arrays_path(cell), allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        return read_npz(self.arrays_path(cell), "study")
 
     def write_index(self) -> pathlib.Path:
         """Rebuild cells.csv from the cells' metadata."""
