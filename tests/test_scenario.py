@@ -9,6 +9,7 @@ import yaml
 
 from torchins.errors import TorchinsError
 from torchins.noise import StaticNoise
+from torchins.rng import derive_seed
 from torchins.scenario import RecordingPool, apply_overrides, builtin_scenarios, load_scenario
 
 BASE = {
@@ -314,6 +315,7 @@ def test_recording_pool_draws_each_run_from_one_recording():
     ids = list(range(12))
     which = pool.assignment(ids, seed=5)
     assert len(set(which)) > 1
+    assert which == [derive_seed(5, "static-pool", "imu", i) % 3 for i in ids]  # the documented definition
     g, a = pool.open(ids, 5, 50).next(50)
     assert g.shape == (12, 50, 3) and a.shape == (12, 50, 3)
     for j, i in enumerate(ids):

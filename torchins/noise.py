@@ -28,7 +28,7 @@ import torch
 from .errors import bad_input, one_of
 from .files import read_npz
 from .processes import Process, SensorModel, Sum, check_ids
-from .rng import check_seed, derive_seed
+from .rng import check_seed, derive_seeds
 
 SENSORS = ("gyro", "accel")
 UNITS = {"gyro": "rad/s", "accel": "m/s^2"}
@@ -161,7 +161,8 @@ class StaticChannel:
             raise bad_input(f"static recording {self.name!r} ({self.sensor})", "n_samples", n_samples,
                             f"at most the recording's {N} samples ({N / self.freq:g} s at {self.freq:g} Hz)")
         span = N - n_samples + 1
-        return [derive_seed(seed, "static-window", tag, self.name, i) % span for i in check_ids(ids, "static noise")]
+        ids = np.array(check_ids(ids, "static noise"), dtype=np.uint64)
+        return (derive_seeds(seed, "static-window", tag, self.name, ids) % np.uint64(span)).tolist()
 
     def open(self, ids, seed: int, n_samples: int, dtype=torch.float64, device="cpu", freq=None, tag: str = "imu"):
         """Stream of windows (B, T, 3) of this recording; `freq` (Hz), when given, must equal the recording's."""

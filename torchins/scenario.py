@@ -537,9 +537,10 @@ class RecordingPool:
         return min(r.n_samples for r in self.recordings)
 
     def assignment(self, ids, seed: int, tag: str = "imu") -> list[int]:
-        from .rng import derive_seed
+        from .rng import derive_seeds
 
-        return [derive_seed(seed, "static-pool", tag, int(i)) % len(self.recordings) for i in ids]
+        keys = np.array([int(i) for i in ids], dtype=np.uint64)
+        return (derive_seeds(seed, "static-pool", tag, keys) % np.uint64(len(self.recordings))).tolist()
 
     def open(self, ids, seed, n_samples, dtype=torch.float64, device="cpu", freq=None, tag="imu"):
         ids = list(ids)
