@@ -5,11 +5,13 @@
 
 Throughput: the batched torch filter (the compiled kernels are CPU-only) on the 24-state model (gyro WN + 2 AR1,
 accel WN + 3 AR1 per axis), float64 and float32, B from 1024 to 65536 (or up to --max-batch), eager, at the
-largest B also with `compile=True` (torch.compile; CUDA graphs on a GPU), and its shared-gain mode at B from
-65536 to 16 x --max-batch; a 2 s flight at 100 Hz after a warm-up run, replicate-steps per second = B x steps /
-wall time (synchronised). The consistency check runs a filter with the true model on a 60 s survey flight with
-a 20 s outage and reports the time-averaged NEES (expected 6) and the fraction of epochs inside the 70% region
-(expected 0.7) with their Monte-Carlo standard errors, as tests/test_consistency.py does.
+largest B also with `compile=True` (torch.compile; CUDA graphs on a GPU), and its shared-gain mode at B = 65536
+and 2 x --max-batch; a 41 s flight at 100 Hz (4095 IMU steps: the noise is generated in blocks of 4096 samples,
+so a shorter flight would time mostly unused noise) after a warm-up run, replicate-steps per second = B x steps
+/ wall time (synchronised). At B = 131072 the noise buffers alone take 13 GB per sensor. The consistency check
+runs a filter with the true model on a 60 s survey flight with a 20 s outage and reports the time-averaged NEES
+(expected 6) and the fraction of epochs inside the 70% region (expected 0.7) with their Monte-Carlo standard
+errors, as tests/test_consistency.py does.
 
 Next to each figure: the ceiling of the eager step at this batch size (`torchins.roofline`: the step's kernels
 and bytes per replicate-step, counted on the meta device, against the device's copy bandwidth and kernel launch
@@ -117,9 +119,9 @@ def main(argv=None) -> int:
     name = torch.cuda.get_device_name(a.device) if a.device.startswith("cuda") else platform.processor() or "cpu"
     print(f"device: {a.device} ({name}); torch {torch.__version__}; python {platform.python_version()}")
     batches = [64, 256] if a.quick else [b for b in (1024, 4096, 16384, 65536) if b <= a.max_batch]
-    # the shared-gain step has per-replicate data of 3 KB: it needs far larger batches to hide its launches
-    shared = [256] if a.quick else [b for b in (65536, 262144, 1048576) if b <= 16 * a.max_batch]
-    duration = 0.3 if a.quick else 2.0
+    # the shared-gain step moves 3 KB per replicate-step: it needs larger batches to hide its launches
+    shared = [256] if a.quick else sorted({min(65536, a.max_batch), 2 * a.max_batch})
+    duration = 0.3 if a.quick else 40.96
     bw, launch = bandwidth(a.device, 2**24 if a.quick else 2**30), launch_latency(a.device, 200 if a.quick else 2000)
     print(f"copy bandwidth {bw / 1e9:.4g} GB/s, kernel launch {launch * 1e6:.3g} us")
     rows = []

@@ -508,3 +508,15 @@ def test_unknown_parameter_names_the_accepted_ones_plainly():
     with pytest.raises(TorchinsError, match=r"unknown parameter 'sigma2'; expected gamma2$"):
         parse_model("RW(sigma2=1e-9)")
     assert [one_of(n) for n in ([], ["a"], ["a", "b"], ("a", "b", "c"))] == ["(none)", "a", "a or b", "a, b or c"]
+
+
+def test_a_stream_stores_nothing_past_its_horizon(random_path):
+    """Whole blocks are scanned, but a stream told how many samples it will be asked for keeps only those (a
+    block of all replicates would not fit a GPU at large batches); the values are the unbounded stream's."""
+    sm = SensorModel([FULL, Sum([WN(1.0)]), FULL])
+    s = sm.sampler([0, 5], 3, "h", horizon=P.BLOCK + 100)
+    first = s.next(P.BLOCK)
+    assert s._buf.shape[1] == P.BLOCK + 100  # computed ahead up to the horizon (two blocks scanned), not past it
+    rest = s.next(100)
+    whole = _chunked(sm.sampler([0, 5], 3, "h"), [P.BLOCK + 100])
+    assert torch.equal(torch.cat([first, rest], 1), whole)

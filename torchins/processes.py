@@ -662,7 +662,8 @@ def _num(s: str, text: str) -> float:
 _K1 = 64  # inner block: sequential steps vectorised over all inner blocks
 _K2 = 64  # inner blocks per block
 BLOCK = _K1 * _K2  # recursion block (samples), aligned to absolute time
-_UNIT = 1 << 22  # normals generated per work unit (memory bound: 32 MiB in float64)
+_UNIT = 1 << 22  # normals generated per work unit on the CPU (memory bound: 32 MiB in float64, cache-sized)
+_UNIT_DEVICE = 1 << 27  # on a GPU (1 GiB): each unit's scan is ~400 kernel launches, so units must be large
 
 
 def check_ids(ids, where: str) -> list[int]:
@@ -964,12 +965,13 @@ class ProcessStream:
 
     def _refill(self, need: int):
         B, C = len(self.ids), max(self.plan.n_innov, 1)
-        n_max = max(1, _UNIT // (max(B, 1) * BLOCK * C))
+        unit = _UNIT if self.device.type == "cpu" else _UNIT_DEVICE
+        n_max = max(1, unit // (max(B, 1) * BLOCK * C))
         want = need
         if self.horizon is not None:
             want = max(need, self.horizon - self._computed)
         n = min(n_max, -(-want // BLOCK))
-        rows = max(1, _UNIT // (n * BLOCK * C))  # replicates per work unit
+        rows = max(1, unit // (n * BLOCK * C))  # replicates per work unit
         length = n * BLOCK
         if self._native is not None:
             # the compiled sampler keeps no normals and works at any offset: the whole request is one unit
@@ -977,13 +979,18 @@ class ProcessStream:
             length, rows = max(length, -(-need // BLOCK) * BLOCK), B
             if self.horizon is not None:
                 length = min(length, want)
-        shape = (B, length, self.n_axes)
+        keep = length
+        if self._native is None and self.horizon is not None and 0 < self.horizon - self._computed < length:
+            # the scan computes whole blocks, but nothing past the horizon is read: it is not stored (on a GPU,
+            # a block of a million replicates would be 100 GB)
+            keep = self.horizon - self._computed
+        shape = (B, keep, self.n_axes)
         if _ops_for(self.device) is _NUMPY_OPS:  # keeps torch's intra-op threads out of the CPU path
             buf = torch.from_numpy(np.zeros(shape, dtype=np.float64 if self.dtype == torch.float64 else np.float32))
         else:
             buf = torch.zeros(shape, dtype=self.dtype, device=self.device)
         for r0 in range(0, B, rows):
-            self._compute(buf[r0 : r0 + rows], r0, self._computed)
+            self._compute(buf[r0 : r0 + rows], r0, self._computed, length)
         self._computed += length
         self._buf, self._pos = buf, 0
 
@@ -999,17 +1006,19 @@ class ProcessStream:
         self._xi[rows] = torch.from_numpy(parts[0])
         self._qn_prev[rows] = torch.from_numpy(parts[1])
 
-    def _compute(self, out: torch.Tensor, r0: int, t0: int):
+    def _compute(self, out: torch.Tensor, r0: int, t0: int, n_scan: int | None = None):
         """Add samples [t0, t0 + nS) of replicates ids[r0:r0 + Bg] into `out` (Bg, nS, n_axes), zero on entry;
-        advances their states. With several torch threads on CPU the work runs in numpy on views of the same
-        memory (see `_Ops`)."""
+        advances their states (past n_scan >= nS samples, whole blocks, of which the first nS are kept). With
+        several torch threads on CPU the work runs in numpy on views of the same memory (see `_Ops`)."""
         plan = self.plan
         Bg, nS = out.shape[0], out.shape[1]
         rows = slice(r0, r0 + Bg)
         if self._native is not None:
             self._compute_native(out, rows, t0)
             return
-        z = self._innov.normal(self.ids[rows], t0, nS, dtype=self.dtype, device=self.device) if plan.n_innov else None
+        n_scan = nS if n_scan is None else n_scan
+        z = self._innov.normal(self.ids[rows], t0, n_scan, dtype=self.dtype, device=self.device) if plan.n_innov \
+            else None
         ops = _ops_for(self.device)
         a = ops.wrap
         out, xi, qn_prev, rc = a(out), a(self._xi), a(self._qn_prev), a(self._rc)
@@ -1018,6 +1027,7 @@ class ProcessStream:
         R = plan.n_rec
         if R:
             xi[rows] = _ar_scan(z, R, a(self._p1), a(self._psub), xi[rows], a(self._sig))
+        z = z[:, :nS] if z is not None else None
         for kind, runs in plan.groups:
             for a0, a1, i0 in runs:
                 i1 = i0 + a1 - a0
