@@ -520,3 +520,23 @@ def test_a_stream_stores_nothing_past_its_horizon(random_path):
     rest = s.next(100)
     whole = _chunked(sm.sampler([0, 5], 3, "h"), [P.BLOCK + 100])
     assert torch.equal(torch.cat([first, rest], 1), whole)
+
+
+def test_sampling_on_another_device_reads_no_value_back(monkeypatch):
+    """The torch path of the GPU, on the meta device (no values: a host read would raise), stored only up to
+    the horizon, in work units large enough that their kernel launches do not dominate."""
+    from torchins import roofline
+
+    sm = SensorModel([Sum([WN(1e-4), AR1(0.99, 1e-6), AR1(0.999, 1e-7), AR1(0.5, 1e-5), RW(1e-9)])] * 3)
+
+    def kernels():
+        s = sm.sampler(list(range(2048)), 1, "meta", device="meta", horizon=200)
+        count = roofline._Counter()
+        with count:
+            x = s.next(200)
+        assert x.shape == (2048, 200, 3) and x.device.type == "meta"
+        return count.kernels
+
+    on_device = kernels()  # 2048 x 4096 x 15 normals: one unit of 2^27
+    monkeypatch.setattr(P, "_UNIT_DEVICE", P._UNIT)  # the CPU's cache-sized units: 30 of them
+    assert on_device < kernels() / 10
