@@ -91,8 +91,8 @@ def survey():
                                   lambda: generators.figure_eight(),
                                   lambda: generators.figure_eight(duration=60.0, altitude=30.0,
                                                                   altitude_amplitude=5.0, altitude_period=20.0),
-                                  "survey"],
-                         ids=["static", "figure_eight", "figure_eight_climbing", "fixed_wing_survey"])
+                                  "survey", lambda: generators.car_drive()],
+                         ids=["static", "figure_eight", "figure_eight_climbing", "fixed_wing_survey", "car_drive"])
 def test_generators_round_trip(make, request):
     traj = request.getfixturevalue("survey") if make == "survey" else make()
     ep, ev, er = _round_trip_errors(traj)

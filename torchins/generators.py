@@ -1,9 +1,11 @@
 """Built-in synthetic trajectories, smooth enough for finite-difference IMU readings to be physically plausible.
 
 All generators return a `Trajectory` sampled at `freq` Hz from t = 0 to `duration` s (inclusive), in a local NED
-frame starting near the origin. Attitudes follow the flight path: yaw along the horizontal velocity, pitch equal to
-the flight-path angle (zero angle of attack and sideslip), roll the coordinated-turn bank angle
-`atan(V_h * yaw_rate / g)`. Positions are C^infinity (figure-eight) or C^3 (survey), attitudes at least C^2.
+frame starting near the origin. Aircraft attitudes follow the flight path: yaw along the horizontal velocity, pitch
+equal to the flight-path angle (zero angle of attack and sideslip), roll the coordinated-turn bank angle
+`atan(V_h * yaw_rate / g)`. The car drive has yaw along the road, pitch the road grade and zero roll, so its
+velocity has no lateral or vertical body-frame component. Positions are C^infinity (figure-eight) or C^3 (survey,
+car drive), attitudes at least C^2.
 """
 from __future__ import annotations
 
@@ -98,11 +100,24 @@ def _smootherstep_integral(x: np.ndarray) -> np.ndarray:
 
 def _pulse(t: np.ndarray, start: float, ramp: float, hold: float) -> tuple[np.ndarray, np.ndarray]:
     """Unit-height trapezoid with smootherstep edges (rise `ramp`, plateau `hold`, fall `ramp`, s) starting at
-    `start`: returns its value and its running integral (s) at `t`."""
+    `start`: returns its value and its running integral (s) at `t`. Once the pulse is over the integral is the
+    constant `ramp + hold` exactly (the difference of the two linear continuations would jitter by rounding,
+    which a vehicle standing still after a pulse must not see)."""
     x_up = (t - start) / ramp
     x_down = (t - start - ramp - hold) / ramp
     value = _smootherstep(x_up) - _smootherstep(x_down)
     integral = ramp * (_smootherstep_integral(x_up) - _smootherstep_integral(x_down))
+    return value, np.where(x_down >= 1.0, ramp + hold, integral)
+
+
+def _pulse_train(t: np.ndarray, starts, heights, ramp: float, hold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sum of `_pulse`s of the given `heights` starting at `starts` (all with the same `ramp` and `hold`, s):
+    its value and running integral at `t` (height unit, and height unit x s)."""
+    value, integral = np.zeros_like(t), np.zeros_like(t)
+    for s0, h in zip(starts, heights):
+        val, integ = _pulse(t, s0, ramp, hold)
+        value += h * val
+        integral += h * integ
     return value, integral
 
 
@@ -157,14 +172,9 @@ def fixed_wing_survey(duration: float = 600.0, freq: float = 100.0, airspeed: fl
 
     def profile(tt):
         """Yaw (rad), yaw rate (rad/s) and vertical speed (m/s, up) at times `tt`."""
-        yaw = np.full_like(tt, heading)
-        yaw_rate = np.zeros_like(tt)
-        for s0, sign in zip(starts, signs):
-            val, integ = _pulse(tt, s0, roll_time, turn_hold)
-            yaw_rate += sign * rate * val
-            yaw += sign * rate * integ
+        yaw_rate, turned = _pulse_train(tt, starts, rate * signs, roll_time, turn_hold)
         climb, _ = _pulse(tt, 0.0, roll_time, climb_hold)
-        return yaw, yaw_rate, climb_rate * climb
+        return heading + turned, yaw_rate, climb_rate * climb
 
     def velocity(tt):
         yaw, _, up = profile(tt)
@@ -174,3 +184,93 @@ def fixed_wing_survey(duration: float = 600.0, freq: float = 100.0, airspeed: fl
     p = _gauss_cumulative(velocity, t)
     _, yaw_rate, _ = profile(t)
     return _trajectory(t, p, _flight_path_attitude(velocity(t), yaw_rate, g), name)
+
+
+# ------------------------------------------------------------------------------------------ car drive
+def car_drive(duration: float = 600.0, freq: float = 100.0, cruise_speed: float = 14.0, turn_speed: float = 6.0,
+              accel: float = 1.5, stop_time: float = 5.0, block_length: float = 300.0, turn_radius: float = 15.0,
+              steer_time: float = 1.5, turns=(1, -1), heading: float = 0.0, altitude_amplitude: float = 3.0,
+              altitude_wavelength: float = 600.0, name: str = "car_drive") -> Trajectory:
+    """Synthetic urban/suburban car drive: straight roads, 90-degree turns and stops, on a gently undulating road.
+
+    One cycle of the pattern, repeated until `duration` s, starting at rest at the origin heading `heading` (rad
+    from north):
+
+    1. stand still for `stop_time` s (traffic light);
+    2. accelerate to `cruise_speed` m/s, cruise, slow down to `turn_speed` m/s: `block_length` m of straight road;
+    3. turn by 90 degrees at `turn_speed` on an arc of radius `turn_radius` m, the yaw rate (`turn_speed /
+       turn_radius` rad/s on the arc) entered and left over `steer_time` s; turns follow `turns` cyclically,
+       +1 right and -1 left (the default alternates);
+    4. accelerate to `cruise_speed`, cruise, brake to a full stop: another `block_length` m of straight road.
+
+    So turns are two blocks of straight road (plus the arc) apart, with a stop halfway; four cycles of
+    `turns=(1, 1, 1, 1)` close a square and bring the car back to its start.
+
+    Every speed change is a quintic (smootherstep) ramp with peak longitudinal acceleration `accel` m/s^2, i.e.
+    lasting `15/8 |dv| / accel` s; `block_length` must leave room for the ramps. The altitude follows the distance
+    `s` driven along the road, `altitude_amplitude * sin(2 pi s / altitude_wavelength)` m (0 for a flat road), so
+    the car does not move vertically while it stands; `cruise_speed` and `turn_speed` are horizontal speeds.
+    The defaults give ramps of 17.5 s (0 <-> 14 m/s) and 10 s (14 <-> 6 m/s), 5.5 s of cruise per block, a
+    lateral acceleration of 2.4 m/s^2 in the turns, a grade of up to 3.1% and a cycle of ~76.5 s.
+
+    Attitude: yaw along the road (the integrated yaw rate: defined, and held, while the car stands still), pitch
+    the road grade `atan(dh/ds)`, roll zero (a rigid car on roads without cross-slope: the turns' centripetal
+    acceleration shows as a lateral specific force, unlike an aircraft's coordinated turn). The velocity is thus
+    along the body x axis (non-holonomic: no lateral or vertical body-frame velocity) and exactly zero during
+    stops. Speed and yaw rate are C^2, so positions are C^3 and attitudes C^2. Positions integrate the velocity
+    with Gauss-Legendre quadrature.
+    """
+    where = "generators.car_drive"
+    for field, x in (("cruise_speed", cruise_speed), ("turn_speed", turn_speed), ("accel", accel),
+                     ("block_length", block_length), ("turn_radius", turn_radius), ("steer_time", steer_time),
+                     ("altitude_wavelength", altitude_wavelength)):
+        if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
+            raise bad_input(where, field, x, "a finite number > 0")
+    for field, x in (("stop_time", stop_time), ("altitude_amplitude", altitude_amplitude)):
+        if not (isinstance(x, (int, float)) and math.isfinite(x) and x >= 0):
+            raise bad_input(where, field, x, "a finite number >= 0")
+    if not (isinstance(heading, (int, float)) and math.isfinite(heading)):
+        raise bad_input(where, "heading", heading, "a finite angle (rad)")
+    if turn_speed >= cruise_speed:
+        raise bad_input(where, "turn_speed", turn_speed, f"less than cruise_speed = {cruise_speed} m/s")
+    pattern = np.asarray(turns, dtype=object).reshape(-1)
+    if pattern.size == 0 or any(isinstance(s, bool) or s not in (1, -1) for s in pattern):
+        raise bad_input(where, "turns", turns, "a non-empty sequence of +1 (right) and -1 (left)")
+    t = _time_grid(duration, freq, where)
+    Vc, Vt = float(cruise_speed), float(turn_speed)
+    ramp_stop = 15 / 8 * Vc / accel  # s, 0 <-> cruise
+    ramp_turn = 15 / 8 * (Vc - Vt) / accel  # s, cruise <-> turn speed
+    ramp_distance = 0.5 * Vc * ramp_stop + 0.5 * (Vc + Vt) * ramp_turn  # m, driven on a block's two ramps
+    if block_length < ramp_distance:
+        raise bad_input(where, "block_length", block_length, f"at least {ramp_distance:.4g} m (the distance driven "
+                        f"accelerating to cruise_speed and slowing to turn_speed at accel = {accel} m/s^2)")
+    rate = Vt / turn_radius  # rad/s on the arc
+    turn_hold = math.pi / 2 / rate - steer_time  # heading change of a pulse = rate * (ramp + hold)
+    if turn_hold < 0:
+        raise bad_input(where, "steer_time", steer_time, f"at most {math.pi / 2 / rate:.4g} s (the time of a "
+                        "90-degree turn at turn_speed / turn_radius)")
+    cruise = (block_length - ramp_distance) / Vc  # s at cruise speed on each block
+    turn_time = 2 * steer_time + turn_hold
+    moving = 2 * (ramp_stop + cruise + ramp_turn) + turn_time  # s from start to stop
+    go = np.arange(stop_time, duration, stop_time + moving)  # s, end of each stop
+    turn_start = go + ramp_stop + cruise + ramp_turn  # s, turn speed reached
+    signs = np.resize(pattern.astype(np.float64), go.size)
+    k_h = 2 * math.pi / altitude_wavelength
+
+    def profile(tt):
+        """Horizontal speed (m/s), distance driven (m), yaw (rad) and yaw rate (rad/s) at times `tt`: a stop-to-
+        stop speed pulse per cycle with a dip to turn speed that spans the turn's yaw-rate pulse."""
+        v_trip, s_trip = _pulse_train(tt, go, np.full(go.size, Vc), ramp_stop, moving - 2 * ramp_stop)
+        v_dip, s_dip = _pulse_train(tt, turn_start - ramp_turn, np.full(go.size, Vt - Vc), ramp_turn, turn_time)
+        yaw_rate, turned = _pulse_train(tt, turn_start, rate * signs, steer_time, turn_hold)
+        return v_trip + v_dip, s_trip + s_dip, heading + turned, yaw_rate
+
+    def velocity(tt):
+        speed, s, yaw, _ = profile(tt)
+        grade = altitude_amplitude * k_h * np.cos(k_h * s)  # dh/ds
+        return np.stack((speed * np.cos(yaw), speed * np.sin(yaw), -speed * grade), -1)
+
+    p = _gauss_cumulative(velocity, t)
+    _, s, yaw, _ = profile(t)
+    pitch = np.arctan(altitude_amplitude * k_h * np.cos(k_h * s))
+    return _trajectory(t, p, np.stack((np.zeros_like(t), pitch, yaw), -1), name)

@@ -11,7 +11,7 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
 
     name: quickstart                      # default: the file's name; output folder torchins-out/<name>
     trajectory:                           # a built-in generator ...
-      generator: figure_eight             #   figure_eight | fixed_wing_survey | static
+      generator: figure_eight             #   figure_eight | fixed_wing_survey | car_drive | static
       duration: 120                       #   s
       freq: 100                           #   IMU rate, Hz
     # trajectory: {data: uav_flight_600s, smooth: true, start: 0, duration: 600}
@@ -83,7 +83,7 @@ import yaml
 from .config import Section, file_problem, load_yaml, output_problem, parse_yaml
 from .errors import TorchinsError, describe
 
-GENERATORS = ("figure_eight", "fixed_wing_survey", "static")
+GENERATORS = ("figure_eight", "fixed_wing_survey", "car_drive", "static")
 METHODS = ("gmwm", "avlr")
 METHOD_LABELS = {"gmwm": "GMWM", "avlr": "AVLR"}
 TOP_KEYS = ("name", "trajectory", "gnss", "instances", "truth", "calibration", "filters", "initial", "n_runs",
