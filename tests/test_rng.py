@@ -435,3 +435,24 @@ def test_other_devices_draw_without_reading_values_back():
     """Off the CPU a window is a few kernels (no per-replicate loop, no host read): it runs on the meta device."""
     z = NormalStream(1, "meta", 6).normal(list(range(1000)), 100, 5000, dtype=torch.float32, device="meta")
     assert z.shape == (1000, 5000, 6) and z.dtype == torch.float32 and z.device.type == "meta"
+
+
+def test_counter_uniforms_compiled_off_the_cpu_are_the_eager_bits(monkeypatch):
+    """Off the CPU the integer mixing runs through torch.compile; its operations are exact, so the compiled
+    and the eager functions must give the same bits (checked here by compiling for the CPU)."""
+    import warnings
+
+    import torchins.rng as rng
+
+    keys = torch.from_numpy(NormalStream(3, "c", 4).block_keys(list(range(50)), 4000, 300).view("int64"))
+    s = torch.arange(4000, 4300)
+    step = ((s % 4096)[:, None] * 4 + torch.arange(4)) * rng._as_int64(rng._GAMMA) + rng._as_int64(rng._GAMMA)
+    block = s // 4096 - 4000 // 4096
+    eager = rng._uniforms(keys[:, block, None], step)
+    monkeypatch.setattr(rng, "_FUSED", {})
+    fused = rng._uniforms_for(torch.device("meta"))  # what a GPU gets: the compiled function
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message="torchins: counter-based normals not compiled")  # no fallback
+        assert torch.equal(fused(keys[:, block, None], step), eager)
+    assert rng._FUSED["meta"] is fused
+    assert bool(((eager > 0) & (eager < 1)).all())

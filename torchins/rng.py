@@ -42,7 +42,8 @@ def _splitmix64(x: int) -> int:
     return x ^ (x >> 31)
 
 
-_COUNTER_PIECE = 1 << 22  # values per piece of a counter-generator window
+_COUNTER_PIECE = 1 << 22  # values per piece of a counter-generator window (CPU)
+_COUNTER_PIECE_DEVICE = 1 << 26  # off the CPU: few launches per window
 
 
 def _as_int64(x: int) -> int:
@@ -60,6 +61,38 @@ def _mix64(x: torch.Tensor) -> torch.Tensor:
     x = (x ^ _shr(x, 30)) * _as_int64(0xBF58476D1CE4E5B9)
     x = (x ^ _shr(x, 27)) * _as_int64(0x94D049BB133111EB)
     return x ^ _shr(x, 31)
+
+
+def _uniforms(keys: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """Uniforms on (0, 1) (53 bits, float64) of the counter-based generator: SplitMix64 of state keys + step
+    (int64, broadcast: block seeds (R, T, 1), draw increments (T, C)), its top 53 bits plus one half."""
+    return (_shr(_mix64(keys + step), 11).to(torch.float64) + 0.5) * 2.0**-53
+
+
+_FUSED: dict = {}
+
+
+def _uniforms_for(device: torch.device):
+    """`_uniforms`, fused into one kernel by torch.compile off the CPU (eager it is ~20 passes over memory). Its
+    operations are exact (integer arithmetic, exact conversions), so both give the same bits; where
+    compilation fails, the eager function with a warning."""
+    if device.type == "cpu":
+        return _uniforms
+    if device.type not in _FUSED:
+        compiled = torch.compile(_uniforms, dynamic=True)
+
+        def fused(keys, step):
+            try:
+                return compiled(keys, step)
+            except Exception as e:  # noqa: BLE001 (any compiler failure: the eager path gives the same values)
+                import warnings
+
+                warnings.warn(f"torchins: counter-based normals not compiled on {device.type} ({e}); running eager")
+                _FUSED[device.type] = _uniforms
+                return _uniforms(keys, step)
+
+        _FUSED[device.type] = fused
+    return _FUSED[device.type]
 
 
 def _key_int(k: int | str) -> int:
@@ -246,18 +279,19 @@ class NormalStream:
         """(B, T, channels) normals of the counter-based generator (module docstring), on any device."""
         if dtype not in (torch.float64, torch.float32):
             raise bad_input("NormalStream", "dtype", dtype, "torch.float64 or torch.float32")
-        C = self.channels
+        C, device = self.channels, torch.device(device)
         keys = torch.from_numpy(self.block_keys(ids, t0, T).view(np.int64)).to(device)  # (B, nb) block seeds
         s = torch.arange(t0, t0 + T, device=device)  # absolute sample index (T,)
         block = s // self.block - t0 // self.block  # (T,) column of keys
         # draw number in the block, times the SplitMix64 increment: the counter part of the state (T, C)
         step = ((s % self.block)[:, None] * C + torch.arange(C, device=device)) * _as_int64(_GAMMA)
+        step = step + _as_int64(_GAMMA)
         out = torch.empty(len(ids), T, C, dtype=dtype, device=device)
-        rows = max(1, _COUNTER_PIECE // max(T * C, 1))  # bounds the int64 temporaries
+        piece = _COUNTER_PIECE if device.type == "cpu" else _COUNTER_PIECE_DEVICE
+        rows = max(1, piece // max(T * C, 1))  # bounds the int64 temporaries
+        uniforms = _uniforms_for(device)
         for r in range(0, len(ids), rows):
-            x = _mix64(keys[r : r + rows, block, None] + step + _as_int64(_GAMMA))
-            u = (_shr(x, 11).to(torch.float64) + 0.5) * 2.0**-53  # uniform on (0, 1), 53 bits
-            out[r : r + rows] = torch.special.ndtri(u)
+            out[r : r + rows] = torch.special.ndtri(uniforms(keys[r : r + rows, block, None], step))
         return out
 
     def initial(self, ids: Sequence[int] | torch.Tensor, dtype=torch.float64, device="cpu") -> torch.Tensor:
