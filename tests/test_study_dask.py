@@ -4,21 +4,15 @@ import numpy as np
 import pytest
 import yaml
 
+from test_study import SWEEP as BASE
 from torchins.scenario import load_scenario
 from torchins.study import FuturesExecutor, load_study, run_study
 
 distributed = pytest.importorskip("distributed", reason="Dask distributed is not installed (torchins[dask])")
 
-SWEEP = {
-    "name": "tiny",
-    "trajectory": {"generator": "figure_eight", "duration": 12, "freq": 100},
-    "gnss": {"rate": 1, "outages": [[5, 8]]},
-    "instances": {"parameters": {"tau_c": [2.0, 200.0]}, "unit": "s"},
-    "truth": {"gyro": "WN(sigma2=1e-6) + GM(tau_c={tau_c}, variance=1e-6)", "accel": "WN(sigma2=1e-4)"},
-    "filters": {"true": "truth", "white": {"gyro": "WN(sigma2=1e-6)", "accel": "WN(sigma2=1e-4)"}},
-    "n_runs": 6,
-    "seed": 3,
-}
+# the tiny sweep of the study tests, without its calibration, with two fixed filters
+SWEEP = {k: v for k, v in BASE.items() if k != "calibration"} | {
+    "filters": {"true": "truth", "white": {"gyro": "WN(sigma2=1e-6)", "accel": "WN(sigma2=1e-4)"}}}
 
 
 def test_dask_workers_write_the_serial_results(tmp_path):
