@@ -212,6 +212,10 @@ def test_devices_are_checked_against_this_machine(tmp_path, monkeypatch):
     error(tmp_path, merged(device="cuda:2"), r"device: got 'cuda:2', but this machine has 2 CUDA device\(s\): "
                                              r"expected cuda:0 .. cuda:1$")
     assert load_scenario(write(tmp_path, merged(device="cuda:1"))).device == "cuda:1"
+    # a device given by the caller is named as such, not as the file's key
+    with pytest.raises(TorchinsError, match=r"^device \(the --device option, device= in Python\): got 'gpu'"):
+        load_scenario(write(tmp_path, merged()), device="gpu")
+    assert load_scenario(write(tmp_path, merged()), device=torch.device("cuda", 1)).device == "cuda:1"
 
 
 def test_exponents_without_decimal_point_are_numbers_in_files_and_overrides(tmp_path):

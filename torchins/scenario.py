@@ -816,19 +816,26 @@ def _digest(config: dict, hashes: dict, generator: str) -> str:
 def _device(root: Section) -> str:
     """The `device` key: a torch device that exists on this machine (checked here, not in every cell)."""
     device = root.string("device", "cpu")
+    problem = _device_problem(device)
+    if problem is not None:
+        raise root.error("device", problem)
+    return device
+
+
+def _device_problem(device: str) -> str | None:
+    """Why `device` cannot run a study here ("got ...: expected ..."), or None."""
     if not re.fullmatch(r"cpu|cuda(:\d+)?|mps", device):
-        raise root.error("device", f"got {device!r}: expected cpu, cuda, cuda:N or mps")
+        return f"got {device!r}: expected cpu, cuda, cuda:N or mps"
     if device.startswith("cuda"):
         count = torch.cuda.device_count() if torch.cuda.is_available() else 0
         if count == 0:
-            raise root.error("device", f"got {device!r}, but no CUDA device is available here: expected cpu")
+            return f"got {device!r}, but no CUDA device is available here: expected cpu"
         if device != "cuda" and int(device[5:]) >= count:
-            raise root.error("device", f"got {device!r}, but this machine has {count} CUDA device(s): expected "
-                                       f"cuda:0 .. cuda:{count - 1}")
+            return f"got {device!r}, but this machine has {count} CUDA device(s): expected cuda:0 .. cuda:{count - 1}"
     mps = getattr(torch.backends, "mps", None)
     if device == "mps" and not (mps is not None and mps.is_available()):
-        raise root.error("device", "got 'mps', but no MPS (Apple GPU) device is available here: expected cpu")
-    return device
+        return "got 'mps', but no MPS (Apple GPU) device is available here: expected cpu"
+    return None
 
 
 def load_scenario(config: str | pathlib.Path, n_runs: int | None = None, seed: int | None = None,
@@ -848,7 +855,10 @@ def load_scenario(config: str | pathlib.Path, n_runs: int | None = None, seed: i
     if seed is not None:
         data["seed"] = seed
     if device is not None:
-        data["device"] = device
+        problem = _device_problem(str(device))
+        if problem is not None:  # named as what the caller gave, not as the file's key
+            raise TorchinsError(f"device (the --device option, device= in Python): {problem}")
+        data["device"] = str(device)
     if instances is not None:
         if not isinstance(data.get("instances"), dict):
             raise TorchinsError(f"{path}: instances = {describe(instances)} given, but the file has no instances "
