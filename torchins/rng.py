@@ -19,6 +19,7 @@ and on the dtype; within one of them they are bit-for-bit reproducible, whatever
 from __future__ import annotations
 
 import ctypes
+import threading
 import zlib
 from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
@@ -70,6 +71,7 @@ def _uniforms(keys: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
 
 
 _FUSED: dict = {}
+_FUSED_LOCK = threading.Lock()
 
 
 def _uniforms_for(device: torch.device):
@@ -83,7 +85,8 @@ def _uniforms_for(device: torch.device):
 
         def fused(keys, step):
             try:
-                return compiled(keys, step)
+                with _FUSED_LOCK:  # compilation is not thread-safe (batches may run on worker threads)
+                    return compiled(keys, step)
             except Exception as e:  # noqa: BLE001 (any compiler failure: the eager path gives the same values)
                 import warnings
 
