@@ -268,20 +268,21 @@ class ErrorStateEKF:
         x = x * self.phi
         return x + self.ss.drift if self.ss.has_drift else x
 
-    def propagate_nominal(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
-        """The nominal state of `propagate` (p, v, R, x) one IMU sample later; the covariance fields are kept."""
+    def _mechanize(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> tuple:
+        """Corrected specific force f (B, 3) m/s^2 and the nominal p, v, R one IMU sample later."""
         from .imu import mechanize_step
 
         w, f = self.corrected(st, gyro, accel)
-        p1, v1, R1 = mechanize_step(st.p, st.v, st.R, w, f, self.dt, self.g)
+        return (f, *mechanize_step(st.p, st.v, st.R, w, f, self.dt, self.g))
+
+    def propagate_nominal(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """The nominal state of `propagate` (p, v, R, x) one IMU sample later; the covariance fields are kept."""
+        _, p1, v1, R1 = self._mechanize(st, gyro, accel)
         return st._replace(p=p1, v=v1, R=R1, x=self._sensor_step(st.x))
 
     def propagate(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
         """One IMU sample: measured gyro (B, 3) rad/s and accel (B, 3) m/s^2 take epoch k to k + 1."""
-        from .imu import mechanize_step
-
-        w, f = self.corrected(st, gyro, accel)
-        p1, v1, R1 = mechanize_step(st.p, st.v, st.R, w, f, self.dt, self.g)
+        f, p1, v1, R1 = self._mechanize(st, gyro, accel)
         Rl, R1l = _batch_last(st.R), _batch_last(R1)  # (3, 3, B)
         dRt = _cols(_mul3(_cols(R1l.permute(1, 0, 2)), Rl.unbind(0)))  # R1^T R = Exp(w dt)^T, the increment applied
         # -dt R [f]x, row by row: r_i^T [f]x = (r_i x f)^T
