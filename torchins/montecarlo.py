@@ -341,25 +341,48 @@ def _record(ctx: _Context, st: FilterState, k: int, cov: FilterState | None = No
     )
 
 
-class _SharedGain:
-    """The shared-gain mode of the torch filter (see `monte_carlo`): `ref`, one noise-free replicate started
+class _FullFilter:
+    """How `_run_batch` steps the torch filter: every replicate its own covariance and gains."""
+
+    cov = None  # the covariance outputs come from each replicate's own state
+
+    def __init__(self, ctx: _Context):
+        self.ctx = ctx
+
+    def start(self, p, v, R) -> FilterState:
+        return self.ctx.ekf.initial(p, v, R, self.ctx.P0_t)
+
+    def step(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor, k: int) -> FilterState:
+        """IMU sample k - 1 (measured gyro, accel (B, 3)) takes epoch k - 1 to k."""
+        return self.ctx.step(st, gyro, accel)
+
+    def fix(self, st: FilterState, y: torch.Tensor, j: int) -> FilterState:
+        """Fix number j of the plan, measured y (B, m)."""
+        c = self.ctx
+        return c.ekf.update(st, y, c.H, c.Rm, c.plan.rows)
+
+
+class _SharedGain(_FullFilter):
+    """The shared-gain mode of the torch filter (see `monte_carlo`): `cov`, one noise-free replicate started
     on the truth and fed noise-free fixes, runs the full filter; its gains correct every replicate's nominal
     state, and its covariance is every replicate's. The replicates' own covariance fields are never used."""
 
     def __init__(self, ctx: _Context):
-        self.ctx = ctx
-        self.ref = ctx.ekf.initial(ctx.p_ref[:1], ctx.v_ref[:1], ctx.R_ref[:1], ctx.P0_t)
+        super().__init__(ctx)
+        self.cov = ctx.ekf.initial(ctx.p_ref[:1], ctx.v_ref[:1], ctx.R_ref[:1], ctx.P0_t)
+
+    def start(self, p, v, R) -> FilterState:
+        # the replicates keep only their nominal states; the covariance fields are the reference's
+        return self.cov._replace(p=p, v=v, R=R, x=self.ctx.ekf.ss.x0.expand(p.shape[0], self.ctx.ekf.S))
 
     def step(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor, k: int) -> FilterState:
-        """IMU sample k - 1 (measured gyro, accel (B, 3)) takes epoch k - 1 to k."""
         imu = self.ctx.imu[k - 1 : k]
-        self.ref = self.ctx.ekf.propagate(self.ref, imu[:, :3], imu[:, 3:])
+        self.cov = self.ctx.ekf.propagate(self.cov, imu[:, :3], imu[:, 3:])
         return self.ctx.ekf.propagate_nominal(st, gyro, accel)
 
     def fix(self, st: FilterState, y: torch.Tensor, j: int) -> FilterState:
-        """Fix number j of the plan, measured y (B, m)."""
         c, ekf = self.ctx, self.ctx.ekf
-        self.ref, K = ekf.update_with_gain(self.ref, c.y_true[j : j + 1], c.H, c.Rm, c.plan.rows)
+        self.cov, K = ekf.update_with_gain(self.cov, c.y_true[j : j + 1], c.H, c.Rm, c.plan.rows)
         return ekf.correct(st, K, y, c.plan.rows)
 
 
@@ -367,29 +390,20 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
     """All epochs of replicates `ids`; returns the stacked outputs (B, E, ...) on the CPU."""
     if ctx.native is not None:
         return _run_batch_native(ctx, ids, report)
-    ekf, B, K = ctx.ekf, len(ids), ctx.p_ref.shape[0]
-    n_samples = K - 1
+    n_samples = ctx.p_ref.shape[0] - 1
     stream = ctx.source.open(ids, ctx.seed, n_samples, ctx.dtype, ctx.device)
     err0 = initial_errors(ctx.seed, ids, ctx.P0, ctx.dtype, ctx.device)
     p, v, R = perturbed_start(ctx.p_ref[0], ctx.v_ref[0], ctx.R_ref[0], err0)
-    shared = _SharedGain(ctx) if ctx.shared_gain else None
-    if shared is None:
-        st = ekf.initial(p, v, R, ctx.P0_t)
-        step = lambda st, gyro, accel, k: ctx.step(st, gyro, accel)  # noqa: E731
-    else:  # the replicates keep only their nominal states; the covariance fields are the reference's
-        st = shared.ref._replace(p=p, v=v, R=R, x=ekf.ss.x0.expand(B, ekf.S))
-        step = shared.step
+    mode = (_SharedGain if ctx.shared_gain else _FullFilter)(ctx)
+    st = mode.start(p, v, R)
     records: list[dict] = []
 
     def fix(st, k, noise, j0):
         j = ctx.fix_at[k]
-        y = ctx.y_true[j] + noise[:, j - j0]
-        if shared is not None:
-            return shared.fix(st, y, j)
-        return ekf.update(st, y, ctx.H, ctx.Rm, ctx.plan.rows)
+        return mode.fix(st, ctx.y_true[j] + noise[:, j - j0], j)
 
     def record(st, k):
-        records.append(_record(ctx, st, k, None if shared is None else shared.ref))
+        records.append(_record(ctx, st, k, mode.cov))
 
     # epoch 0 (a fix there updates the prior before the first output)
     if 0 in ctx.fix_at:
@@ -408,7 +422,7 @@ def _run_batch(ctx: _Context, ids: list, report: Callable) -> dict:
         n_rec0 = len(records)
         for i in range(Tc):
             k = t0 + i + 1
-            st = step(st, meas[i, :, :3], meas[i, :, 3:], k)
+            st = mode.step(st, meas[i, :, :3], meas[i, :, 3:], k)
             if k in ctx.fix_at:
                 st = fix(st, k, noise, lo)
             if k in ctx.out_at:
