@@ -13,8 +13,9 @@ built, from numpy's SFC64 generator (ziggurat normals). On other devices (CUDA) 
 sequence of its key, which is counter-based (draw j of a block is a hash of key + j), so a whole window of
 every replicate is computed at once by a few elementwise kernels; a normal is the inverse normal CDF of a
 53-bit uniform (|z| < 8.3), computed in float64. Values depend on the generator (native, numpy or counter)
-and on the dtype; within one of them they are bit-for-bit reproducible, whatever the thread count. Large CPU windows are filled by torch's intra-op thread count
-(`torch.get_num_threads()`): by replicates, or by time blocks when there are fewer replicates than threads.
+and on the dtype; within one of them they are bit-for-bit reproducible, whatever the thread count. Large CPU
+windows are filled by torch's intra-op thread count (`torch.get_num_threads()`): by replicates, or by time
+blocks when there are fewer replicates than threads.
 """
 from __future__ import annotations
 
@@ -32,14 +33,15 @@ from .errors import bad_input
 _MASK64 = (1 << 64) - 1
 _MASK63 = (1 << 63) - 1
 _GAMMA = 0x9E3779B97F4A7C15  # SplitMix64's increment
+_M1, _M2 = 0xBF58476D1CE4E5B9, 0x94D049BB133111EB  # and the multipliers of its output function
 _SEED0 = 0x243F6A8885A308D3
 PARALLEL_MIN = 1 << 18  # values per call from which the work is split across threads
 
 
 def _splitmix64(x: int) -> int:
     x = (x + _GAMMA) & _MASK64
-    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
-    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK64
+    x = ((x ^ (x >> 30)) * _M1) & _MASK64
+    x = ((x ^ (x >> 27)) * _M2) & _MASK64
     return x ^ (x >> 31)
 
 
@@ -59,8 +61,8 @@ def _shr(x: torch.Tensor, k: int) -> torch.Tensor:
 
 def _mix64(x: torch.Tensor) -> torch.Tensor:
     """The SplitMix64 output function of `_splitmix64` on int64 tensors (wrapping products)."""
-    x = (x ^ _shr(x, 30)) * _as_int64(0xBF58476D1CE4E5B9)
-    x = (x ^ _shr(x, 27)) * _as_int64(0x94D049BB133111EB)
+    x = (x ^ _shr(x, 30)) * _as_int64(_M1)
+    x = (x ^ _shr(x, 27)) * _as_int64(_M2)
     return x ^ _shr(x, 31)
 
 
@@ -114,11 +116,9 @@ def derive_seed(*keys: int | str) -> int:
 
 
 def _splitmix64_array(x: np.ndarray) -> np.ndarray:
-    # numpy's uint64 arrays wrap modulo 2**64, as the masks of _splitmix64 do (numpy scalars would warn)
-    x = x + np.uint64(0x9E3779B97F4A7C15)
-    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
+    """`_splitmix64` of a uint64 array, through the int64 tensor function `_mix64` (the same bits)."""
+    x = torch.from_numpy(np.ascontiguousarray(x, dtype=np.uint64).view(np.int64))
+    return _mix64(x + _as_int64(_GAMMA)).numpy().view(np.uint64)
 
 
 def derive_seeds(*keys) -> np.ndarray:
