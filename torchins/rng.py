@@ -286,9 +286,8 @@ class NormalStream:
         keys = torch.from_numpy(self.block_keys(ids, t0, T).view(np.int64)).to(device)  # (B, nb) block seeds
         s = torch.arange(t0, t0 + T, device=device)  # absolute sample index (T,)
         block = s // self.block - t0 // self.block  # (T,) column of keys
-        # draw number in the block, times the SplitMix64 increment: the counter part of the state (T, C)
-        step = ((s % self.block)[:, None] * C + torch.arange(C, device=device)) * _as_int64(_GAMMA)
-        step = step + _as_int64(_GAMMA)
+        # (draw number in the block + 1) increments: the counter part of SplitMix64's state for that draw (T, C)
+        step = ((s % self.block)[:, None] * C + torch.arange(1, C + 1, device=device)) * _as_int64(_GAMMA)
         out = torch.empty(len(ids), T, C, dtype=dtype, device=device)
         piece = _COUNTER_PIECE if device.type == "cpu" else _COUNTER_PIECE_DEVICE
         rows = max(1, piece // max(T * C, 1))  # bounds the int64 temporaries
