@@ -82,7 +82,7 @@ class MonteCarloResult:
         meta = json.loads(str(z["metadata"]))
         if meta.get("format") != FORMAT:
             raise TorchinsError(f"{path}: format = {meta.get('format')!r}: expected {FORMAT!r}")
-        arrays = {k: torch.from_numpy(np.array(z[k])) for k in ARRAYS}
+        arrays = {k: torch.from_numpy(z[k]) for k in ARRAYS}  # read_npz has read every array into memory
         labels = tuple(meta.pop("state_labels", ()))
         meta.pop("format", None)
         return cls(state_labels=labels, metadata=meta, **arrays)
