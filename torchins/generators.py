@@ -14,7 +14,6 @@ import math
 import numpy as np
 import torch
 
-from . import so3
 from .errors import bad_input
 from .imu import GRAVITY
 from .trajectory import MIN_SAMPLES, Trajectory

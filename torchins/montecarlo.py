@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import math
 import os
 import platform
 import sys
@@ -26,7 +25,7 @@ from .ekf import ErrorStateEKF, FilterState, covariance_sqrt, initial_covariance
 from .errors import TorchinsError, bad_input
 from .results import MonteCarloResult
 from .rng import NormalStream, check_seed
-from .statespace import ImuModel, StateSpace, as_imu_model, build_state_space
+from .statespace import StateSpace, as_imu_model, build_state_space
 
 INITIAL_ERROR_TAG = "ekf/initial-error"
 

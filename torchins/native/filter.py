@@ -31,8 +31,9 @@ class _Noise(ctypes.Structure):
 
 
 def _noise_view(x: torch.Tensor) -> tuple:
-    """(pointer, row stride) of a float64 CPU tensor (B, T, 3) whose samples are contiguous rows of 3 (the
-    batch dimension may be strided, as in a slice of a longer buffer); a contiguous copy otherwise."""
+    """(array, pointer, row stride) of a float64 CPU tensor (B, T, 3) whose samples are contiguous rows of 3
+    (the batch dimension may be strided, as in a slice of a longer buffer), else of a contiguous copy; the
+    array is what the pointer reads, to be kept alive while it is used."""
     if x.dtype != torch.float64 or x.device.type != "cpu" or x.stride(2) != 1 or (x.shape[1] > 1 and x.stride(1) != 3):
         x = x.to(device="cpu", dtype=torch.float64).contiguous()
     return x, ctypes.c_void_p(x.data_ptr()), x.stride(0)
@@ -120,7 +121,8 @@ class NativeFilter:
         if noise is None:
             nz = None
         else:
-            (g, gp, gr), (a, ap, ar) = _noise_view(noise[0]), _noise_view(noise[1])
+            # (views held in this frame until the kernel returns: a contiguous copy would else be freed)
+            (_g, gp, gr), (_a, ap, ar) = _noise_view(noise[0]), _noise_view(noise[1])
             nz = _Noise(gp, ap, gr, ar)
         args = head + [pointer(state), _c_i64(B), _c_i64(T), None if nz is None else ctypes.byref(nz), pointer(imu),
                 _c_i64(len(fix_step)), pointer(fix_step), pointer(ytrue), pointer(ynoise),
