@@ -75,13 +75,12 @@ class StepCost:
     def per_step(self, shared_gain: bool = False) -> OpCount:
         """Per replicate and IMU step, the update's share included (kernels: per step, for the whole batch)."""
         f = 1.0 / self.fix_every
+        full = self.propagate + self.update * f
         if not shared_gain:
-            return self.propagate + self.update * f
-        # the reference replicate's full filter adds its kernels, and bytes that no longer scale with the batch
-        ref = (self.propagate + self.update * f) * (1.0 / self.batch)
+            return full
+        # the reference replicate's full filter adds its kernels, and bytes and flops for one replicate only
         c = self.nominal + self.correct * f
-        return OpCount(c.kernels + self.propagate.kernels + self.update.kernels * f, c.bytes + ref.bytes,
-                       c.flops + ref.flops)
+        return OpCount(c.kernels + full.kernels, c.bytes + full.bytes / self.batch, c.flops + full.flops / self.batch)
 
     def bound(self, bandwidth: float, launch: float = 0.0, shared_gain: bool = False) -> float:
         """Ceiling (replicate-steps/s) of the eager step at memory `bandwidth` (bytes/s) and `launch` latency
@@ -104,13 +103,14 @@ class _Counter(TorchDispatchMode):
         name = func._overloadpacket.__name__
         if name not in _VIEWS and name not in _SIZE_QUERIES:
             self.kernels += 1
-            self.bytes += sum(_extent(t) for t in tree_leaves((args, kwargs, out)) if isinstance(t, torch.Tensor))
+            tensors = [t for t in tree_leaves((args, kwargs, out)) if isinstance(t, torch.Tensor)]
+            self.bytes += sum(_distinct_bytes(t) for t in tensors)
             if name not in _PRODUCTS:
                 self.elements += sum(t.numel() for t in tree_leaves(out) if isinstance(t, torch.Tensor))
         return out
 
 
-def _extent(t: torch.Tensor) -> int:
+def _distinct_bytes(t: torch.Tensor) -> int:
     """Bytes of the distinct elements of a tensor (a broadcast dimension, stride 0, holds one)."""
     n = 1
     for size, stride in zip(t.shape, t.stride()):
