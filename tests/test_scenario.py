@@ -10,7 +10,7 @@ import yaml
 from torchins.errors import TorchinsError
 from torchins.noise import StaticNoise
 from torchins.rng import derive_seed
-from torchins.scenario import RecordingPool, apply_overrides, builtin_scenarios, load_scenario
+from torchins.scenario import RecordingPool, apply_overrides, builtin_scenarios, load_scenario, random_generator
 
 BASE = {
     "name": "t",
@@ -283,6 +283,7 @@ def test_digest_names_the_random_generator(tmp_path, monkeypatch):
     native = torchins.rng.native_library() is not None
     monkeypatch.setattr(torchins.rng, "native_library", lambda: None)
     assert (load_scenario(p).digest != d0) == native
+    assert random_generator("cuda:0") == random_generator("mps") == "counter"  # one generator off the CPU
 
 
 def test_overrides():

@@ -790,11 +790,11 @@ def _outputs(sec: Section, filters: dict) -> dict:
 
 
 def random_generator(device: str) -> str:
-    """Which generator draws the random numbers on `device` ("native", "numpy" or the device type): results
-    depend on it, so it is part of a study's digest and a study never mixes two generators' draws."""
-    dev = torch.device(device)
-    if dev.type != "cpu":
-        return dev.type
+    """Which generator draws the random numbers on `device` ("native" or "numpy" on the CPU, "counter"
+    elsewhere; see `torchins.rng`): results depend on it, so it is part of a study's digest and a study never
+    mixes two generators' draws."""
+    if torch.device(device).type != "cpu":
+        return "counter"
     from .rng import native_library
 
     return "native" if native_library() is not None else "numpy"
