@@ -19,10 +19,15 @@ from .imu import GRAVITY
 from .trajectory import MIN_SAMPLES, Trajectory
 
 
+def _check_numbers(where: str, fields: dict, zero: bool = False) -> None:
+    """Each of `fields` ({name: value}) a finite number > 0 (>= 0 with `zero`), else a bad_input naming it."""
+    for field, x in fields.items():
+        if not (isinstance(x, (int, float)) and math.isfinite(x) and (x >= 0 if zero else x > 0)):
+            raise bad_input(where, field, x, f"a finite number {'>=' if zero else '>'} 0")
+
+
 def _time_grid(duration: float, freq: float, where: str) -> np.ndarray:
-    for field, x in (("duration", duration), ("freq", freq)):
-        if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
-            raise bad_input(where, field, x, "a finite number > 0")
+    _check_numbers(where, dict(duration=duration, freq=freq))
     n = int(math.floor(duration * freq * (1 + 1e-12))) + 1
     if n < MIN_SAMPLES:
         raise bad_input(where, "duration*freq", duration * freq, f"at least {MIN_SAMPLES - 1} sampling intervals")
@@ -69,10 +74,8 @@ def figure_eight(duration: float = 120.0, freq: float = 100.0, north_amplitude: 
     vanishes, so the heading is defined everywhere.
     """
     where = "generators.figure_eight"
-    for field, x in (("north_amplitude", north_amplitude), ("east_amplitude", east_amplitude),
-                     ("period", period), ("altitude_period", altitude_period)):
-        if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
-            raise bad_input(where, field, x, "a finite number > 0")
+    _check_numbers(where, dict(north_amplitude=north_amplitude, east_amplitude=east_amplitude, period=period,
+                               altitude_period=altitude_period))
     t = _time_grid(duration, freq, where)
     w, wh = 2 * math.pi / period, 2 * math.pi / altitude_period
     A, B, h = north_amplitude, east_amplitude, altitude_amplitude
@@ -148,10 +151,8 @@ def fixed_wing_survey(duration: float = 600.0, freq: float = 100.0, airspeed: fl
     Positions integrate the velocity with Gauss-Legendre quadrature.
     """
     where = "generators.fixed_wing_survey"
-    for field, x in (("airspeed", airspeed), ("altitude", altitude), ("climb_rate", climb_rate),
-                     ("leg_length", leg_length), ("bank", bank), ("roll_time", roll_time)):
-        if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
-            raise bad_input(where, field, x, "a finite number > 0")
+    _check_numbers(where, dict(airspeed=airspeed, altitude=altitude, climb_rate=climb_rate, leg_length=leg_length,
+                               bank=bank, roll_time=roll_time))
     if climb_rate >= airspeed:
         raise bad_input(where, "climb_rate", climb_rate, f"less than airspeed = {airspeed} m/s")
     if bank >= math.pi / 2:
@@ -220,14 +221,10 @@ def car_drive(duration: float = 600.0, freq: float = 100.0, cruise_speed: float 
     with Gauss-Legendre quadrature.
     """
     where = "generators.car_drive"
-    for field, x in (("cruise_speed", cruise_speed), ("turn_speed", turn_speed), ("accel", accel),
-                     ("block_length", block_length), ("turn_radius", turn_radius), ("steer_time", steer_time),
-                     ("altitude_wavelength", altitude_wavelength)):
-        if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
-            raise bad_input(where, field, x, "a finite number > 0")
-    for field, x in (("stop_time", stop_time), ("altitude_amplitude", altitude_amplitude)):
-        if not (isinstance(x, (int, float)) and math.isfinite(x) and x >= 0):
-            raise bad_input(where, field, x, "a finite number >= 0")
+    _check_numbers(where, dict(cruise_speed=cruise_speed, turn_speed=turn_speed, accel=accel,
+                               block_length=block_length, turn_radius=turn_radius, steer_time=steer_time,
+                               altitude_wavelength=altitude_wavelength))
+    _check_numbers(where, dict(stop_time=stop_time, altitude_amplitude=altitude_amplitude), zero=True)
     if not (isinstance(heading, (int, float)) and math.isfinite(heading)):
         raise bad_input(where, "heading", heading, "a finite angle (rad)")
     if turn_speed >= cruise_speed:
@@ -264,12 +261,15 @@ def car_drive(duration: float = 600.0, freq: float = 100.0, cruise_speed: float 
         yaw_rate, turned = _pulse_train(tt, turn_start, rate * signs, steer_time, turn_hold)
         return v_trip + v_dip, s_trip + s_dip, heading + turned, yaw_rate
 
+    def grade(s):
+        """dh/ds of the road at distance s (m)."""
+        return altitude_amplitude * k_h * np.cos(k_h * s)
+
     def velocity(tt):
         speed, s, yaw, _ = profile(tt)
-        grade = altitude_amplitude * k_h * np.cos(k_h * s)  # dh/ds
-        return np.stack((speed * np.cos(yaw), speed * np.sin(yaw), -speed * grade), -1)
+        return np.stack((speed * np.cos(yaw), speed * np.sin(yaw), -speed * grade(s)), -1)
 
     p = _gauss_cumulative(velocity, t)
     _, s, yaw, _ = profile(t)
-    pitch = np.arctan(altitude_amplitude * k_h * np.cos(k_h * s))
+    pitch = np.arctan(grade(s))
     return _trajectory(t, p, np.stack((np.zeros_like(t), pitch, yaw), -1), name)
