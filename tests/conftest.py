@@ -6,6 +6,7 @@ import pathlib
 
 import pytest
 import torch
+import yaml
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -62,3 +63,12 @@ def random_path(request, monkeypatch) -> str:
         monkeypatch.setattr(rng.NormalStream, "_normal_numpy",
                             lambda self, ids, t0, T, dtype: self._normal_counter(ids, t0, T, dtype, "cpu").numpy())
     return request.param
+
+
+@pytest.fixture(scope="module")
+def config(tmp_path_factory, request) -> pathlib.Path:
+    """The test module's study configuration `SWEEP` (a dict) as the YAML file `<name>.yaml` in a fresh folder."""
+    sweep = request.module.SWEEP
+    p = tmp_path_factory.mktemp("cfg") / f"{sweep['name']}.yaml"
+    p.write_text(yaml.safe_dump(sweep))
+    return p

@@ -10,7 +10,6 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 import torch
-import yaml
 from scipy.stats import chi2
 
 from torchins.calibration import wavelet_variance
@@ -31,13 +30,6 @@ SWEEP = {
     "n_runs": 6,
     "seed": 3,
 }
-
-
-@pytest.fixture(scope="module")
-def config(tmp_path_factory):
-    p = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
-    p.write_text(yaml.safe_dump(SWEEP))
-    return p
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,6 @@
 documents, gives the serial results. Skipped where `distributed` is not installed (pip install torchins[dask])."""
 import numpy as np
 import pytest
-import yaml
 
 from test_study import SWEEP as BASE
 from torchins.scenario import load_scenario
@@ -15,10 +14,8 @@ SWEEP = {k: v for k, v in BASE.items() if k != "calibration"} | {
     "filters": {"true": "truth", "white": {"gyro": "WN(sigma2=1e-6)", "accel": "WN(sigma2=1e-4)"}}}
 
 
-def test_dask_workers_write_the_serial_results(tmp_path):
-    cfg = tmp_path / "tiny.yaml"
-    cfg.write_text(yaml.safe_dump(SWEEP))
-    sc = load_scenario(cfg)
+def test_dask_workers_write_the_serial_results(config, tmp_path):
+    sc = load_scenario(config)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
             distributed.Client(cl) as client:
         summary = run_study(sc, tmp_path / "dask", executor=FuturesExecutor(client, distributed.as_completed),

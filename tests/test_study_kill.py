@@ -17,7 +17,6 @@ import time
 
 import numpy as np
 import pytest
-import yaml
 
 from torchins.scenario import load_scenario
 from torchins.study import Store, pipeline, run_study
@@ -39,13 +38,6 @@ SWEEP = {
 }
 TIMING_KEYS = ("wall_s", "replicate_steps_per_s", "finished")  # the only cell metadata that varies between runs
 KILL_TIMEOUT_S = 90  # generous: the run needs ~5 s on an idle 2-core machine
-
-
-@pytest.fixture(scope="module")
-def config(tmp_path_factory):
-    p = tmp_path_factory.mktemp("cfg") / "killed.yaml"
-    p.write_text(yaml.safe_dump(SWEEP))
-    return p
 
 
 @pytest.fixture(scope="module")
