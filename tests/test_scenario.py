@@ -250,7 +250,7 @@ def test_sweep_instances_filters_and_selection(tmp_path):
     for m, p in zip(sc.truth_models, sc.instances):
         ar = m.gyro.axes[0].terms[1]
         assert float(ar.tau_c(100.0)) == pytest.approx(p["tau_c"], rel=1e-12)
-    assert sc.cells()[:3] == [(0, "GMWM"), (0, "AVLR"), (0, "true")]
+    assert sc.cells()[:3] == [(0, "GMWM", 0), (0, "AVLR", 0), (0, "true", None)]
     assert sc.cell_id(2, "AVLR") == "i002-AVLR"
     assert load_scenario(write(tmp_path, sweep()), instances=2).selected == [0, 3]
     assert load_scenario(write(tmp_path, sweep()), instances=[3, 1]).selected == [1, 3]
@@ -304,7 +304,7 @@ def test_builtin_quickstart_validates():
     assert "quickstart" in builtin_scenarios()
     sc = load_scenario("quickstart")
     assert not sc.is_sweep and list(sc.filters) == ["true model", "white noise only"]
-    assert sc.cells() == [(0, "true model"), (0, "white noise only")]
+    assert sc.cells() == [(0, "true model", None), (0, "white noise only", None)]
     assert sc.gnss.outages[0].start == 60.0
     # the README points users to configs/quickstart.yaml as the file `torchins run` runs
     root = pathlib.Path(__file__).resolve().parent.parent

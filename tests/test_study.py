@@ -47,7 +47,7 @@ def test_run_writes_every_cell_and_a_rerun_skips_them(config, done):
     assert calls == [(k, 8) for k in range(1, 9)]  # progress after each cell
     store = Store(out)
     sc = load_scenario(config)
-    assert all(store.finished(sc.cell_id(i, f), sc.digest) for i, f in sc.cells())
+    assert all(store.finished(sc.cell_id(i, f, d), sc.digest) for i, f, d in sc.cells())
     assert not list(store.cells_dir.glob("*.tmp")) and not list(store.cells_dir.glob(".*"))
     again = run_study(sc, out, progress=False)
     assert (again.ran, again.skipped) == (0, 8)
@@ -154,10 +154,10 @@ def test_failed_cells_are_recorded_reported_and_retried(config, tmp_path, monkey
     sc = load_scenario(config, instances=[0], overrides=["calibration={}", "filters={a: truth, b: truth}", "n_runs=2"])
     real = pipeline.run_cell
 
-    def flaky(sc_, i, name, progress=None):
+    def flaky(sc_, i, name, progress=None, draw=None):
         if name == "b":
             raise TorchinsError("monte_carlo: replicate 1 diverged")
-        return real(sc_, i, name, progress)
+        return real(sc_, i, name, progress, draw)
 
     monkeypatch.setattr(pipeline, "run_cell", flaky)
     out = tmp_path / "f"

@@ -47,7 +47,7 @@ def reference(config, tmp_path_factory):
     sc = load_scenario(config)
     summary = run_study(sc, out, progress=False)
     assert (summary.ran, summary.failed) == (len(sc.cells()), {})
-    return out, sorted(sc.cell_id(i, f) for i, f in sc.cells())
+    return out, sorted(sc.cell_id(i, f, d) for i, f, d in sc.cells())
 
 
 @pytest.fixture(scope="module")
@@ -122,9 +122,9 @@ def _rerun(config, out, monkeypatch, **kw):
     """Run the study again in this process -> (RunSummary, names of the cells it computed)."""
     real, computed = pipeline.run_cell, []
 
-    def spy(sc, instance, name, progress=None):
-        computed.append(sc.cell_id(instance, name))
-        return real(sc, instance, name, progress)
+    def spy(sc, instance, name, progress=None, draw=None):
+        computed.append(sc.cell_id(instance, name, draw))
+        return real(sc, instance, name, progress, draw)
 
     monkeypatch.setattr(pipeline, "run_cell", spy)
     summary = run_study(load_scenario(config, **kw), out, progress=False)

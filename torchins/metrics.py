@@ -22,11 +22,27 @@ from .results import MonteCarloResult
 
 
 def nees(result: MonteCarloResult) -> torch.Tensor:
-    """NEES (N, E) of each run at each output epoch (Cholesky solves; differentiable)."""
+    """NEES (N, E) of each run at each output epoch (Cholesky solves; differentiable).
+
+    Where a covariance is singular (a filter started with P0 = 0 knows its initial state exactly), the NEES is
+    e^T Sigma^+ e with the pseudo-inverse: 0 for an error in the null space that the filter rightly calls
+    impossible, which a consistent filter's error is (it lies in the range of Sigma)."""
     e = torch.cat([result.position_error, result.orientation_error], -1)[..., None]  # (N, E, 6, 1)
-    L = torch.linalg.cholesky(result.covariance)
+    cov = result.covariance
+    L, info = torch.linalg.cholesky_ex(cov)
+    singular = info != 0
+    if not bool(singular.any()):
+        z = torch.linalg.solve_triangular(L, e, upper=False)
+        return (z * z).sum((-2, -1))
+    eye = torch.eye(6, dtype=cov.dtype, device=cov.device)
+    L = torch.where(singular[..., None, None], eye, L)
     z = torch.linalg.solve_triangular(L, e, upper=False)
-    return (z * z).sum((-2, -1))
+    out = (z * z).sum((-2, -1))
+    idx = singular.nonzero(as_tuple=True)
+    es = e[idx]
+    pinv = torch.linalg.pinv(cov[idx], hermitian=True, rtol=1e-10)
+    out = out.index_put(idx, (es.transpose(-1, -2) @ pinv @ es)[..., 0, 0])
+    return out
 
 
 def fraction_inside(values, lower, upper) -> float:

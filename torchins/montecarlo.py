@@ -22,6 +22,7 @@ import torch
 from . import so3
 from .aiding import GNSS, as_gnss, integer_ratio
 from .ekf import ErrorStateEKF, FilterState, covariance_sqrt, initial_covariance, output_covariance
+from .conventions import initial_sensor_covariance
 from .errors import TorchinsError, bad_input
 from .results import MonteCarloResult
 from .rng import NormalStream, check_seed
@@ -98,6 +99,7 @@ def monte_carlo(
     output_rate: float = 1.0,
     chunk_size: int = 256,
     p0=None,
+    sensor_p0="stationary",
     gravity: float | None = None,
     time_chunk: int = 1000,
     first_run: int = 0,
@@ -117,7 +119,11 @@ def monte_carlo(
     output_rate: output epochs per s (must divide the IMU rate; epoch 0 is an output).
     chunk_size: replicates per batch; time_chunk: IMU samples per noise chunk (memory, not results).
     p0: initial uncertainty: `InitialError` (sigmas of position m, velocity m/s, attitude rad), a dict of
-        those, or a (9, 9) covariance of [dp, dv, dtheta]; defaults to `InitialError()`.
+        those, or a (9, 9) covariance of [dp, dv, dtheta]; defaults to `InitialError()`. Zero is allowed:
+        every replicate then starts at the true navigation state and the filter knows it (P0 = 0).
+    sensor_p0: initial variances of the filter's sensor-error states: "stationary" (the state space's own: AR1
+        stationary variance, RW one step), "zero" (AR1, RW states known to start at 0) or per-sensor values;
+        see `torchins.conventions.check_sensor_rule`.
     gravity: g (m/s^2), default `torchins.imu.GRAVITY`. first_run: id of the first replicate.
     progress: None (a stderr line on long interactive runs), True, False, or a callable(done_runs, total_runs).
     workers: batches stepped concurrently (threads) on the CPU; None: one per CPU core. Runs are split into at
@@ -163,6 +169,7 @@ def monte_carlo(
                         f"the trajectory's IMU rate {freq:g} Hz (noise recorded at another rate)")
     ss = filter_model if isinstance(filter_model, StateSpace) else build_state_space(
         as_imu_model(filter_model, "monte_carlo", "filter_model"), dtype, device)
+    ss = initial_sensor_covariance(ss, sensor_p0)
     model_repr = repr(filter_model)
 
     gyro, accel = imu.imu_from_trajectory(trajectory, g)
@@ -213,7 +220,7 @@ def monte_carlo(
             trajectory=dict(name=str(getattr(trajectory, "name", "") or ""), n_samples=int(len(t_all)), freq=freq,
                             t0=float(t_all[0]), t1=float(t_all[-1])),
             truth=repr(truth), filter_model=model_repr, state_labels=list(ss.labels), gnss=gnss.config(),
-            p0=P0.tolist(), n_runs=n_runs, first_run=first_run, output_rate=float(output_rate), gravity=g,
+            p0=P0.tolist(), sensor_p0=ss.p0.tolist(), n_runs=n_runs, first_run=first_run, output_rate=float(output_rate), gravity=g,
             dtype=str(dtype).replace("torch.", ""), device=str(device),
             backend="native" if native is not None else "torch", shared_gain=bool(shared_gain), compile=bool(compile),
         ),

@@ -8,7 +8,8 @@
 - None: no noise on that sensor.
 
 `ModelNoise(gyro, accel)` and `StaticNoise(gyro, accel, freq)` are the two usual cases; mixing is
-`ImuNoise(gyro=StaticNoise.from_npz(p).gyro, accel="WN(sigma2=1e-4)")`.
+`ImuNoise(gyro=StaticNoise.from_npz(p).gyro, accel="WN(sigma2=1e-4)")`. `start="zero"` starts the sampled
+models' Gauss-Markov states at x_{-1} = 0 instead of their stationary law (see `torchins.conventions`).
 
 Every source has `open(ids, seed, n_samples, dtype, device, freq=None, tag="imu")` returning a stream whose
 `next(T)` gives `(gyro_noise, accel_noise)`, each (B, T, 3) (rad/s and m/s^2), for the next T IMU samples; the
@@ -31,6 +32,7 @@ from .processes import Process, SensorModel, Sum, check_ids
 from .rng import check_seed, derive_seeds
 
 SENSORS = ("gyro", "accel")
+STARTS = ("stationary", "zero")  # AR1 truth states: stationary law, or x_{-1} = 0 (see torchins.conventions)
 UNITS = {"gyro": "rad/s", "accel": "m/s^2"}
 
 
@@ -98,19 +100,22 @@ class ModelChannel:
 
     freq = None
 
-    def __init__(self, model, sensor: str):
+    def __init__(self, model, sensor: str, start: str = "stationary"):
         if sensor not in SENSORS:
             raise bad_input("ModelChannel", "sensor", sensor, one_of(SENSORS))
-        self.sensor = sensor
+        if start not in STARTS:
+            raise bad_input("ModelChannel", "start", start, one_of(STARTS))
+        self.sensor, self.start = sensor, start
         self.model = model if isinstance(model, SensorModel) else SensorModel(model)
 
     def __repr__(self):
-        return repr(self.model)
+        return repr(self.model) + (" (zero start)" if self.start == "zero" else "")
 
     def open(self, ids, seed: int, n_samples: int, dtype=torch.float64, device="cpu", freq=None, tag: str = "imu"):
         """Stream of this sensor's noise; `.next(T)` -> (B, T, 3)."""
         _check_open(f"{self.sensor} noise", n_samples, dtype, freq)
-        sampler = self.model.sampler(ids, seed, f"{tag}/{self.sensor}", dtype, device, horizon=n_samples)
+        sampler = self.model.sampler(ids, seed, f"{tag}/{self.sensor}", dtype, device,
+                                     stationary=self.start == "stationary", horizon=n_samples)
         return _ModelStream(f"{self.sensor} noise", n_samples, sampler)
 
 
@@ -178,13 +183,13 @@ class StaticChannel:
         return _WindowStream(where, n_samples, self._cache[key], starts)
 
 
-def _as_channel(source, sensor: str):
+def _as_channel(source, sensor: str, start: str = "stationary"):
     if source is None or isinstance(source, (ModelChannel, StaticChannel)):
         if isinstance(source, StaticChannel) and source.sensor != sensor:
             raise bad_input("ImuNoise", sensor, source, f"a {sensor} recording channel (got its {source.sensor})")
         return source
     if isinstance(source, (SensorModel, Sum, Process, str, list, tuple)):
-        return ModelChannel(source, sensor)
+        return ModelChannel(source, sensor, start)
     raise bad_input("ImuNoise", sensor, source, "a sensor model (SensorModel, Sum, process, string), a StaticChannel or None")
 
 
@@ -206,9 +211,9 @@ class ImuNoiseStream:
 class ImuNoise:
     """Noise source of a 6-channel IMU: one source per sensor (module docstring)."""
 
-    def __init__(self, gyro=None, accel=None):
-        self.gyro = _as_channel(gyro, "gyro")
-        self.accel = _as_channel(accel, "accel")
+    def __init__(self, gyro=None, accel=None, start: str = "stationary"):
+        self.gyro = _as_channel(gyro, "gyro", start)
+        self.accel = _as_channel(accel, "accel", start)
         _ = self.freq  # recorded channels must agree on the rate
 
     def __repr__(self):
@@ -243,11 +248,11 @@ class ImuNoise:
 class ModelNoise(ImuNoise):
     """Noise sampled from sensor models: gyro in rad/s, accel in m/s^2 per sample (None: no noise)."""
 
-    def __init__(self, gyro, accel):
+    def __init__(self, gyro, accel, start: str = "stationary"):
         for sensor, src in (("gyro", gyro), ("accel", accel)):
             if isinstance(src, StaticChannel):
                 raise bad_input("ModelNoise", sensor, src, "a sensor model (use ImuNoise to mix in recordings)")
-        super().__init__(gyro, accel)
+        super().__init__(gyro, accel, start)
 
 
 class StaticNoise(ImuNoise):

@@ -31,25 +31,38 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
     # truth: {static: [adis16405_imu2, adis16405_imu3], remove_mean: true}   # ... or real recordings
     # truth: {gyro: {static: rec.npz}, accel: "WN(sigma2=1e-4)"}             # ... or one sensor of one
     calibration:                          # filters fitted to a static recording
-      methods: [gmwm, avlr]               #   gmwm | avlr | both; filters named GMWM and AVLR
+      methods: [gmwm, avlr]               #   gmwm | avlr | both; filters named GMWM and AVLR; or variants
+                                          #   {method: avlr, name: AVLR-long, rule: long} (own settings)
+      repeats: 1                          #   independent calibration recordings per instance (K draws)
       duration: 10800                     #   s of synthetic recording sampled from the truth, or
       # static: adis16405_imu1            #   a real recording (then duration, if given, keeps its start)
       gmwm: {gyro: "WN + AR1", accel: "WN", n_starts: 200, weights: ci, robust: false}
                                           #   weights: ci | diag; robust: robust wavelet variance
       avlr: {gyro: auto, accel: auto}     #   auto (white noise + random walk regions found automatically)
-                                          #   or regions {wn: [tau_lo, tau_hi], rw: [...], ...} in s
+                                          #   or regions {wn: [tau_lo, tau_hi], rw: [...], ...} in s;
+                                          #   rule: short | long (auto's white-noise line: shortest or longest
+                                          #   -1/2 region); turn_on_bias: true adds RC(recording variance - WN)
       seed: 0                             #   default: the top-level seed
       max_tau_c: recording                #   bound fitted AR1 correlation times (s, or the recording's
                                           #   length); default null: the fits as they are
     filters:                              # more named filter models: {gyro: ..., accel: ...} or `truth`
       true model: truth
-    initial: {position: 1.0, velocity: 0.1, attitude: 0.01}   # sigmas of the initial error (m, m/s, rad)
+    conventions: realistic                # initial-condition preset: realistic | paper (torchins.conventions)
+    initial:                              # each key defaults to the preset's value
+      position: 1.0                       #   sigmas of the initial navigation error (m, m/s, rad); 0 allowed:
+      velocity: 0.1                       #   the filter then starts at the true state with P0 = 0
+      attitude: 0.01
+      sensors: stationary                 #   filter's initial sensor-state variances: stationary | zero |
+                                          #   {gyro: {AR1: zero, RW: 1e-12}, accel: stationary} (unit^2)
+      truth: stationary                   #   truth Gauss-Markov states: stationary law | zero (x_{-1} = 0)
     n_runs: 200
     seed: 0
     output_rate: 1                        # Hz
     outputs:
-      compare: [AVLR, GMWM]               # relative error A / B in the report (default: AVLR vs GMWM when
-                                          #   both run, else the first two filters)
+      compare: [AVLR, GMWM]               # relative error A / B in the report, or a list of pairs (default:
+                                          #   every calibrated filter vs GMWM, else the first two filters)
+      windows: {converge: 60, after: 60}  # s: summary windows are "before" (from converge s after the start to
+                                          #   the first outage), "outage" and "after" (that long after each)
       level: 0.7                          # coverage level, in (0, 1)
       alpha: 0.05                         # NEES bounds level 1 - alpha, alpha in (0, 1)
       runs: false                         # also keep every cell's full Monte-Carlo result (large)
@@ -81,12 +94,13 @@ import torch
 import yaml
 
 from .config import Section, file_problem, load_yaml, output_problem, parse_yaml
+from .conventions import PRESETS, TRUTH_STARTS, check_sensor_rule
 from .errors import TorchinsError, describe
 
 GENERATORS = ("figure_eight", "fixed_wing_survey", "car_drive", "static")
 METHODS = ("gmwm", "avlr")
 METHOD_LABELS = {"gmwm": "GMWM", "avlr": "AVLR"}
-TOP_KEYS = ("name", "trajectory", "gnss", "instances", "truth", "calibration", "filters", "initial", "n_runs",
+TOP_KEYS = ("name", "conventions", "trajectory", "gnss", "instances", "truth", "calibration", "filters", "initial", "n_runs",
             "seed", "output_rate", "outputs", "device", "dtype", "chunk_size", "threads", "shared_gain")
 # keys that change neither the numbers nor which cells exist: left out of the study's digest
 UNHASHED = (("device",), ("chunk_size",), ("threads",), ("name",), ("outputs", "compare"), ("instances", "select"))
@@ -140,10 +154,14 @@ def apply_overrides(data: dict, overrides: Sequence[str], where: str) -> dict:
 class CalibrationSpec:
     """How calibrated filters get their data and fits.
 
-    methods: subset of ("gmwm", "avlr"). n_samples: samples of the synthetic recording (None with `static`).
-    static: a `torchins.data.StaticRecording` (real calibration data) or None. gmwm: {"gyro": structure,
-    "accel": structure, "n_starts", "weights", "robust"}; avlr: {"gyro": "auto" or regions, "accel": ...}.
-    max_tau_c: bound (s, or "recording" for the recording's length) on fitted AR1 correlation times, or None.
+    methods: the methods used, among ("gmwm", "avlr"). n_samples: samples of the synthetic recording (or of
+    each window of the `static` one). static: a `torchins.data.StaticRecording` (real calibration data) or None.
+    gmwm: {"gyro": structure, "accel": structure, "n_starts", "weights", "robust"}; avlr: {"gyro": "auto" or
+    regions, "accel": ..., "rule": "short" | "long", "turn_on_bias": bool} (the sections' settings).
+    variants: filter label -> (method, settings): one calibrated filter each (the sections' settings with the
+    entry's own). max_tau_c: bound (s, or "recording" for the recording's length) on fitted AR1 correlation
+    times, or None. repeats: independent calibration recordings per instance (synthetic: seeds `seed_of(d)`;
+    real: consecutive windows of n_samples); every method of a draw fits the same recording.
     """
 
     methods: tuple
@@ -153,16 +171,29 @@ class CalibrationSpec:
     avlr: dict
     seed: int
     max_tau_c: float | str | None = None
+    variants: dict = dataclasses.field(default_factory=dict)
+    repeats: int = 1
+
+    def seed_of(self, draw: int) -> int:
+        """Seed of calibration draw `draw` (0: `seed` itself, so one draw is the study of a single recording)."""
+        from .rng import derive_seed
+
+        return self.seed if draw == 0 else derive_seed(self.seed, "calibration-draw", draw)
 
 
 @dataclasses.dataclass(frozen=True)
 class FilterSpec:
     """A filter of the study: `kind` "model" (fixed `model`), "truth" (the instance's true model),
-    "gmwm" or "avlr" (fitted per instance from the calibration recording)."""
+    "gmwm" or "avlr" (fitted per instance and calibration draw, with the method's settings `options`)."""
 
     name: str
     kind: str
     model: Any = None
+    options: Any = None
+
+    @property
+    def calibrated(self) -> bool:
+        return self.kind in METHODS
 
 
 @dataclasses.dataclass
@@ -188,6 +219,9 @@ class Scenario:
     calibration: CalibrationSpec | None
     filters: dict
     initial: Any
+    sensor_p0: Any
+    truth_start: str
+    conventions: str
     n_runs: int
     seed: int
     output_rate: float
@@ -205,12 +239,22 @@ class Scenario:
     def is_sweep(self) -> bool:
         return self.axis is not None
 
-    def cells(self) -> list[tuple[int, str]]:
-        """(instance index, filter name) of every cell to run, instance-major."""
-        return [(i, f) for i in self.selected for f in self.filters]
+    @property
+    def repeats(self) -> int:
+        return self.calibration.repeats if self.calibration is not None else 1
 
-    def cell_id(self, instance: int, filter_name: str) -> str:
+    def draws(self, filter_name: str) -> list[int | None]:
+        """Calibration draws of a filter: 0..repeats-1 for a calibrated one, [None] for a fixed one."""
+        return list(range(self.repeats)) if self.filters[filter_name].calibrated else [None]
+
+    def cells(self) -> list[tuple[int, str, int | None]]:
+        """(instance index, filter name, calibration draw or None) of every cell to run, instance-major."""
+        return [(i, f, d) for i in self.selected for f in self.filters for d in self.draws(f)]
+
+    def cell_id(self, instance: int, filter_name: str, draw: int | None = None) -> str:
         slug = _slug(filter_name)
+        if draw is not None and self.repeats > 1:
+            slug = f"d{draw:02d}-{slug}"
         return f"i{instance:03d}-{slug}" if self.is_sweep else slug
 
 
@@ -581,8 +625,9 @@ def _check_length(sec: Section, key: str, n_have: int, n_need: int, freq: float,
                              f"{n_need} IMU samples ({n_need / freq:g} s)")
 
 
-def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict):
-    """(true ImuModel or None, noise source, description) per instance."""
+def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict, start: str = "stationary"):
+    """(true ImuModel or None, noise source, description) per instance; `start`: how sampled AR1 truth states
+    start (`torchins.conventions`)."""
     from .noise import ImuNoise, ModelNoise, StaticNoise
 
     freq, need = float(traj.freq), len(traj) - 1
@@ -623,10 +668,11 @@ def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict):
             from .statespace import ImuModel
 
             m = ImuModel(gyro=models["gyro"], accel=models["accel"])
-            out.append((m, ModelNoise(gyro=m.gyro, accel=m.accel),
+            out.append((m, ModelNoise(gyro=m.gyro, accel=m.accel, start=start),
                         {"gyro": m.gyro.to_string(), "accel": m.accel.to_string()}))
         else:
-            src = ImuNoise(gyro=parts.get("gyro", models.get("gyro")), accel=parts.get("accel", models.get("accel")))
+            src = ImuNoise(gyro=parts.get("gyro", models.get("gyro")), accel=parts.get("accel", models.get("accel")),
+                           start=start)
             text = {s: static_text.get(s) or models[s].to_string() for s in ("gyro", "accel")}
             out.append((None, src, text))
     return out
@@ -663,22 +709,76 @@ def _avlr_setting(sec: Section, key: str):
     raise sec.error(key, f"got {describe(v)}: expected 'auto' or regions {{wn: [tau_lo, tau_hi], rw: [...]}} in s")
 
 
+AVLR_RULES = ("short", "long")
+
+
+def _gmwm_settings(g: Section, freq: float) -> dict:
+    g.check_keys(["gyro", "accel", "n_starts", "weights", "robust"])
+    out = {}
+    for sensor in ("gyro", "accel"):
+        if sensor not in g:
+            raise g.error(sensor, "missing: expected the model structure to fit, e.g. 'WN + AR1'")
+        out[sensor] = _model(g, sensor, freq, structure=True)
+    out["n_starts"] = g.number("n_starts", 200, lo=1, integer=True)
+    out["weights"] = g.string("weights", "ci", choices=["ci", "diag"])
+    out["robust"] = g.boolean("robust", False)
+    return out
+
+
+def _avlr_settings(a: Section) -> dict:
+    a.check_keys(["gyro", "accel", "rule", "turn_on_bias"])
+    out = {s: _avlr_setting(a, s) for s in ("gyro", "accel")}
+    out["rule"] = a.string("rule", "short", choices=list(AVLR_RULES))
+    out["turn_on_bias"] = a.boolean("turn_on_bias", False)
+    return out
+
+
+def _variants(sec: Section, freq: float) -> dict:
+    """label -> (method, settings) of `calibration.methods`: names of methods (the sections' settings) or
+    mappings {method: gmwm | avlr, name: label, ...settings replacing the section's}."""
+    m = sec.get("methods")
+    entries = list(METHODS) if m == "both" else ([m] if isinstance(m, (str, dict)) else m)
+    if not (isinstance(entries, list) and entries and all(isinstance(x, (str, dict)) for x in entries)):
+        raise sec.error("methods", f"got {describe(m)}: expected gmwm, avlr, both or a list of them (or of "
+                                   "{method: avlr, name: AVLR-long, rule: long} variants)")
+    base = {k: dict(sec.get(k) or {}) for k in METHODS}
+    for k in METHODS:
+        if not isinstance(sec.get(k) or {}, dict):
+            raise sec.error(k, f"got {describe(sec.get(k))}: expected a mapping of the method's settings")
+    out = {}
+    for j, x in enumerate(entries):
+        where = f"methods[{j}]"
+        if isinstance(x, str):
+            method, label, own = x, None, {}
+        else:
+            own = dict(x)
+            method, label = own.pop("method", None), own.pop("name", None)
+            if label is not None and (not isinstance(label, str) or not label.strip()):
+                raise sec.error(where, f"name {label!r}: expected a non-empty filter name")
+        if method not in METHODS:
+            close = difflib.get_close_matches(str(method), METHODS, n=1)
+            raise sec.error(where, f"got method {method!r}{f' (did you mean {close[0]!r}?)' if close else ''}: "
+                                   "expected gmwm or avlr")
+        label = label or METHOD_LABELS[method]
+        if label in out:
+            raise sec.error(where, f"filter name {label!r} is given twice: expected distinct names (name: ...)")
+        data = {**base[method], **own}
+        s = Section(data, sec.where, f"{sec.path}.{where}" if own else f"{sec.path}.{method}")
+        out[label] = (method, _gmwm_settings(s, freq) if method == "gmwm" else _avlr_settings(s))
+    return out
+
+
 def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> CalibrationSpec | None:
     from . import data
 
     if not sec.data:
         return None
-    sec.check_keys(["methods", "duration", "static", "gmwm", "avlr", "seed", "max_tau_c"], required=["methods"])
-    m = sec.get("methods")
-    methods = list(METHODS) if m == "both" else ([m] if isinstance(m, str) else m)
-    if not (isinstance(methods, list) and methods and all(isinstance(x, str) for x in methods)):
-        raise sec.error("methods", f"got {describe(m)}: expected gmwm, avlr, both or a list of them")
-    for x in methods:
-        if x not in METHODS:
-            close = difflib.get_close_matches(x, METHODS, n=1)
-            raise sec.error("methods", f"got {x!r}{f' (did you mean {close[0]!r}?)' if close else ''}: expected "
-                                       "gmwm, avlr or both")
+    sec.check_keys(["methods", "duration", "static", "gmwm", "avlr", "seed", "max_tau_c", "repeats"],
+                   required=["methods"])
     freq = float(traj.freq)
+    variants = _variants(sec, freq)
+    methods = tuple(m for m in METHODS if any(v[0] == m for v in variants.values()))
+    repeats = sec.number("repeats", 1, lo=1, integer=True)
     static = None
     duration = sec.number("duration", None, lo=0, lo_open=True) if "duration" in sec else None
     if "static" in sec:
@@ -688,9 +788,10 @@ def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> Ca
         except TorchinsError as e:
             raise sec.error("static", str(e)) from None
         _check_rate(sec, "static", static.freq, freq, p)
-        n = len(static) if duration is None else int(round(duration * freq))
-        if n > len(static):
-            raise sec.error("duration", f"got {duration:g} s: expected at most the recording's {static.duration:g} s")
+        n = len(static) // repeats if duration is None else int(round(duration * freq))
+        if n * repeats > len(static):
+            raise sec.error("duration", f"{repeats} draw(s) of {n / freq:g} s: expected at most the recording's "
+                                        f"{static.duration:g} s in all (draws are consecutive windows)")
         n_samples = n
     else:
         if truth[0][0] is None:
@@ -702,26 +803,11 @@ def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> Ca
         n_samples = int(round(duration * freq))
     if n_samples < 64:
         raise sec.error("duration", f"{n_samples} samples: expected at least 64 samples for a wavelet variance")
-    g = sec.section("gmwm")
-    g.check_keys(["gyro", "accel", "n_starts", "weights", "robust"])
-    gm = {}
-    if "gmwm" in methods:
-        for sensor in ("gyro", "accel"):
-            if sensor not in g:
-                raise g.error(sensor, "missing: expected the model structure to fit, e.g. 'WN + AR1'")
-            gm[sensor] = _model(g, sensor, freq, structure=True)
-        gm["n_starts"] = g.number("n_starts", 200, lo=1, integer=True)
-        gm["weights"] = g.string("weights", "ci", choices=["ci", "diag"])
-        gm["robust"] = g.boolean("robust", False)
-    elif g.data:
-        raise sec.error("gmwm", "given but gmwm is not among the methods")
-    a = sec.section("avlr")
-    a.check_keys(["gyro", "accel"])
-    av = {}
-    if "avlr" in methods:
-        av = {s: _avlr_setting(a, s) for s in ("gyro", "accel")}
-    elif a.data:
-        raise sec.error("avlr", "given but avlr is not among the methods")
+    for k in METHODS:
+        if sec.get(k) and k not in methods:
+            raise sec.error(k, f"given but {k} is not among the methods")
+    gm = next((v[1] for v in variants.values() if v[0] == "gmwm"), {})
+    av = next((v[1] for v in variants.values() if v[0] == "avlr"), {})
     cal_seed = sec.number("seed", seed, lo=0, integer=True)
     cap = sec.get("max_tau_c")
     if cap is not None and cap != "recording":
@@ -729,21 +815,21 @@ def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> Ca
         if cap is None:
             raise sec.error("max_tau_c", f"got {describe(sec.get('max_tau_c'))}: expected a time in s, 'recording' "
                                          "or null")
-    return CalibrationSpec(methods=tuple(methods), n_samples=n_samples, static=static, gmwm=gm, avlr=av,
-                           seed=cal_seed, max_tau_c=cap)
+    return CalibrationSpec(methods=methods, n_samples=n_samples, static=static, gmwm=gm, avlr=av,
+                           seed=cal_seed, max_tau_c=cap, variants=variants, repeats=repeats)
 
 
 def _filters(sec: Section, calib: CalibrationSpec | None, truth, freq: float) -> dict:
     filters = {}
-    for m in (calib.methods if calib else ()):
-        filters[METHOD_LABELS[m]] = FilterSpec(METHOD_LABELS[m], m)
+    for label, (method, settings) in (calib.variants.items() if calib else ()):
+        filters[label] = FilterSpec(label, method, options=settings)
     for fname in sec.data:
         if not isinstance(fname, str):
             raise sec.error(str(fname), f"filter name {fname!r} is read as {type(fname).__name__}: expected a string "
                                         f"(quote it: '{fname}')")
         name = fname
         if name in filters:
-            raise sec.error(name, f"the name {name!r} is taken by the calibrated filter of calibration.methods")
+            raise sec.error(name, f"the name {name!r} is taken by a calibrated filter of calibration.methods")
         v = sec.get(fname)
         if v == "truth":
             if truth[0][0] is None:
@@ -767,26 +853,39 @@ def _filters(sec: Section, calib: CalibrationSpec | None, truth, freq: float) ->
     return filters
 
 
+def _pair(sec: Section, c, names: list) -> list:
+    if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, str) for x in c)):
+        raise sec.error("compare", f"got {describe(c)}: expected two filter names [A, B] (relative error A / B) or "
+                                   "a list of such pairs")
+    for x in c:
+        if x not in names:
+            close = difflib.get_close_matches(x, names, n=1)
+            raise sec.error("compare", f"{x!r} is not a filter{f' (did you mean {close[0]!r}?)' if close else ''}"
+                                       f": expected one of {', '.join(names)}")
+    if c[0] == c[1]:
+        raise sec.error("compare", f"got {c}: expected two different filters (relative error A / B)")
+    return list(c)
+
+
 def _outputs(sec: Section, filters: dict) -> dict:
-    sec.check_keys(["compare", "level", "alpha", "runs"])
+    sec.check_keys(["compare", "level", "alpha", "runs", "windows"])
     names = list(filters)
     c = sec.get("compare")
     if c is None:
-        compare = ["AVLR", "GMWM"] if {"AVLR", "GMWM"} <= set(names) else (names[:2] if len(names) >= 2 else None)
+        pairs = [[f, "GMWM"] for f in names if f != "GMWM" and filters[f].calibrated] if "GMWM" in names else []
+        pairs.sort(key=lambda p: p != ["AVLR", "GMWM"])  # the paper's pair first
+        pairs = pairs or ([names[:2]] if len(names) >= 2 else [])
+    elif isinstance(c, list) and c and all(isinstance(x, list) for x in c):
+        pairs = [_pair(sec, x, names) for x in c]
     else:
-        if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, str) for x in c)):
-            raise sec.error("compare", f"got {describe(c)}: expected two filter names [A, B] (relative error A / B)")
-        for x in c:
-            if x not in names:
-                close = difflib.get_close_matches(x, names, n=1)
-                raise sec.error("compare", f"{x!r} is not a filter{f' (did you mean {close[0]!r}?)' if close else ''}"
-                                           f": expected one of {', '.join(names)}")
-        if c[0] == c[1]:
-            raise sec.error("compare", f"got {c}: expected two different filters (relative error A / B)")
-        compare = list(c)
-    return dict(compare=compare, level=sec.number("level", 0.7, lo=0, hi=1, lo_open=True, hi_open=True),
+        pairs = [_pair(sec, c, names)]
+    w = sec.section("windows")
+    w.check_keys(["converge", "after"])
+    windows = dict(converge=w.number("converge", 60.0, lo=0), after=w.number("after", 60.0, lo=0, lo_open=True))
+    return dict(compare=pairs[0] if pairs else None, pairs=pairs,
+                level=sec.number("level", 0.7, lo=0, hi=1, lo_open=True, hi_open=True),
                 alpha=sec.number("alpha", 0.05, lo=0, hi=1, lo_open=True, hi_open=True),
-                runs=sec.boolean("runs", False))
+                runs=sec.boolean("runs", False), windows=windows)
 
 
 def random_generator(device: str) -> str:
@@ -869,8 +968,6 @@ def load_scenario(config: str | pathlib.Path, n_runs: int | None = None, seed: i
 
 def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
     """Validate the data of a scenario file read from `path` (relative paths resolve against its folder)."""
-    from .ekf import InitialError
-
     path = pathlib.Path(path)
     root = Section(data, str(path))
     base = path.resolve().parent
@@ -888,27 +985,41 @@ def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
     threads = root.number("threads", 1, lo=1, integer=True)  # an explicit null keeps torch's choice
     shared_gain = root.boolean("shared_gain", False)
 
+    conventions = root.string("conventions", "realistic", choices=list(PRESETS))
+    preset = PRESETS[conventions]
+    truth_start = _truth_start(root.section("initial"), preset)
     traj = _trajectory(root.section("trajectory"), base, hashes)
     output_rate = _dividing_rate(root, "output_rate", 1.0, traj.freq)
     gnss = _gnss(root.section("gnss"), traj)
     inst, selected, axis, unit = _instances(root.section("instances"))
-    truth = _truth(root.section("truth"), base, traj, inst, hashes)
+    truth = _truth(root.section("truth"), base, traj, inst, hashes, truth_start)
     calib = _calibration(root.section("calibration"), base, traj, truth, seed_, hashes)
     filters = _filters(root.section("filters"), calib, truth, float(traj.freq))
     outputs = _outputs(root.section("outputs"), filters)
-    ini = root.section("initial")
-    ini.check_keys(["position", "velocity", "attitude"])
-    initial = InitialError(position=ini.number("position", 1.0, lo=0, lo_open=True),
-                           velocity=ini.number("velocity", 0.1, lo=0, lo_open=True),
-                           attitude=ini.number("attitude", 0.01, lo=0, lo_open=True))
+    initial, sensor_p0 = _initial(root.section("initial"), preset)
     return Scenario(
         name=name, trajectory=traj, gnss=gnss, truth_models=[t[0] for t in truth], noise=[t[1] for t in truth],
         truth_text=[t[2] for t in truth], instances=inst, selected=selected, axis=axis, unit=unit,
-        calibration=calib, filters=filters, initial=initial, n_runs=n_runs_, seed=seed_, output_rate=output_rate,
+        calibration=calib, filters=filters, initial=initial, sensor_p0=sensor_p0, truth_start=truth_start,
+        conventions=conventions, n_runs=n_runs_, seed=seed_, output_rate=output_rate,
         device=device_, dtype=dtype, chunk_size=chunk, threads=threads, shared_gain=shared_gain, outputs=outputs,
         source=str(path), config=data,
         digest=_digest(data, hashes, random_generator(device_)),
     )
+
+
+def _truth_start(ini: Section, preset: dict) -> str:
+    """`initial.truth`: how the truth's Gauss-Markov states start (stationary | zero), default the preset's."""
+    return ini.string("truth", preset["truth"], choices=list(TRUTH_STARTS))
+
+
+def _initial(ini: Section, preset: dict):
+    """(InitialError, filter sensor rule) of the `initial` section, defaults from the conventions preset."""
+    from .ekf import InitialError
+
+    ini.check_keys(["position", "velocity", "attitude", "sensors", "truth"])
+    initial = InitialError(**{k: ini.number(k, preset[k], lo=0) for k in ("position", "velocity", "attitude")})
+    return initial, check_sensor_rule(ini.get("sensors", preset["sensors"]), ini._loc("sensors"))
 
 
 def default_out(sc: Scenario) -> pathlib.Path:

@@ -3,14 +3,14 @@
 static recording -> `wavelet_variance` / `allan_variance` -> `gmwm` (+ `rank_models`, `select_model`) or
 `avlr` / `avlr_auto` -> a `torchins.processes` model for the noise generator and the filter.
 """
-from .avlr import AVLRResult, avlr, avlr_auto
+from .avlr import AVLRResult, avlr, avlr_auto, turn_on_bias
 from .gmwm import BootstrapResult, GMWMResult, gmwm, gmwm_bootstrap, objective_at
 from .selection import ModelRanking, rank_models, select_model, submodels, wic
 from .variance import (AllanVariance, WaveletVariance, allan_variance, load_av_json, load_wv_json,
                        wavelet_variance)
 
 __all__ = ["AVLRResult", "AllanVariance", "BootstrapResult", "GMWMResult", "ModelRanking", "WaveletVariance",
-           "allan_variance", "avlr", "avlr_auto", "calibrate_command", "gmwm", "gmwm_bootstrap", "load_av_json",
+           "allan_variance", "avlr", "avlr_auto", "turn_on_bias", "calibrate_command", "gmwm", "gmwm_bootstrap", "load_av_json",
            "load_wv_json", "objective_at", "plot_av", "plot_wv", "rank_models", "select_model", "submodels",
            "wavelet_variance", "wic"]
 

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from ..errors import TorchinsError, bad_input
-from ..processes import AR1, DR, QN, RW, WN, Sum
+from ..processes import AR1, DR, QN, RC, RW, WN, Sum
 from .variance import AllanVariance, check_freq
 
 _SLOPE = {"qn": -1.0, "wn": -0.5, "bi": 0.0, "rw": 0.5, "dr": 1.0}
@@ -189,15 +189,23 @@ def _pick_run(runs, last: bool):
     return max(runs, key=lambda r: r[1] - r[0])
 
 
-def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.25, n: int | None = None) -> AVLRResult:
+AUTO_RULES = ("short", "long")
+
+
+def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.25, n: int | None = None,
+              rule: str = "short") -> AVLRResult:
     """AVLR with automatic regions for the usual white noise + random walk model, so studies run unattended.
 
     Rule (only levels whose ADEV relative error ``1 / sqrt(2 (n/m - 1))`` is at most `max_rel_error` count):
       1. local log-log slopes of the ADEV at each level, by central differences (one-sided at the ends);
-      2. WN region: among the runs of levels before the ADEV minimum whose slope lies within `slope_tol` of
-         -1/2, the first one of at least two levels (white noise shows at short taus; a correlated process
-         also falls with slope -1/2 beyond its correlation time); RW region: the last such run within
-         `slope_tol` of +1/2 after the minimum; a lone level when no run is longer;
+      2. WN region, by `rule`:
+         - "short" (default): among the runs of levels before the ADEV minimum whose slope lies within
+           `slope_tol` of -1/2, the first one of at least two levels (white noise shows at short taus);
+         - "long": the last run of at least two levels anywhere whose slope lies within `slope_tol` of -1/2
+           (a Gauss-Markov process also falls with slope -1/2 beyond its correlation time, so this line
+           carries the long-term power of the correlated noise), else the "short" choice.
+         RW region: the last run within `slope_tol` of +1/2 after the minimum; a lone level when no run is
+         longer. The two rules agree whenever the ADEV has a single -1/2 line (white noise + random walk).
       3. a missing run is replaced by the tangent from below: N = min of ``adev sqrt(tau)`` over the levels up
          to the minimum, K = min of ``adev sqrt(3 / tau)`` over the levels from the minimum (the steepest line
          of that slope that stays under the curve); `notes` says when that happened.
@@ -205,6 +213,8 @@ def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.2
     `n` (series length) is needed for the reliability cut when `av` is a (taus, variance) pair; without it all
     levels count.
     """
+    if rule not in AUTO_RULES:
+        raise bad_input("avlr_auto", "rule", rule, " or ".join(repr(r) for r in AUTO_RULES))
     taus, var, freq = _levels(av, freq)
     if isinstance(av, AllanVariance):
         n = av.n
@@ -217,7 +227,13 @@ def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.2
     imin = int(np.argmin(a))
     coef, regions, notes = {}, {}, []
     for proc, lo, hi in (("wn", 0, imin + 1), ("rw", imin, t.size)):
-        run = _pick_run(_runs(np.abs(slope - _SLOPE[proc]) <= slope_tol, lo, hi), last=proc == "rw")
+        ok = np.abs(slope - _SLOPE[proc]) <= slope_tol
+        run = _pick_run(_runs(ok, lo, hi), last=proc == "rw")
+        if proc == "wn" and rule == "long":
+            long = [r for r in _runs(ok, 0, t.size) if r[1] - r[0] >= 2]
+            if long:
+                run = long[-1]
+                notes.append(f"WN from the long-scale -1/2 line, tau {t[run[0]]:g} .. {t[run[1] - 1]:g} s")
         if run is not None:
             regions[proc] = (float(t[run[0]]), float(t[run[1] - 1]))
             idx = np.arange(t.size)
@@ -229,3 +245,19 @@ def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.2
             coef[proc] = _fit_line(t, a, np.arange(t.size) == k, proc)
             notes.append(f"no {proc.upper()} slope region found: tangent from below at tau = {t[k]:g} s")
     return _assemble(coef, regions, t, a, freq, None, notes)
+
+
+def turn_on_bias(x, model: Sum) -> RC | None:
+    """A random constant (turn-on bias) sized from a static recording: RC(sigma2 = var(x) - the white noise's
+    sigma2 of `model`), or None when that is not positive.
+
+    An AVLR white noise + random walk model has no state for the offset a correlated sensor error holds when
+    the filter starts; the recording's variance beyond its white noise is that offset's spread (exactly, for
+    a stationary Gauss-Markov error observed much longer than its correlation time). x: (T,) one channel in
+    its unit (rad/s or m/s^2)."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 1 or x.size < 2:
+        raise bad_input("turn_on_bias", "x", x.shape, "one channel (T,) with T >= 2")
+    white = sum(float(t.sigma2) for t in model if t.name == "WN")
+    v = float(np.var(x)) - white
+    return RC(sigma2=v) if v > 0 else None

@@ -48,28 +48,33 @@ class CalibrationData:
 _CAL_CACHE: dict = {}
 
 
-def calibration_data(sc, instance: int) -> CalibrationData:
-    """The calibration recording of `instance` (cached: the filters of one instance share it)."""
+def calibration_data(sc, instance: int, draw: int = 0) -> CalibrationData:
+    """Calibration recording `draw` of `instance` (cached: the filters of one draw share it). Synthetic: sampled
+    from the true model with seed `calibration.seed_of(draw)`; real: the draw-th window of n_samples."""
     from ..calibration import allan_variance, wavelet_variance
 
     cal = sc.calibration
-    key = (sc.digest, instance if cal.static is None else -1)
+    key = (sc.digest, instance if cal.static is None else -1, draw)
     hit = _CAL_CACHE.get(key)
     if hit is not None:
         return hit
     freq = float(sc.trajectory.freq)
     n = cal.n_samples
     if cal.static is not None:
-        x = torch.cat([cal.static.gyro[:n].T, cal.static.accel[:n].T], 0).numpy()
-        source = f"static recording {cal.static.name} ({n} samples, {n / freq:g} s)"
+        w = slice(draw * n, (draw + 1) * n)
+        x = torch.cat([cal.static.gyro[w].T, cal.static.accel[w].T], 0).numpy()
+        source = (f"static recording {cal.static.name} ({n} samples, {n / freq:g} s"
+                  + (f" from sample {draw * n})" if draw else ")"))
     else:
         m = sc.truth_models[instance]
-        parts = [getattr(m, s).sample([0], n, seed=cal.seed, tag=f"{CALIBRATION_TAG}/{s}")[0].T
-                 for s in ("gyro", "accel")]
+        stationary = sc.truth_start == "stationary"
+        parts = [getattr(m, s).sample([0], n, seed=cal.seed_of(draw), tag=f"{CALIBRATION_TAG}/{s}",
+                                      stationary=stationary)[0].T for s in ("gyro", "accel")]
         x = torch.cat(parts, 0).numpy()
-        source = f"synthetic static series sampled from the true model ({n} samples, {n / freq:g} s)"
+        source = (f"synthetic static series sampled from the true model ({n} samples, {n / freq:g} s, "
+                  f"{'zero' if not stationary else 'stationary'} start, draw {draw})")
     x = np.ascontiguousarray(x, dtype=np.float64)
-    robust = bool(cal.gmwm.get("robust", False))
+    robust = any(v[1].get("robust", False) for v in cal.variants.values() if v[0] == "gmwm")
     wv = wavelet_variance(x, freq, robust=robust)
     av = allan_variance(x, freq)
     data = CalibrationData(x=x, wv=wv, av=av, source=source)
@@ -78,14 +83,13 @@ def calibration_data(sc, instance: int) -> CalibrationData:
     return data
 
 
-def fit_gmwm(sc, data: CalibrationData):
-    """GMWM fit of the configured structures to the 6 channels -> (ImuModel, info)."""
+def fit_gmwm(sc, data: CalibrationData, g: dict, seed: int):
+    """GMWM fit of the structures of settings `g` to the 6 channels -> (ImuModel, info)."""
     from ..calibration import gmwm
     from ..statespace import ImuModel
 
-    g = sc.calibration.gmwm
     structures = list(g["gyro"].axes) + list(g["accel"].axes)
-    res = gmwm(data.wv, structures, n_starts=g["n_starts"], weights=g["weights"], seed=sc.calibration.seed)
+    res = gmwm(data.wv, structures, n_starts=g["n_starts"], weights=g["weights"], seed=seed)
     model = ImuModel(gyro=list(res.models[:3]), accel=list(res.models[3:]))
     info = dict(method="gmwm", structures=[s.to_string() for s in structures],
                 objective=[float(v) for v in res.objective.reshape(-1)],
@@ -93,20 +97,26 @@ def fit_gmwm(sc, data: CalibrationData):
     return model, info
 
 
-def fit_avlr(sc, data: CalibrationData):
-    """AVLR fit per channel (automatic white noise + random walk regions, or the configured ones)."""
-    from ..calibration import avlr, avlr_auto
+def fit_avlr(sc, data: CalibrationData, a: dict, seed: int):
+    """AVLR fit per channel with settings `a` (automatic regions by `a["rule"]`, or the configured ones; a
+    turn-on bias term sized from the recording when `a["turn_on_bias"]`)."""
+    from ..calibration import avlr, avlr_auto, turn_on_bias
+    from ..processes import Sum
     from ..statespace import ImuModel
 
-    fits = []
+    fits, models = [], []
     for i in range(6):
-        setting = sc.calibration.avlr["gyro" if i < 3 else "accel"]
+        setting = a["gyro" if i < 3 else "accel"]
         try:
-            fits.append(avlr_auto(data.av[i]) if setting == "auto" else avlr(data.av[i], **setting))
+            fit = avlr_auto(data.av[i], rule=a["rule"]) if setting == "auto" else avlr(data.av[i], **setting)
         except TorchinsError as e:
             raise TorchinsError(f"AVLR of {CHANNELS[i]}: {e}") from None
-    model = ImuModel(gyro=[f.model for f in fits[:3]], accel=[f.model for f in fits[3:]])
-    info = dict(method="avlr", coefficients=[f.coefficients for f in fits],
+        fits.append(fit)
+        rc = turn_on_bias(data.x[i], fit.model) if a["turn_on_bias"] else None
+        models.append(fit.model if rc is None else Sum(list(fit.model) + [rc]))
+    model = ImuModel(gyro=models[:3], accel=models[3:])
+    info = dict(method="avlr", rule=a["rule"] if "auto" in (a["gyro"], a["accel"]) else "regions",
+                turn_on_bias=a["turn_on_bias"], coefficients=[f.coefficients for f in fits],
                 regions=[{k: list(v) for k, v in f.regions.items()} for f in fits], notes=[list(f.notes) for f in fits])
     return model, info
 
@@ -151,16 +161,18 @@ def long_memory_warnings(model, n_samples: int, freq: float) -> list[str]:
     return out
 
 
-def filter_model(sc, instance: int, name: str):
+def filter_model(sc, instance: int, name: str, draw: int | None = None):
     """(filter ImuModel, calibration info or None, CalibrationData or None) of a cell."""
     spec = sc.filters[name]
     if spec.kind == "model":
         return spec.model, None, None
     if spec.kind == "truth":
         return sc.truth_models[instance], None, None
-    data = calibration_data(sc, instance)
-    model, info = FITS[spec.kind](sc, data)
+    draw = draw or 0
+    data = calibration_data(sc, instance, draw)
+    model, info = FITS[spec.kind](sc, data, spec.options, sc.calibration.seed_of(draw))
     info["data"] = data.source
+    info["draw"] = draw
     freq = float(sc.trajectory.freq)
     cap = sc.calibration.max_tau_c
     if cap is not None:
@@ -171,6 +183,27 @@ def filter_model(sc, instance: int, name: str):
 
 
 # ------------------------------------------------------------------------------------------ statistics
+def run_windows(result, level: float, outages, windows: dict) -> tuple[list, dict]:
+    """(window names, arrays) of per-run window means (`torchins.study.uncertainty`), each (W, N):
+    win_position (m, mean absolute error over the 3 axes), win_orientation (rad, likewise),
+    win_orientation_axis (W, N, 3) rad (roll, pitch, yaw axes of the body frame), win_coverage (fraction of
+    the window's epochs whose NEES lies inside the `level` ellipsoid)."""
+    from scipy.stats import chi2
+
+    from .. import metrics
+    from .uncertainty import run_window_means, window_masks
+
+    masks = window_masks(result.times.numpy(), [(o.start, o.end) for o in outages], windows["converge"],
+                         windows["after"])
+    pos = result.position_error.detach().abs().cpu().numpy()  # (N, E, 3) m
+    att = result.orientation_error.detach().abs().cpu().numpy()  # (N, E, 3) rad
+    inside = (metrics.nees(result).detach().cpu().numpy() <= chi2.ppf(level, 6)).astype(np.float64)
+    axis = np.stack([run_window_means(att[..., k], masks) for k in range(3)], -1) if masks else np.zeros((0, 0, 3))
+    return list(masks), dict(win_position=run_window_means(pos.mean(-1), masks),
+                             win_orientation=run_window_means(att.mean(-1), masks),
+                             win_orientation_axis=axis, win_coverage=run_window_means(inside, masks))
+
+
 def summarise(result, level: float, alpha: float, outages) -> dict:
     """Summary arrays of a `MonteCarloResult` (see `torchins.study.store` for names, shapes and units)."""
     from .. import metrics
@@ -206,25 +239,27 @@ def _variances(sc, instance: int, model, data: CalibrationData | None) -> dict:
                 av_tau=data.av.taus.numpy(), av_empirical=data.av.variance.numpy())
 
 
-def run_cell(sc, instance: int, name: str, progress: Callable | None = None):
-    """Run one cell -> (arrays, metadata, MonteCarloResult)."""
+def run_cell(sc, instance: int, name: str, progress: Callable | None = None, draw: int | None = None):
+    """Run one cell (calibration `draw` of a calibrated filter) -> (arrays, metadata, MonteCarloResult)."""
     from ..montecarlo import monte_carlo
 
     t_start = time.perf_counter()
-    model, info, data = filter_model(sc, instance, name)
+    model, info, data = filter_model(sc, instance, name, draw)
     t_cal = time.perf_counter() - t_start
     t1 = time.perf_counter()
     res = monte_carlo(sc.trajectory, sc.noise[instance], model, sc.gnss, n_runs=sc.n_runs, seed=sc.seed,
                       device=sc.device, dtype=sc.dtype, output_rate=sc.output_rate, chunk_size=sc.chunk_size,
-                      p0=sc.initial, progress=progress if progress is not None else False, threads=sc.threads,
+                      p0=sc.initial, sensor_p0=sc.sensor_p0, progress=progress if progress is not None else False, threads=sc.threads,
                       shared_gain=sc.shared_gain)
     t_mc = time.perf_counter() - t1
     arrays = summarise(res, sc.outputs["level"], sc.outputs["alpha"], sc.gnss.outages)
     arrays.update(_variances(sc, instance, model, data))
+    win_names, win = run_windows(res, sc.outputs["level"], sc.gnss.outages, sc.outputs["windows"])
+    arrays.update(win)
     steps = sc.n_runs * (len(sc.trajectory) - 1)
     meta = dict(
         status="ok", digest=sc.digest, instance=instance, parameters=sc.instances[instance], filter=name,
-        kind=sc.filters[name].kind,
+        draw=draw, kind=sc.filters[name].kind, windows=win_names,
         filter_model={"gyro": model.gyro.to_string(), "accel": model.accel.to_string()},
         truth=sc.truth_text[instance], calibration=info, n_runs=sc.n_runs, seed=sc.seed,
         wall_s=dict(calibration=t_cal, monte_carlo=t_mc, total=time.perf_counter() - t_start),
@@ -254,6 +289,7 @@ class CellTask:
     filter: str
     cell: str
     out: str
+    draw: int | None = None
 
 
 _SCENARIOS: dict = {}
@@ -284,11 +320,11 @@ def execute(task: CellTask, progress: Callable | None = None) -> dict:
     t0 = time.perf_counter()
     try:
         sc = _scenario(task)
-        arrays, meta, res = run_cell(sc, task.instance, task.filter, progress)
+        arrays, meta, res = run_cell(sc, task.instance, task.filter, progress, task.draw)
         store.write_cell(task.cell, arrays, meta, result=res if sc.outputs["runs"] else None)
         return meta
     except (TorchinsError, RuntimeError, ValueError, FloatingPointError, torch.linalg.LinAlgError) as e:
-        meta = dict(status="failed", digest=task.digest, instance=task.instance, filter=task.filter,
+        meta = dict(status="failed", digest=task.digest, instance=task.instance, filter=task.filter, draw=task.draw,
                     error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=8),
                     wall_s=dict(total=time.perf_counter() - t0))
         store.write_cell(task.cell, None, meta)

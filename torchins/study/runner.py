@@ -31,13 +31,19 @@ def study_description(sc) -> dict:
     return dict(
         digest=sc.digest, name=sc.name, source=sc.source, config=sc.config,
         filters={n: f.kind for n, f in sc.filters.items()}, instances=sc.instances, axis=sc.axis, unit=sc.unit,
-        cells={sc.cell_id(i, f): [i, f] for i, f in sc.cells()},
+        cells={sc.cell_id(i, f, d): [i, f, d] for i, f, d in sc.cells()}, repeats=sc.repeats,
+        conventions=dict(preset=sc.conventions, truth=sc.truth_start, sensors=sc.sensor_p0,
+                         initial={k: getattr(sc.initial, k) for k in ("position", "velocity", "attitude")}),
+        windows=sc.outputs["windows"],
         outages=[[o.start, o.end] for o in sc.gnss.outages], compare=sc.outputs["compare"],
+        pairs=sc.outputs["pairs"],
         level=sc.outputs["level"], alpha=sc.outputs["alpha"], n_runs=sc.n_runs, seed=sc.seed,
         trajectory=dict(name=str(traj.name), t0=float(traj.t[0]), t1=float(traj.t[-1]), freq=float(traj.freq),
                         n_samples=len(traj)),
         calibration=None if sc.calibration is None else dict(
             methods=list(sc.calibration.methods), n_samples=sc.calibration.n_samples,
+            variants={k: dict(method=m, rule=o.get("rule"), turn_on_bias=o.get("turn_on_bias"))
+                      for k, (m, o) in sc.calibration.variants.items()},
             static=None if sc.calibration.static is None else sc.calibration.static.name),
     )
 
@@ -118,8 +124,8 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
     remember(sc)
     cells = sc.cells()
     todo = [CellTask(source=sc.source, config=sc.config, digest=sc.digest, instance=i, filter=f,
-                     cell=sc.cell_id(i, f), out=str(store.root))
-            for i, f in cells if not store.finished(sc.cell_id(i, f), sc.digest)]
+                     cell=sc.cell_id(i, f, d), out=str(store.root), draw=d)
+            for i, f, d in cells if not store.finished(sc.cell_id(i, f, d), sc.digest)]
     if progress and not callable(progress) and len(todo) < len(cells):
         sys.stderr.write(f"{store.root}: {len(cells) - len(todo)} of {len(cells)} cells already finished\n")
     bar = Eta(len(todo), progress)

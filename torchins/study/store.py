@@ -21,6 +21,9 @@ Layout of an output folder `OUT`:
         wv_tau (J,) s; wv_empirical, wv_ci_low, wv_ci_high (6, J): Haar wavelet variance of the calibration
         recording (channels gyro x, y, z, accel x, y, z; (rad/s)^2, (m/s^2)^2); wv_filter (6, J): the filter
         model's; wv_truth (6, J): the true model's (NaN where unknown); av_tau, av_empirical: Allan variance
+        win_position, win_orientation (W, N) m, rad; win_orientation_axis (W, N, 3) rad; win_coverage (W, N):
+        per-run means over the summary windows named by the cell's `windows` (`torchins.study.uncertainty`),
+        from which the report's Monte-Carlo intervals come
     OUT/cells/<cell>.result.npz   with outputs.runs: the full `torchins.MonteCarloResult`
     OUT/report.md, OUT/report.html, OUT/*.png    the report (`torchins.study.report`)
 
@@ -53,7 +56,7 @@ from ..files import SUFFIX, read_npz, temporary_prefix, write_npz, write_text
 
 STUDY_FORMAT = "torchins.study/1"
 CELL_FORMAT = "torchins.study.cell/1"
-INDEX_COLUMNS = ("cell", "instance", "filter", "kind", "status", "wall_s")
+INDEX_COLUMNS = ("cell", "instance", "filter", "draw", "kind", "status", "wall_s")
 
 
 def write_json(path: pathlib.Path, obj) -> None:
@@ -220,7 +223,7 @@ class Store:
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(list(INDEX_COLUMNS) + params)
         for m in cells:
-            w.writerow([m.get("cell"), m.get("instance"), m.get("filter"), m.get("kind"), m.get("status"),
+            w.writerow([m.get("cell"), m.get("instance"), m.get("filter"), m.get("draw"), m.get("kind"), m.get("status"),
                         f"{m.get('wall_s', {}).get('total', float('nan')):.3f}"]
                        + [repr(m.get("parameters", {}).get(k, "")) if k in m.get("parameters", {}) else ""
                           for k in params])
