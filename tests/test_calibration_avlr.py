@@ -90,3 +90,45 @@ def test_bad_input():
         avlr((av.taus, av.variance[0]), wn=(0.1, 1))
     with pytest.raises(TorchinsError, match="bi_model"):
         avlr(av[0], bi=(0.2, 2), bi_model="three AR1")
+
+
+def test_long_rule_takes_white_noise_from_the_long_scale_line_of_a_gauss_markov_peak():
+    """WN + one AR1 whose ADEV rises to a peak near 1.9 tau_c and falls with slope -1/2 beyond it: the short
+    rule takes white noise as the tangent at the first level, the long rule from the -1/2 line beyond the peak,
+    whose level is the AR1's long-term white-noise equivalent N^2 = 2 var tau_c (the AV of a GM process at
+    tau >> tau_c is 2 var tau_c / tau)."""
+    tau_c, var = 2.0, 5e-8
+    phi = math.exp(-1 / (tau_c * F))
+    model = WN(sigma2=1e-14) + parse_model(f"AR1(phi={phi!r}, sigma2={var * (1 - phi * phi)!r})")
+    taus, av = theoretical(model)
+    keep = taus < 1000  # as a recording of a few hours shows it: the ADEV's minimum is at the first level
+    av = (taus[keep], av[keep])
+    short, long = avlr_auto(av, freq=F), avlr_auto(av, freq=F, rule="long")
+    assert short.regions["wn"][1] <= TAUS[1]  # at the shortest scales (a tangent or the first levels)
+    assert long.regions["wn"][0] > 4 * tau_c  # beyond the peak (1.9 tau_c), where the slope is near -1/2
+    assert long.coefficients["N"] == pytest.approx(math.sqrt(2 * var * tau_c), rel=0.05)
+    assert any("long-scale" in n for n in long.notes)
+
+
+def test_rules_agree_without_a_correlated_process():
+    true = parse_model("WN(sigma2=1e-4) + RW(gamma2=1e-14)")
+    a, b = avlr_auto(theoretical(true), freq=F), avlr_auto(theoretical(true), freq=F, rule="long")
+    assert a.coefficients == b.coefficients and a.regions == b.regions
+    with pytest.raises(TorchinsError, match="rule"):
+        avlr_auto(theoretical(true), freq=F, rule="middle")
+
+
+def test_turn_on_bias_is_the_recording_variance_beyond_white_noise():
+    """A stationary AR1 recorded 500 correlation times: the RC variance estimates its stationary variance,
+    within the sampling error of a variance from ~250 effectively independent stretches (+-4 sd)."""
+    from torchins.calibration import turn_on_bias
+    from torchins.processes import AR1
+
+    phi, s2, wn = 0.99, 1e-6, 4e-6
+    ar = AR1(phi=phi, sigma2=s2)
+    x = (ar + WN(sigma2=wn)).sample([0], 50_000, seed=2)[0].numpy()
+    rc = turn_on_bias(x, WN(sigma2=wn) + RW(gamma2=1e-12))
+    var = s2 / (1 - phi**2)
+    n_eff = x.size * (1 - phi) / (1 + phi)
+    assert abs(float(rc.sigma2) / var - 1) < 4 * math.sqrt(2 / n_eff)
+    assert turn_on_bias(np.zeros(10), WN(sigma2=1.0)) is None

@@ -52,7 +52,7 @@ def test_paper_sweeps_at_reduced_size(capsys, tmp_path, shared_data, name):
     assert sorted(study["cells"]) == ["i000-AVLR", "i000-GMWM", "i011-AVLR", "i011-GMWM"]
     for f in ("wv_instances.png", "relative_error.png", "coverage_error.png", "nees.png", "report.md"):
         assert (out / f).is_file(), f
-    assert "Error of AVLR relative to GMWM" in text
+    assert "Mean error of AVLR relative to GMWM" in text
     z = np.load(out / "cells" / "i011-GMWM.npz")
     assert z["position_mean"].shape == (12,) and np.isfinite(z["position_mean"]).all()
     assert z["wv_truth"].shape == z["wv_filter"].shape == (6, z["wv_tau"].size)

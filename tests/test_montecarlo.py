@@ -225,7 +225,9 @@ def test_a_step_that_reuses_its_output_buffers_gives_the_same_results(monkeypatc
         return step
 
     traj = figure_eight(duration=5.0, freq=100.0, altitude_amplitude=3.0)
-    kw = dict(n_runs=3, backend="torch", output_rate=10.0)  # 10 Hz outputs, 2 Hz fixes, an outage
+    # 10 Hz outputs, 2 Hz fixes, an outage; one worker as `compile` takes, so that both runs step the same
+    # batch (batched kernels may round differently by batch size on some CPUs)
+    kw = dict(n_runs=3, backend="torch", output_rate=10.0, workers=1)
     eager = run(traj, **kw)
     monkeypatch.setattr(mc, "_compiled_step", buffered_step)
     reused = run(traj, compile=True, **kw)

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from ..errors import TorchinsError, bad_input
-from ..processes import AR1, DR, QN, RC, RW, WN, Sum
+from ..processes import AR1, DR, QN, RC, RW, WN, Sum, as_sum
 from .variance import AllanVariance, check_freq
 
 _SLOPE = {"qn": -1.0, "wn": -0.5, "bi": 0.0, "rw": 0.5, "dr": 1.0}
@@ -247,7 +247,7 @@ def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.2
     return _assemble(coef, regions, t, a, freq, None, notes)
 
 
-def turn_on_bias(x, model: Sum) -> RC | None:
+def turn_on_bias(x, model) -> RC | None:
     """A random constant (turn-on bias) sized from a static recording: RC(sigma2 = var(x) - the white noise's
     sigma2 of `model`), or None when that is not positive.
 
@@ -258,6 +258,6 @@ def turn_on_bias(x, model: Sum) -> RC | None:
     x = np.asarray(x, dtype=np.float64)
     if x.ndim != 1 or x.size < 2:
         raise bad_input("turn_on_bias", "x", x.shape, "one channel (T,) with T >= 2")
-    white = sum(float(t.sigma2) for t in model if t.name == "WN")
+    white = sum(float(t.sigma2) for t in as_sum(model) if t.name == "WN")
     v = float(np.var(x)) - white
     return RC(sigma2=v) if v > 0 else None

@@ -4,8 +4,11 @@
 after a study runs elsewhere; it writes the figures `out/*.png` (names in `FIGURES`), `out/report.md` and
 `out/report.html` (the same content, figures embedded as PNG data) and returns the Markdown text.
 
-Windows used by the tables (times relative to the start of the first GNSS outage, of length L): "GNSS" are
-the epochs outside every outage, "outage" those in [0, L), "after" those in [L, 2L).
+Windows used by the tables (`torchins.study.uncertainty`): "before" from `outputs.windows.converge` s after the
+start to the first outage, "outage", and "after" (`outputs.windows.after` s after each outage). Every ratio and
+coverage error in the tables is a window mean with its 95% Monte-Carlo interval (from the per-run window means
+stored with each cell); with repeated calibration draws, the median and range over the draws, and how many draws
+are significant each way.
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ import numpy as np
 from ..errors import TorchinsError
 from ..files import write_text
 from .store import Store
+from .uncertainty import Estimate, mean_interval, ratio_interval, window_masks
 
 DEG = 180.0 / math.pi
 CHANNELS = ("gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z")
@@ -62,11 +66,29 @@ class StudyData:
     def param(self, i: int) -> float:
         return float(self.study["instances"][i][self.study["axis"]]) if self.is_sweep else float(i)
 
-    def cell(self, i: int, f: str) -> str | None:
+    def cell(self, i: int, f: str, draw: int | None = None) -> str | None:
+        """The cell of instance i and filter f: of calibration `draw` (None: the first draw, or the only cell
+        of a fixed filter)."""
+        best = None
         for c, m in self.cells.items():
             if m["instance"] == i and m["filter"] == f:
-                return c
-        return None
+                d = m.get("draw")
+                if d == draw or (draw is None and (d or 0) == 0):
+                    return c
+                if draw is None and (best is None or (d or 0) < best[0]):
+                    best = (d or 0, c)
+        return None if best is None else best[1]
+
+    def draws(self, i: int, f: str) -> list:
+        """The calibration draws present for instance i and filter f ([None] for a fixed filter)."""
+        return sorted({m.get("draw") for m in self.cells.values() if m["instance"] == i and m["filter"] == f},
+                      key=lambda d: -1 if d is None else d)
+
+    @property
+    def pairs(self) -> list:
+        """The [A, B] pairs compared (relative error A / B) whose filters both have cells."""
+        pairs = self.study.get("pairs") or ([self.study["compare"]] if self.study.get("compare") else [])
+        return [list(p) for p in pairs if all(x in self.filters for x in p)]
 
     def stack(self, f: str, key: str, instances=None) -> np.ndarray:
         """(n, ...) array of `key` of filter `f` over instances (NaN where a cell is missing)."""
@@ -111,17 +133,9 @@ def load_study(out) -> StudyData:
 
 # ------------------------------------------------------------------------------------------------ statistics
 def windows(data: StudyData) -> dict:
-    """Boolean masks (E,) of the GNSS, outage and after windows (module docstring)."""
-    t, times = data.t_rel(), data.times()
-    gnss = np.ones_like(t, dtype=bool)
-    for a, b in data.study.get("outages") or []:
-        gnss &= ~((times >= a) & (times < b))
-    out = {"GNSS": gnss}
-    if data.outage is not None:
-        L = data.outage[1]
-        out["outage"] = (t >= 0) & (t < L)
-        out["after"] = (t >= L) & (t < 2 * L)
-    return out
+    """Boolean masks (E,) of the before, outage and after windows (module docstring)."""
+    w = data.study.get("windows") or {"converge": 60.0, "after": 60.0}
+    return window_masks(data.times(), data.study.get("outages") or [], w["converge"], w["after"])
 
 
 def _mean(x: np.ndarray, mask: np.ndarray) -> float:
@@ -166,6 +180,192 @@ def relative_stats(data: StudyData, a: str, b: str) -> list[dict]:
         r["att_max"] = 100 * float(np.nanmax(ro[k]))
         rows.append(r)
     return rows
+
+
+# ------------------------------------------------------------------------------------------------ intervals
+def _window_arrays(data: StudyData, cell: str, key: str) -> dict:
+    """{window: per-run values (N,)} of stored array `key` ("win_position", "win_orientation",
+    "win_coverage", or "win_orientation_axis:k" for body axis k) of a cell; {} for cells without them."""
+    names = data.cells[cell].get("windows") or []
+    base, _, axis = key.partition(":")
+    arrays = data.arrays(cell)
+    if base not in arrays or len(names) != len(arrays[base]):
+        return {}
+    v = arrays[base]
+    return {w: (v[j] if not axis else v[j][:, int(axis)]) for j, w in enumerate(names)}
+
+
+def _paired_cells(data: StudyData, i: int, a: str, b: str) -> list:
+    """[(draw, cell of a, cell of b)] of instance i: a calibrated filter's draw against the same draw of the
+    other, or against the other's only cell when that one is fixed."""
+    da, db = data.draws(i, a), data.draws(i, b)
+    draws = sorted({d for d in da + db if d is not None}) or [None]
+    out = []
+    for d in draws:
+        ca, cb = data.cell(i, a, d if d in da else None), data.cell(i, b, d if d in db else None)
+        if ca is not None and cb is not None:
+            out.append((d, ca, cb))
+    return out
+
+
+def ratio_estimates(data: StudyData, a: str, b: str, key: str = "win_position") -> list[dict]:
+    """Per instance: {"instance", "param", window: [Estimate of 100 mean(a) / mean(b) per draw]} (%), with the
+    paired delta-method interval (`torchins.study.uncertainty.ratio_interval`)."""
+    rows = []
+    for i in data.instances:
+        r = {"instance": i, "param": data.param(i)}
+        for _, ca, cb in _paired_cells(data, i, a, b):
+            wa, wb = _window_arrays(data, ca, key), _window_arrays(data, cb, key)
+            for w in wa:
+                if w in wb:
+                    r.setdefault(w, []).append(ratio_interval(wa[w], wb[w]).scaled(100))
+        rows.append(r)
+    return rows
+
+
+def coverage_estimates(data: StudyData, f: str) -> list[dict]:
+    """Per instance: {"instance", "param", window: [Estimate of the coverage error per draw]} in percentage
+    points (window-mean coverage minus the level; negative = over-confident)."""
+    level = float(data.study["level"])
+    rows = []
+    for i in data.instances:
+        r = {"instance": i, "param": data.param(i)}
+        for d in data.draws(i, f):
+            c = data.cell(i, f, d)
+            for w, v in _window_arrays(data, c, "win_coverage").items():
+                r.setdefault(w, []).append(mean_interval(v).scaled(100, -100 * level))
+        rows.append(r)
+    return rows
+
+
+def error_estimates(data: StudyData, f: str, key: str = "win_position", scale: float = 1.0) -> list[dict]:
+    """Per instance: {"instance", "param", window: [Estimate of the window-mean error per draw]} (x scale)."""
+    rows = []
+    for i in data.instances:
+        r = {"instance": i, "param": data.param(i)}
+        for d in data.draws(i, f):
+            for w, v in _window_arrays(data, data.cell(i, f, d), key).items():
+                r.setdefault(w, []).append(mean_interval(v).scaled(scale))
+        rows.append(r)
+    return rows
+
+
+def spread(es: list, ref: float) -> dict:
+    """Median, range and significance over the draws' estimates: n_above / n_below = draws whose interval lies
+    entirely above / below `ref`."""
+    v = np.array([e.value for e in es], dtype=float)
+    return dict(median=float(np.median(v)), lo=float(v.min()), hi=float(v.max()), k=len(es),
+                above=sum(e.low > ref for e in es), below=sum(e.high < ref for e in es))
+
+
+def fmt_estimates(es: list | None, ref: float | None, fmt: str = ".0f") -> str:
+    """One draw: "value (low to high)"; several: "median [lowest to highest] n_above+/n_below-" (see `spread`;
+    ref None: without the counts)."""
+    if not es:
+        return "-"
+    if len(es) == 1:
+        e = es[0]
+        return f"{_f(e.value, fmt)} ({_f(e.low, fmt)} to {_f(e.high, fmt)})"
+    sp = spread(es, 0.0 if ref is None else ref)
+    counts = "" if ref is None else f" {sp['above']}+/{sp['below']}-"
+    return f"{_f(sp['median'], fmt)} [{_f(sp['lo'], fmt)} to {_f(sp['hi'], fmt)}]{counts}"
+
+
+def _interval_note(data: StudyData) -> str:
+    k = max((len(data.draws(i, f)) for i in data.instances for f in data.filters), default=1)
+    base = ("Window means with their 95% Monte-Carlo intervals (delta method over the runs; ratios paired on the "
+            "same noise realisations)")
+    if k <= 1:
+        return base + ": value (low to high)."
+    return (base + f"; {k} calibration draws per instance: median [lowest to highest draw] and n+/m-: the number "
+            "of draws whose interval lies entirely above / below 100% (coverage: above / below 0), so a conclusion "
+            "that holds in every draw reads k+/0- or 0+/k-.")
+
+
+def _conventions_text(st: dict) -> str:
+    c = st.get("conventions")
+    if not c:
+        return ""
+    ini = c.get("initial") or {}
+    from ..conventions import describe_sensor_rule
+
+    return (f"Initial conditions: {c.get('preset')} conventions (truth Gauss-Markov states start "
+            f"{'at zero' if c.get('truth') == 'zero' else 'in their stationary law'}; filter sensor variances "
+            f"{describe_sensor_rule(c.get('sensors'))}; initial navigation sigmas {ini.get('position', 0):g} m, "
+            f"{ini.get('velocity', 0):g} m/s, {ini.get('attitude', 0):g} rad).")
+
+
+def _calibration_text(st: dict) -> str:
+    cal = st.get("calibration") or {}
+    parts = []
+    for name, v in (cal.get("variants") or {}).items():
+        if v.get("method") == "avlr":
+            parts.append(f"{name}: AVLR, {v.get('rule')} white-noise rule"
+                         + (", with a turn-on bias term" if v.get("turn_on_bias") else ""))
+        else:
+            parts.append(f"{name}: {str(v.get('method')).upper()}")
+    k = st.get("repeats", 1)
+    return (("Calibrated filters: " + "; ".join(parts) + ". ") if parts else "") + (
+        f"{k} independent calibration recordings per instance (draws)." if k > 1 else "")
+
+
+def _verdict(es: list, a: str, b: str) -> str:
+    sp = spread(es, 100.0)
+    if sp["above"] == sp["k"]:
+        return f"{a} worse" + (" in every draw" if sp["k"] > 1 else "")
+    if sp["below"] == sp["k"]:
+        return f"{a} better" + (" in every draw" if sp["k"] > 1 else "")
+    return "no significant difference" if sp["above"] == sp["below"] == 0 else "depends on the draw"
+
+
+def headline(data: StudyData) -> list[str]:
+    """One-line conclusions: per compared pair, the position and orientation error ratios in the outage (or
+    the first window) with their intervals, over the instances of a sweep at its worst instance."""
+    wins = list(windows(data))
+    if not wins:
+        return []
+    w = "outage" if "outage" in wins else wins[0]
+    lines = []
+    for a, b in data.pairs:
+        parts = []
+        for q, key in (("position", "win_position"), ("orientation", "win_orientation")):
+            rows = [r for r in ratio_estimates(data, a, b, key) if r.get(w)]
+            if not rows:
+                continue
+            r = max(rows, key=lambda r: spread(r[w], 100.0)["median"])
+            at = f" (worst at {data.study['axis']} = {_f(r['param'])})" if data.is_sweep and len(rows) > 1 else ""
+            parts.append(f"{q} error {fmt_estimates(r[w], 100)}%{at}: {_verdict(r[w], a, b)}")
+        if parts:
+            lines.append(f"{a} / {b}: " + "; ".join(parts) + f" ({w} window).")
+    return lines
+
+
+def _conclusion_tables(doc: "Doc", data: StudyData):
+    """Interval tables of every compared pair and every filter's coverage error, by window."""
+    st = data.study
+    label = _axis_label(st) if data.is_sweep else "instance"
+    wins = [w for w in ("before", "outage", "after") if w in windows(data)]
+    for a, b in data.pairs:
+        pos, att = ratio_estimates(data, a, b), ratio_estimates(data, a, b, "win_orientation")
+        header = [label] + [f"pos. {w}" for w in wins] + [f"att. {w}" for w in wins]
+        body = [[_f(rp["param"])] + [fmt_estimates(rp.get(w), 100) for w in wins]
+                + [fmt_estimates(ra.get(w), 100) for w in wins] for rp, ra in zip(pos, att)]
+        doc.p(f"Mean error of {a} relative to {b} in % (100 = equal, above = {a} worse; position and orientation "
+              "errors are mean absolute errors over the runs and the 3 axes, averaged over the window):")
+        doc.table(header, body)
+    header = [label, "filter"] + [f"coverage err. {w} [pts]" for w in wins] + [f"pos. err. {w} [m]" for w in wins]
+    body = []
+    for f in data.filters:
+        cov, err = coverage_estimates(data, f), error_estimates(data, f)
+        for rc, re_ in zip(cov, err):
+            if any(w in rc for w in wins):
+                body.append([_f(rc["param"]), f] + [fmt_estimates(rc.get(w), 0, "+.1f") for w in wins]
+                            + [fmt_estimates(re_.get(w), None, ".3g") for w in wins])
+    body.sort(key=lambda r: (float(r[0]) if r[0] not in ("-", "") else 0.0))
+    doc.p(f"Coverage error of the {st['level']:.0%} ellipsoid (window-mean coverage minus {st['level']:.0%}; "
+          "negative = over-confident) and mean position error per filter:")
+    doc.table(header, body)
+    doc.p(_interval_note(data))
 
 
 # ------------------------------------------------------------------------------------------------ document
@@ -248,9 +448,14 @@ def report(out) -> str:
           f"{outs} s. Cells finished: {len(data.cells)} of {n_cells} planned"
           + (f", {len(data.failed)} failed" if data.failed else "") + f". Study digest {st['digest']}, "
           f"from {st['source']}.")
+    setup = " ".join(x for x in (_conventions_text(st), _calibration_text(st)) if x)
+    if setup:
+        doc.p(setup)
     if not data.cells:
         doc.p("No finished cell yet.")
         return _write(doc, root, st["name"])
+    for line in headline(data):
+        doc.p(f"**Conclusion.** {line}")
     walls = [m["wall_s"]["total"] for m in data.cells.values()]
     rates = [m.get("replicate_steps_per_s", math.nan) for m in data.cells.values()]
     doc.p(f"Cell wall time: {sum(walls):.1f} s in total ({np.mean(walls):.1f} s per cell), Monte-Carlo throughput "
@@ -335,22 +540,9 @@ def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
             f"{st['axis']}), with its two-sided {100 * (1 - alpha):.0f}% chi-square bounds.")
 
     doc.h(2, "Tables")
-    if comp and all(c in filters for c in comp):
-        a, b = comp
-        rows = relative_stats(data, a, b)
-        wn = [k for k in ("outage", "after") if f"pos_{k}_mean" in rows[0]]
-        header = [_axis_label(st), "pos. GNSS mean"] + [f"pos. {k} mean / max" for k in wn] + \
-                 ["att. GNSS mean"] + [f"att. {k} mean / max" for k in wn]
-        body = []
-        for r in rows:
-            body.append([_f(r["param"])] + [_f(r["pos_GNSS_mean"], ".0f")]
-                        + [f"{_f(r[f'pos_{k}_mean'], '.0f')} / {_f(r[f'pos_{k}_max'], '.0f')}" for k in wn]
-                        + [_f(r["att_GNSS_mean"], ".0f")]
-                        + [f"{_f(r[f'att_{k}_mean'], '.0f')} / {_f(r[f'att_{k}_max'], '.0f')}" for k in wn])
-        doc.p(f"Error of {a} relative to {b} in % (mean over the window's epochs / maximum):")
-        doc.table(header, body)
-    header = [_axis_label(st), "filter", "pos. err. GNSS / outage [m]", "att. err. GNSS / outage [deg]",
-              "coverage err. GNSS / outage [pts]", "NEES in bounds", "filter gyro model (x axis)"]
+    _conclusion_tables(doc, data)
+    header = [_axis_label(st), "filter", "pos. err. before / outage [m]", "att. err. before / outage [deg]",
+              "NEES in bounds", "filter gyro model (x axis)"]
     body = []
     for i in inst:
         for f in filters:
@@ -358,10 +550,8 @@ def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
             if c is None:
                 continue
             s = cell_stats(data, c)
-            body.append([_f(data.param(i)), f, f"{_f(s['pos_GNSS'])} / {_f(s.get('pos_outage'))}",
-                         f"{_f(s['att_GNSS'])} / {_f(s.get('att_outage'))}",
-                         f"{_f(s['cov_GNSS'], '+.1f')} / {_f(s.get('cov_outage'), '+.1f')}",
-                         f"{s['nees_inside']:.0%}", _axis_model(data.cells[c]["filter_model"]["gyro"])])
+            body.append([_f(data.param(i)), f, f"{_f(s.get('pos_before'))} / {_f(s.get('pos_outage'))}",
+                         f"{_f(s.get('att_before'))} / {_f(s.get('att_outage'))}", f"{s['nees_inside']:.0%}", _axis_model(data.cells[c]["filter_model"]["gyro"])])
     doc.table(header, body)
 
 
@@ -413,23 +603,15 @@ def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
         doc.fig(figdir / "calibration_wv.png", "Haar wavelet variance of the calibration recording (red, "
                 "95% interval shaded) and of the fitted models, per channel, as in the paper's Fig. 12.")
     doc.h(2, "Summary")
-    header = ["filter", "pos. err. GNSS / outage [m]", "att. err. GNSS / outage [deg]", "NEES in bounds (above)",
-              f"{level:.0%} coverage in band", "coverage err. outage [pts]"]
+    header = ["filter", "pos. err. before / outage [m]", "att. err. before / outage [deg]", "NEES in bounds (above)",
+              f"{level:.0%} coverage in band"]
     body = []
     for f, s in ((f, cell_stats(data, data.cell(i, f))) for f in sums):
-        body.append([f, f"{_f(s['pos_GNSS'])} / {_f(s.get('pos_outage'))}",
-                     f"{_f(s['att_GNSS'])} / {_f(s.get('att_outage'))}",
-                     f"{s['nees_inside']:.0%} ({s['nees_over']:.0%})", f"{s['cov_inside']:.0%}",
-                     _f(s.get("cov_outage"), "+.1f")])
+        body.append([f, f"{_f(s.get('pos_before'))} / {_f(s.get('pos_outage'))}",
+                     f"{_f(s.get('att_before'))} / {_f(s.get('att_outage'))}",
+                     f"{s['nees_inside']:.0%} ({s['nees_over']:.0%})", f"{s['cov_inside']:.0%}"])
     doc.table(header, body)
-    if comp and all(c in sums for c in comp):
-        r = relative_stats(data, *comp)[0]
-        doc.p(f"{comp[0]} / {comp[1]}: position error {_f(r['pos_GNSS_mean'], '.0f')}% with GNSS"
-              + (f", {_f(r['pos_outage_mean'], '.0f')}% in the outage (max {_f(r['pos_outage_max'], '.0f')}%)"
-                 if "pos_outage_mean" in r else "")
-              + f"; orientation error {_f(r['att_GNSS_mean'], '.0f')}% with GNSS"
-              + (f", {_f(r['att_outage_mean'], '.0f')}% in the outage (max {_f(r['att_max'], '.0f')}% overall)."
-                 if "att_outage_mean" in r else "."))
+    _conclusion_tables(doc, data)
     doc.h(2, "Filter models")
     doc.table(["filter", "gyro (x; y; z)", "accel (x; y; z)"],
               [[f] + [short_model(data.cells[data.cell(i, f)]["filter_model"][s]) for s in ("gyro", "accel")]
