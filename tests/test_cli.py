@@ -13,7 +13,7 @@ CONFIGS = ROOT / "configs"
 # a 12 s stretch of the real flight around a 4 s outage, 2 instances, 4 runs, a 10 min calibration recording
 SMALL_FLIGHT = ["--set", "trajectory.start=288", "--set", "trajectory.duration=12", "--set", "gnss.outages=[[294, 298]]"]
 SMALL_SWEEP = SMALL_FLIGHT + ["--runs", "4", "--instances", "2", "--set", "calibration.duration=600",
-                              "--set", "calibration.gmwm.n_starts=20"]
+                              "--set", "calibration.gmwm.n_starts=20", "--set", "calibration.repeats=2"]
 
 
 def run(capsys, *args):
@@ -49,11 +49,12 @@ def test_paper_sweeps_at_reduced_size(capsys, tmp_path, shared_data, name):
     code, text, err = run(capsys, CONFIGS / f"{name}.yaml", "--out", out, *SMALL_SWEEP)
     assert code == 0, err
     study = json.loads((out / "study.json").read_text())
-    assert sorted(study["cells"]) == ["i000-AVLR", "i000-GMWM", "i011-AVLR", "i011-GMWM"]
+    assert sorted(study["cells"]) == sorted(f"i{i:03d}-d{d:02d}-{f}" for i in (0, 11) for d in (0, 1)
+                                            for f in ("GMWM", "AVLR", "AVLR-long"))
     for f in ("wv_instances.png", "relative_error.png", "coverage_error.png", "nees.png", "report.md"):
         assert (out / f).is_file(), f
     assert "Mean error of AVLR relative to GMWM" in text
-    z = np.load(out / "cells" / "i011-GMWM.npz")
+    z = np.load(out / "cells" / "i011-d01-GMWM.npz")
     assert z["position_mean"].shape == (12,) and np.isfinite(z["position_mean"]).all()
     assert z["wv_truth"].shape == z["wv_filter"].shape == (6, z["wv_tau"].size)
 
@@ -61,7 +62,8 @@ def test_paper_sweeps_at_reduced_size(capsys, tmp_path, shared_data, name):
 def test_real_sensor_at_reduced_size(capsys, tmp_path, shared_data):
     out = tmp_path / "real"
     code, text, err = run(capsys, CONFIGS / "real_adis16405.yaml", "--out", out, "--runs", "4", "--set",
-                          "calibration.gmwm={gyro: WN + AR1, accel: WN + AR1, n_starts: 20}", *SMALL_FLIGHT)
+                          "calibration.gmwm={gyro: WN + AR1, accel: WN + AR1, n_starts: 20}", "--set",
+                          "calibration.repeats=1", "--set", "calibration.duration=10000", *SMALL_FLIGHT)
     assert code == 0, err
     for f in ("navigation.png", "relative_error.png", "calibration_wv.png"):
         assert (out / f).is_file(), f

@@ -248,8 +248,15 @@ class Scenario:
         return list(range(self.repeats)) if self.filters[filter_name].calibrated else [None]
 
     def cells(self) -> list[tuple[int, str, int | None]]:
-        """(instance index, filter name, calibration draw or None) of every cell to run, instance-major."""
-        return [(i, f, d) for i in self.selected for f in self.filters for d in self.draws(f)]
+        """(instance index, filter name, calibration draw or None) of every cell to run: instance-major, then
+        draw by draw (the calibrated filters of one draw share its recording), the fixed filters last."""
+        fitted = [f for f in self.filters if self.filters[f].calibrated]
+        fixed = [f for f in self.filters if not self.filters[f].calibrated]
+        out = []
+        for i in self.selected:
+            out += [(i, f, d) for d in (range(self.repeats) if fitted else ()) for f in fitted]
+            out += [(i, f, None) for f in fixed]
+        return out
 
     def cell_id(self, instance: int, filter_name: str, draw: int | None = None) -> str:
         slug = _slug(filter_name)

@@ -162,7 +162,8 @@ def cell_stats(data: StudyData, cell: str) -> dict:
 
 def relative(data: StudyData, a: str, b: str, key: str = "position_mean") -> np.ndarray:
     """Ratio (n_instances, E, ...) of filter a's `key` to filter b's (1.1 = a's error is 10% larger)."""
-    return data.stack(a, key) / data.stack(b, key)
+    with np.errstate(invalid="ignore", divide="ignore"):  # 0 / 0 where both start exactly (P0 = 0)
+        return data.stack(a, key) / data.stack(b, key)
 
 
 def relative_stats(data: StudyData, a: str, b: str) -> list[dict]:
@@ -318,6 +319,14 @@ def _verdict(es: list, a: str, b: str) -> str:
     return "no significant difference" if sp["above"] == sp["below"] == 0 else "depends on the draw"
 
 
+def _pct_text(es: list) -> str:
+    if len(es) == 1:
+        return f"{es[0].value:.0f}% (95% interval {es[0].low:.0f} to {es[0].high:.0f}%)"
+    sp = spread(es, 100.0)
+    return (f"{sp['median']:.0f}% (median of {sp['k']} calibration draws, {sp['lo']:.0f} to {sp['hi']:.0f}%; "
+            f"interval above 100% in {sp['above']}, below in {sp['below']})")
+
+
 def headline(data: StudyData) -> list[str]:
     """One-line conclusions: per compared pair, the position and orientation error ratios in the outage (or
     the first window) with their intervals, over the instances of a sweep at its worst instance."""
@@ -334,7 +343,7 @@ def headline(data: StudyData) -> list[str]:
                 continue
             r = max(rows, key=lambda r: spread(r[w], 100.0)["median"])
             at = f" (worst at {data.study['axis']} = {_f(r['param'])})" if data.is_sweep and len(rows) > 1 else ""
-            parts.append(f"{q} error {fmt_estimates(r[w], 100)}%{at}: {_verdict(r[w], a, b)}")
+            parts.append(f"{q} error {_pct_text(r[w])}{at}: {_verdict(r[w], a, b)}")
         if parts:
             lines.append(f"{a} / {b}: " + "; ".join(parts) + f" ({w} window).")
     return lines
@@ -584,9 +593,9 @@ def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
     if comp and all(c in sums for c in comp):
         a, b = comp
         sa, sb = sums[a], sums[b]
-        plots.relative_error_figure(sa["t_rel"], sa["position_mean"] / sb["position_mean"],
-                                    sa["orientation_mean"] / sb["orientation_mean"],
-                                    sa["orientation_axis"] / sb["orientation_axis"], f"{a} / {b}",
+        with np.errstate(invalid="ignore", divide="ignore"):  # 0 / 0 where both start exactly (P0 = 0)
+            ratios = [sa[k] / sb[k] for k in ("position_mean", "orientation_mean", "orientation_axis")]
+        plots.relative_error_figure(sa["t_rel"], *ratios, f"{a} / {b}",
                                     outage=data.outage, path=figdir / "relative_error.png",
                                     title=f"{st['name']}: error of {a} relative to {b}")
         doc.fig(figdir / "relative_error.png", f"Position and orientation error of {a} relative to {b} "
