@@ -333,3 +333,62 @@ def test_recording_pool_draws_each_run_from_one_recording():
     torch.testing.assert_close(g2, g[[7, 2]], rtol=0, atol=0)
     with pytest.raises(TorchinsError, match="different rates"):
         RecordingPool([recs[0], StaticNoise(np.zeros((400, 3)), np.zeros((400, 3)), 50.0)])
+
+
+# ------------------------------------------------------------------------------------------ conventions
+def test_conventions_preset_and_explicit_initial_keys(tmp_path):
+    paper = load_scenario(write(tmp_path, sweep(conventions="paper")))
+    assert (paper.truth_start, paper.sensor_p0) == ("zero", "zero")
+    assert np.all(paper.initial.covariance() == 0)
+    assert all(m.gyro.axes[0].terms[1].name == "AR1" for m in paper.truth_models)
+    assert paper.noise[0].gyro.start == "zero"
+    default = load_scenario(write(tmp_path, sweep()))
+    assert (default.truth_start, default.sensor_p0, default.conventions) == ("stationary", "stationary", "realistic")
+    mixed = load_scenario(write(tmp_path, sweep(conventions="paper", initial={"position": 2.0,
+                                                                             "sensors": {"gyro": {"RW": 1e-12}}})))
+    assert mixed.initial.position == 2.0 and mixed.initial.velocity == 0.0 and mixed.truth_start == "zero"
+    assert mixed.sensor_p0 == {"gyro": {"RW": 1e-12}}
+    assert paper.digest != default.digest
+    error(tmp_path, sweep(conventions="authors"), r"conventions: .*expected one of")
+    error(tmp_path, sweep(initial={"truth": "random"}), r"initial.truth: .*expected one of")
+    error(tmp_path, sweep(initial={"sensors": {"gyro": {"AR1": -1}}}), r"initial.sensors.gyro.AR1: got -1")
+    error(tmp_path, sweep(initial={"position": -1}), r"initial.position")
+
+
+def test_calibration_variants_repeats_and_windows(tmp_path):
+    cal = {"methods": ["gmwm", "avlr", {"method": "avlr", "name": "AVLR-long", "rule": "long"},
+                       {"method": "avlr", "name": "AVLR-bias", "turn_on_bias": True}],
+           "duration": 100, "repeats": 3, "gmwm": {"gyro": "WN + AR1", "accel": "WN"}, "avlr": {"rule": "short"}}
+    sc = load_scenario(write(tmp_path, sweep(calibration=cal, outputs={"windows": {"converge": 30, "after": 20}})))
+    assert list(sc.filters) == ["GMWM", "AVLR", "AVLR-long", "AVLR-bias", "true"]
+    assert sc.filters["AVLR-long"].options["rule"] == "long" and sc.filters["AVLR"].options["rule"] == "short"
+    assert sc.filters["AVLR-bias"].options["turn_on_bias"] and not sc.filters["AVLR"].options["turn_on_bias"]
+    assert sc.outputs["pairs"][0] == ["AVLR", "GMWM"] and ["AVLR-bias", "GMWM"] in sc.outputs["pairs"]
+    assert sc.outputs["windows"] == {"converge": 30.0, "after": 20.0}
+    cells = sc.cells()
+    assert len(cells) == 4 * (3 * 4 + 1)  # instances x (draws x calibrated filters + the fixed one)
+    assert cells[:5] == [(0, "GMWM", 0), (0, "AVLR", 0), (0, "AVLR-long", 0), (0, "AVLR-bias", 0), (0, "GMWM", 1)]
+    assert sc.cell_id(1, "AVLR-long", 2) == "i001-d02-AVLR-long" and sc.cell_id(1, "true") == "i001-true"
+    seeds = {sc.calibration.seed_of(d) for d in range(3)}
+    assert len(seeds) == 3 and sc.calibration.seed_of(0) == sc.calibration.seed
+    bad = dict(cal, methods=["gmwm", {"method": "avlr", "name": "GMWM"}])
+    error(tmp_path, sweep(calibration=bad), r"calibration.methods\[1\]: filter name 'GMWM' is given twice")
+    bad = dict(cal, methods=[{"method": "alvr"}])
+    error(tmp_path, sweep(calibration=bad), r"got method 'alvr' \(did you mean 'avlr'\?\)")
+    bad = dict(cal, methods=[{"method": "avlr", "rule": "middle"}])
+    error(tmp_path, sweep(calibration=bad), r"calibration.methods\[0\].rule: .*expected one of")
+    error(tmp_path, sweep(calibration=dict(cal, repeats=0)), r"calibration.repeats")
+
+
+def test_repeated_draws_of_a_real_recording_are_consecutive_windows(tmp_path, shared_data):
+    from torchins.study import pipeline
+
+    d = merged(truth={"gyro": "WN(sigma2=1e-6)", "accel": "WN(sigma2=1e-4)"},
+               calibration={"methods": ["avlr"], "static": "adis16405_imu1", "duration": 1000, "repeats": 2})
+    sc = load_scenario(write(tmp_path, d))
+    assert sc.calibration.n_samples == 100_000
+    a, b = pipeline.calibration_data(sc, 0, 0), pipeline.calibration_data(sc, 0, 1)
+    rec = sc.calibration.static
+    np.testing.assert_array_equal(a.x[0], rec.gyro[:100_000, 0].numpy())
+    np.testing.assert_array_equal(b.x[0], rec.gyro[100_000:200_000, 0].numpy())
+    error(tmp_path, dict(d, calibration=dict(d["calibration"], repeats=20)), r"20 draw\(s\) of 1000 s")
