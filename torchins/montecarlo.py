@@ -107,6 +107,7 @@ def monte_carlo(
     backend: str = "auto",
     shared_gain: bool = False,
     compile: bool = False,
+    divergence: str = "raise",
 ) -> MonteCarloResult:
     """Run `n_runs` replicates of the INS/GNSS filter along `trajectory` and collect errors and covariances.
 
@@ -140,7 +141,11 @@ def monte_carlo(
         compilation (about 10 s on a CPU); results equal the eager filter's to rounding. Batches then run one
         at a time unless `workers` says otherwise.
 
-    Raises TorchinsError for inconsistent inputs and when a replicate diverges (naming the replicate and time).
+    divergence: "raise" (a TorchinsError naming the first replicate whose state or covariance turns
+        non-finite, and when) or "record" (such replicates run on, their outputs non-finite from then on, for
+        `torchins.divergence.detect` to find).
+
+    Raises TorchinsError for inconsistent inputs and, with divergence="raise", when a replicate diverges.
     """
     from . import imu
 
@@ -180,6 +185,8 @@ def monte_carlo(
     P0 = initial_covariance(p0)
 
     ekf = ErrorStateEKF(ss, dt, g)
+    if divergence not in ("raise", "record"):
+        raise bad_input("monte_carlo", "divergence", divergence, "'raise' or 'record'")
     if backend not in BACKENDS:
         raise bad_input("monte_carlo", "backend", backend, " or ".join(repr(b) for b in BACKENDS))
     if compile and (backend == "native" or shared_gain):
@@ -191,7 +198,7 @@ def monte_carlo(
     ctx = _Context(ekf=ekf, source=source, seed=seed, gyro=gyro, accel=accel, p_ref=p_ref, v_ref=v_ref,
                    R_ref=R_ref, t=t_ep, gnss=gnss, plan=plan, out_epochs=out_epochs, P0=P0, dtype=dtype,
                    device=device, time_chunk=time_chunk, native=native, shared_gain=bool(shared_gain),
-                   first_run=first_run, step=_compiled_step(ekf, device) if compile else ekf.propagate)
+                   first_run=first_run, divergence=divergence, step=_compiled_step(ekf, device) if compile else ekf.propagate)
 
     ids_all = list(range(first_run, first_run + n_runs))
     bar = Progress(n_runs, progress, float(n_runs) * K * ekf.n ** 2)
@@ -518,7 +525,10 @@ def _check_finite(ctx: _Context, st: FilterState, ids, records, n_rec0: int, k_e
 
 def _diverged(ctx: _Context, run_id: int, n_done: int, n_recorded: int, k_end: int, finite_at: Callable) -> None:
     """Raise naming replicate `run_id`, found non-finite after epoch k_end, and the last output epoch where it was
-    still finite: outputs n_done .. n_recorded - 1 of this chunk are examined with `finite_at(e)`."""
+    still finite: outputs n_done .. n_recorded - 1 of this chunk are examined with `finite_at(e)`. Nothing
+    when divergence is recorded rather than raised."""
+    if ctx.divergence == "record":
+        return
     t_bad = ctx.t[min(k_end, len(ctx.t) - 1)]
     t_good = ctx.t[ctx.out_epochs[n_done - 1]] if n_done else ctx.t[0]
     for e in range(n_done, n_recorded):

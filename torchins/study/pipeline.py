@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from ..divergence import summarise_kept
 from ..errors import TorchinsError
 from .store import Store
 
@@ -217,9 +218,9 @@ def run_cell(sc, instance: int, name: str, progress: Callable | None = None):
     res = monte_carlo(sc.trajectory, sc.noise[instance], model, sc.gnss, n_runs=sc.n_runs, seed=sc.seed,
                       device=sc.device, dtype=sc.dtype, output_rate=sc.output_rate, chunk_size=sc.chunk_size,
                       p0=sc.initial, progress=progress if progress is not None else False, threads=sc.threads,
-                      shared_gain=sc.shared_gain)
+                      shared_gain=sc.shared_gain, divergence="record")
     t_mc = time.perf_counter() - t1
-    arrays = summarise(res, sc.outputs["level"], sc.outputs["alpha"], sc.gnss.outages)
+    arrays, div = summarise_kept(res, summarise, sc.outputs["level"], sc.outputs["alpha"], sc.gnss.outages)
     arrays.update(_variances(sc, instance, model, data))
     steps = sc.n_runs * (len(sc.trajectory) - 1)
     meta = dict(
@@ -227,6 +228,7 @@ def run_cell(sc, instance: int, name: str, progress: Callable | None = None):
         kind=sc.filters[name].kind,
         filter_model={"gyro": model.gyro.to_string(), "accel": model.accel.to_string()},
         truth=sc.truth_text[instance], calibration=info, n_runs=sc.n_runs, seed=sc.seed,
+        divergence=div.summary(res.run_ids.tolist()),
         wall_s=dict(calibration=t_cal, monte_carlo=t_mc, total=time.perf_counter() - t_start),
         replicate_steps_per_s=steps / t_mc if t_mc > 0 else math.nan, device=str(sc.device),
         finished=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

@@ -18,8 +18,10 @@ import re
 
 import numpy as np
 
+from .. import divergence
 from ..errors import TorchinsError
 from ..files import write_text
+from .integrity import usable_cell
 from .store import Store
 
 DEG = 180.0 / math.pi
@@ -102,8 +104,12 @@ def load_study(out) -> StudyData:
     for m in store.cells():
         if m.get("digest") != study.get("digest"):
             continue
-        if m.get("status") == "ok" and store.arrays_path(m["cell"]).is_file():
-            cells[m["cell"]] = m
+        if m.get("status") == "ok":
+            problem = usable_cell(store, m, study)
+            if problem is None:
+                cells[m["cell"]] = m
+            else:
+                failed[m["cell"]] = problem
         else:
             failed[m["cell"]] = m.get("error", "unfinished")
     return StudyData(store.root, study, cells, failed)
@@ -250,6 +256,8 @@ def report(out) -> str:
           f"from {st['source']}.")
     if not data.cells:
         doc.p("No finished cell yet.")
+        if data.failed:
+            doc.table(["cell", "error"], [[c, e] for c, e in data.failed.items()])
         return _write(doc, root, st["name"])
     walls = [m["wall_s"]["total"] for m in data.cells.values()]
     rates = [m.get("replicate_steps_per_s", math.nan) for m in data.cells.values()]
@@ -266,6 +274,7 @@ def report(out) -> str:
               "stationary variance, which the filter also takes as that state's initial uncertainty, is "
               "extrapolated beyond the data.")
         doc.table(["cell", "warning"], warn)
+    divergence.report_section(doc, data.cells)
     if data.failed:
         doc.h(2, "Failed cells")
         doc.table(["cell", "error"], [[c, e] for c, e in data.failed.items()])

@@ -9,6 +9,7 @@ from typing import Callable
 
 from ..errors import TorchinsError
 from .executor import SerialExecutor
+from .lock import study_lock
 from .pipeline import CellTask, execute, remember
 from .store import Store
 
@@ -103,23 +104,41 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
     """
     t0 = time.perf_counter()
     store = Store(out)
-    store.check(sc.digest, sc.name, overwrite=overwrite)
+    store.check(sc.digest, sc.name, overwrite=overwrite)  # before the lock: a foreign folder gets no lock file
+    with study_lock(store.root):
+        store.check(sc.digest, sc.name, overwrite=overwrite)  # again: another run may have begun meanwhile
+        return _run_locked(sc, store, executor, progress, overwrite, t0)
+
+
+def _run_locked(sc, store: Store, executor, progress, overwrite: bool, t0: float) -> RunSummary:
     if overwrite:
         store.clear()
     store.remove_temporaries()
     desc = study_description(sc)
-    old = store.study()
+    old, problem = store.read_study()
+    if problem:
+        _note(f"{store.study_file}: damaged ({problem}); rebuilt from {sc.source}, whose digest its "
+                        "cells carry")
     if old is not None:
         desc["cells"] = dict(old.get("cells", {}), **desc["cells"])
         desc["created"] = old.get("created")
+    for m in store.cells():  # cells of this study that a lost study.json no longer listed
+        if m.get("digest") == sc.digest and isinstance(m.get("instance"), int) and m.get("filter") in sc.filters:
+            desc["cells"].setdefault(m["cell"], [m["instance"], m["filter"]])
     desc.setdefault("created", None)
     desc["created"] = desc["created"] or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     store.init(desc)
     remember(sc)
     cells = sc.cells()
-    todo = [CellTask(source=sc.source, config=sc.config, digest=sc.digest, instance=i, filter=f,
-                     cell=sc.cell_id(i, f), out=str(store.root))
-            for i, f in cells if not store.finished(sc.cell_id(i, f), sc.digest)]
+    todo = []
+    for i, f in cells:
+        cell = sc.cell_id(i, f)
+        damage = store.damage(cell, sc.digest)
+        if damage:
+            _note(f"{store.root}: cell {cell} is damaged ({damage}); recomputing it")
+        if damage or not store.finished(cell, sc.digest):
+            todo.append(CellTask(source=sc.source, config=sc.config, digest=sc.digest, instance=i, filter=f,
+                                 cell=cell, out=str(store.root)))
     if progress and not callable(progress) and len(todo) < len(cells):
         sys.stderr.write(f"{store.root}: {len(cells) - len(todo)} of {len(cells)} cells already finished\n")
     bar = Eta(len(todo), progress)
@@ -135,6 +154,12 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
         store.write_index()
     return RunSummary(out=str(store.root), planned=len(cells), skipped=len(cells) - len(todo), ran=len(todo),
                       failed=failed, wall_s=time.perf_counter() - t0)
+
+
+def _note(text: str) -> None:
+    """A line on stderr about the folder, progress or not: what was found damaged and is repaired."""
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()
 
 
 def raise_failures(summary: RunSummary) -> None:

@@ -8,7 +8,8 @@ Layout of an output folder `OUT`:
                             column per instance parameter (rebuilt after every cell)
     OUT/cells/<cell>.json   metadata of a cell: status ("ok" or "failed" with the error), digest, instance and
                             its parameters, filter, fitted or given model strings, true model, calibration notes,
-                            timings, versions
+                            divergence (how many replicates diverged, when and why: `torchins.divergence`),
+                            timings, versions, and `files`: the size and SHA-256 of each file it wrote
     OUT/cells/<cell>.npz    summary statistics of a cell (plain numpy arrays, no pickles; E output epochs):
         times (E,) s;  t_rel (E,) s from the start of the first GNSS outage (= times without outages)
         position_mean, orientation_mean (E,) m, rad: mean |error| over runs and the 3 axes (the paper's)
@@ -17,7 +18,8 @@ Layout of an output folder `OUT`:
         predicted_sd (E, 6): filter standard deviation of [position (m), orientation (rad)], mean over runs
         nees_mean (E,): average NEES over runs; nees_bounds (2,): its two-sided (1 - alpha) chi-square bounds
         coverage (E,): fraction of runs whose NEES <= chi2_6(level); coverage_band (2,): level -+ 1.96 sd
-        level, alpha, n_runs (0-d)
+        level, alpha, n_runs (0-d: replicates the statistics use); n_diverged (0-d) replicates left out as
+        diverged, diverged_at (N,) s: when each replicate diverged (NaN: it did not)
         wv_tau (J,) s; wv_empirical, wv_ci_low, wv_ci_high (6, J): Haar wavelet variance of the calibration
         recording (channels gyro x, y, z, accel x, y, z; (rad/s)^2, (m/s^2)^2); wv_filter (6, J): the filter
         model's; wv_truth (6, J): the true model's (NaN where unknown); av_tau, av_empirical: Allan variance
@@ -28,12 +30,16 @@ Layout of an output folder `OUT`:
     cells = pd.read_csv("OUT/cells.csv")
     z = np.load("OUT/cells/i003-GMWM.npz"); meta = json.load(open("OUT/cells/i003-GMWM.json"))
 
-A cell is finished when its `.json` says status "ok" with the study's digest and its `.npz` exists: the
-`.result.npz` and `.npz` are replaced into place first, the `.json` last, each through a temporary file and
-`os.replace` (`torchins.files`), so a killed run leaves either a whole cell or none (files of a cell without its
-`.json` are ignored and rewritten). Temporaries are hidden names ending in `.tmp` (`.<name>.<random>.tmp`, a
-file or a folder), never `*.npz` or `*.json`. A run removes those a killed run (or report) left behind before
-it starts, hence a folder is written by one run at a time.
+A cell is finished when its `.json` says status "ok" with the study's digest and its files are those it lists
+(sizes and checksums, `torchins.study.integrity`): the `.result.npz` and `.npz` are replaced into place first,
+the `.json` last, each through a temporary file and `os.replace` (`torchins.files`), so a killed run leaves
+either a whole cell or none (files of a cell without its `.json` are ignored and rewritten); a damaged cell is
+reported and recomputed by the next run. Temporaries are hidden names ending in `.tmp` (`.<name>.<random>.tmp`,
+a file or a folder), never `*.npz` or `*.json`. A run holds the folder's lock (`torchins.study.lock`, file
+`.torchins.lock`) from start to end, so a folder is written by one run at a time, and removes before it starts
+the temporaries a killed run left behind (those of a report only once they are an hour old: a report may be
+running beside it). `study.json` lists the names the study writes in the folder itself (`files`); with the
+cells' own file lists it is the manifest of what `Store.clear` (`--overwrite`) may remove, and nothing else.
 """
 from __future__ import annotations
 
@@ -43,13 +49,17 @@ import io
 import json
 import os
 import pathlib
-import shutil
 import tempfile
+import time
 
 import numpy as np
 
 from ..errors import TorchinsError
 from ..files import SUFFIX, read_npz, temporary_prefix, write_npz, write_text
+from .integrity import damaged_study_error, file_record, files_problem, study_problem
+from .lock import LOCK_NAME
+
+REPORT_TEMPORARY_AGE_S = 3600.0  # a report's temporaries younger than this may belong to a running report
 
 STUDY_FORMAT = "torchins.study/1"
 CELL_FORMAT = "torchins.study.cell/1"
@@ -83,18 +93,28 @@ class Store:
         return self.root / "study.json"
 
     def study(self) -> dict | None:
-        """The study description, or None when the folder holds none."""
-        if not self.study_file.is_file():
-            return None
-        try:
-            d = json.loads(self.study_file.read_text())
-        except (OSError, ValueError) as e:
-            raise TorchinsError(f"{self.study_file}: unreadable study description ({e}): expected JSON written by "
-                                "torchins") from None
-        if not isinstance(d, dict) or d.get("format") != STUDY_FORMAT:
-            raise TorchinsError(f"{self.study_file}: format = {d.get('format') if isinstance(d, dict) else d!r}: "
-                                f"expected {STUDY_FORMAT!r}")
+        """The study description, or None when the folder holds none; a damaged one raises a TorchinsError."""
+        d, problem = self.read_study()
+        if problem:
+            raise damaged_study_error(self.study_file, problem)
         return d
+
+    def read_study(self) -> tuple[dict | None, str | None]:
+        """(study description, None), (None, None) when there is no study.json, or (None, what is wrong)."""
+        if not self.study_file.is_file():
+            return None, None
+        try:
+            d = json.loads(self.study_file.read_bytes())
+        except (OSError, ValueError) as e:
+            return None, f"unreadable: {e}"
+        if not isinstance(d, dict) or d.get("format") != STUDY_FORMAT:
+            return None, f"format = {d.get('format') if isinstance(d, dict) else d!r}, expected {STUDY_FORMAT!r}"
+        problem = study_problem(d)
+        return (None, problem) if problem else (d, None)
+
+    def cell_digests(self) -> set:
+        """Digests of the studies whose cells the folder holds."""
+        return {m.get("digest") for m in self.cells()}
 
     def check(self, digest: str, name: str, overwrite: bool = False) -> None:
         """Raise before any work when the folder holds another study's results (or other files)."""
@@ -102,8 +122,17 @@ class Store:
             return
         if not self.root.is_dir():
             raise TorchinsError(f"{self.root}: exists and is not a folder: expected an output folder")
-        old = self.study()
+        old, problem = self.read_study()
+        if problem:
+            others = self.cell_digests() - {digest}
+            if others:
+                raise TorchinsError(f"{self.study_file}: damaged ({problem}), and the folder holds cells of another "
+                                    f"study (digest {sorted(others)[0]}): expected a new folder (--out DIR) or "
+                                    "--overwrite to discard them")
+            return  # the cells are this study's (or there are none): the run rebuilds study.json
         if old is None:
+            if self.cells() and self.cell_digests() <= {digest}:
+                return  # this study's cells, study.json lost: rebuilt by the run
             if not self._holds_nothing():
                 raise TorchinsError(f"{self.root}: not empty and holds no study (no study.json): expected a new or "
                                     "empty folder, or one written by a previous run of this study")
@@ -117,7 +146,7 @@ class Store:
     def _holds_nothing(self) -> bool:
         """Whether the folder is empty but for what a run killed before its study.json leaves (an empty cells/,
         temporaries)."""
-        tmp = set(self.temporaries())
+        tmp = set(self.temporaries()) | {self.root / LOCK_NAME}
         for p in self.root.iterdir():
             if p in tmp or (p == self.cells_dir and p.is_dir() and all(q in tmp for q in p.iterdir())):
                 continue
@@ -131,14 +160,40 @@ class Store:
 
         return ("study.json", "cells.csv", "report.md", "report.html") + FIGURES
 
+    def holds_study(self) -> bool:
+        """Whether the folder holds a study: a study.json of this format, or cell metadata."""
+        return self.read_study()[0] is not None or bool(self.cells())
+
+    def manifest(self) -> list[pathlib.Path]:
+        """Every file of the folder the study wrote: the names its study.json lists (or, where it is lost or
+        damaged, the names a study writes) and, per cell, its metadata and the files the metadata lists."""
+        old = self.read_study()[0]
+        names = old.get("files") if old is not None and isinstance(old.get("files"), list) else self._files()
+        out = [self.root / n for n in names if isinstance(n, str) and pathlib.Path(n).name == n]
+        for m in self.cells():
+            cell = m["cell"]
+            files = m.get("files") if isinstance(m.get("files"), dict) else {f"{cell}.npz": {}, f"{cell}.result.npz": {}}
+            out += [self.cells_dir / n for n in files if isinstance(n, str) and pathlib.Path(n).name == n]
+            out.append(self.meta_path(cell))
+        return out
+
     def clear(self) -> None:
-        """Remove what a study writes here (and nothing else)."""
-        if self.cells_dir.is_dir():
-            shutil.rmtree(self.cells_dir)
-        for name in self._files():
-            p = self.root / name
-            if p.is_file():
-                p.unlink()
+        """Remove what the study wrote here (`manifest`), and nothing else: a folder that holds no study is an
+        error; cells/ goes only once empty."""
+        if not self.root.is_dir():
+            return
+        if not self.holds_study():
+            if self._holds_nothing():
+                return
+            raise TorchinsError(f"{self.root}: holds no study (no study.json, no cells): expected a study folder "
+                                "for --overwrite, which only removes what a study wrote; use a new or empty folder")
+        for p in self.manifest():
+            if p.is_file() or p.is_symlink():
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+        self.remove_temporaries(report_age_s=0.0)
+        with contextlib.suppress(OSError):
+            self.cells_dir.rmdir()  # only when empty
 
     def temporaries(self) -> list[pathlib.Path]:
         """Temporary files and folders of unfinished writes (`torchins.files`, `write_cell`) in the folder: in
@@ -148,18 +203,27 @@ class Store:
             else []
         return found + (sorted(self.cells_dir.glob(f".*{SUFFIX}")) if self.cells_dir.is_dir() else [])
 
-    def remove_temporaries(self) -> None:
-        """Remove what a killed run was writing (it cannot have cleaned up); not safe while another run writes."""
+    def remove_temporaries(self, report_age_s: float = REPORT_TEMPORARY_AGE_S) -> None:
+        """Remove what a killed run was writing (it cannot have cleaned up); only under the folder's lock. The
+        temporaries of a report's files go once older than `report_age_s` (a report may be writing them)."""
+        from .report import FIGURES
+
+        report_own = tuple(temporary_prefix(n) for n in ("report.md", "report.html") + FIGURES)
+        now = time.time()
         for p in self.temporaries():
+            if p.parent == self.root and p.name.startswith(report_own):
+                with contextlib.suppress(OSError):
+                    if now - p.lstat().st_mtime < report_age_s:
+                        continue
             if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p, ignore_errors=True)
+                _remove_tree(p)
             else:
                 with contextlib.suppress(FileNotFoundError):
                     p.unlink()
 
     def init(self, study: dict) -> None:
         self.cells_dir.mkdir(parents=True, exist_ok=True)
-        write_json(self.study_file, dict(study, format=STUDY_FORMAT))
+        write_json(self.study_file, dict(study, format=STUDY_FORMAT, files=list(self._files())))
 
     # -------------------------------------------------------------------------------------- cells
     def meta_path(self, cell: str) -> pathlib.Path:
@@ -171,28 +235,41 @@ class Store:
     def finished(self, cell: str, digest: str) -> bool:
         meta = self.meta(cell)
         return (meta is not None and meta.get("status") == "ok" and meta.get("digest") == digest
-                and self.arrays_path(cell).is_file())
+                and files_problem(self.cells_dir, meta) is None)
+
+    def damage(self, cell: str, digest: str) -> str | None:
+        """What is wrong with the files of a cell whose metadata says it finished ("ok", `digest`), or None
+        (also for a cell not finished)."""
+        meta = self.meta(cell)
+        if meta is None or meta.get("status") != "ok" or meta.get("digest") != digest:
+            return None
+        return files_problem(self.cells_dir, meta)
 
     def meta(self, cell: str) -> dict | None:
         p = self.meta_path(cell)
         if not p.is_file():
             return None
         try:
-            return json.loads(p.read_text())
+            m = json.loads(p.read_bytes())
         except (OSError, ValueError):
             return None  # a foreign or damaged file: the cell counts as not done and is rewritten
+        # metadata naming another cell (a file copied or renamed) is not this cell's
+        return m if isinstance(m, dict) and m.get("cell", cell) == cell else None
 
     def write_cell(self, cell: str, arrays: dict | None, meta: dict, result=None) -> None:
         """Write a cell: its full result (optional) and arrays first, its metadata (the completion mark) last."""
         self.cells_dir.mkdir(parents=True, exist_ok=True)
+        files = {}
         if result is not None:
             # saved in a private folder, then moved into place: a kill leaves at most that folder behind
             with tempfile.TemporaryDirectory(prefix=temporary_prefix(f"{cell}.result"), suffix=SUFFIX,
                                              dir=self.cells_dir) as tmp:
-                os.replace(result.save(pathlib.Path(tmp) / "result.npz"), self.cells_dir / f"{cell}.result.npz")
+                saved = result.save(pathlib.Path(tmp) / "result.npz")
+                files[f"{cell}.result.npz"] = file_record(saved)
+                os.replace(saved, self.cells_dir / f"{cell}.result.npz")
         if arrays is not None:
-            write_npz(self.arrays_path(cell), arrays)
-        write_json(self.meta_path(cell), dict(meta, format=CELL_FORMAT, cell=cell))
+            files[self.arrays_path(cell).name] = file_record(write_npz(self.arrays_path(cell), arrays))
+        write_json(self.meta_path(cell), dict(meta, format=CELL_FORMAT, cell=cell, files=files))
 
     def cells(self) -> list[dict]:
         """Metadata of every cell present (sorted by name)."""
@@ -201,7 +278,7 @@ class Store:
         out = []
         for p in sorted(self.cells_dir.glob("*.json")):
             m = self.meta(p.stem)
-            if m is not None and m.get("format") == CELL_FORMAT:
+            if m is not None and m.get("format") == CELL_FORMAT and m.get("cell") == p.stem:
                 out.append(m)
         return out
 
@@ -225,3 +302,12 @@ class Store:
                        + [repr(m.get("parameters", {}).get(k, "")) if k in m.get("parameters", {}) else ""
                           for k in params])
         return write_text(self.root / "cells.csv", buf.getvalue())
+
+
+def _remove_tree(path: pathlib.Path) -> None:
+    """Remove a temporary folder of `write_cell` and what it holds (files only: it never holds folders)."""
+    for q in path.iterdir():
+        with contextlib.suppress(OSError):
+            q.unlink()
+    with contextlib.suppress(OSError):
+        path.rmdir()
