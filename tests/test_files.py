@@ -234,7 +234,9 @@ def test_a_temporary_left_by_a_killed_report_is_removed(study):
     left = Store(study).temporaries()
     assert [p.name for p in left if _temp_pattern("report.md").fullmatch(p.name)] == [p.name for p in left]
     assert len(left) == 1 and left[0].read_bytes() == b"# partial"
-    Store(study).remove_temporaries()
+    Store(study).remove_temporaries()  # a report's temporary this young may be a running report's: kept
+    assert Store(study).temporaries() == left
+    Store(study).remove_temporaries(report_age_s=0.0)
     assert Store(study).temporaries() == [] and not [p for p in study.rglob(".*")]
 
 

@@ -33,6 +33,27 @@ class Outage:
             raise bad_input("Outage", "end", self.end, f"a time after start = {self.start:g} s")
 
 
+def validated_outages(windows) -> tuple:
+    """The outage windows `windows` (`Outage`s or (t_start, t_end) pairs, s) as `Outage`s sorted by start, the
+    one list every use (fix plan, window statistics) reads; overlapping windows are refused (their union is
+    ambiguous as "the first outage"), touching ones kept."""
+    outs = []
+    for o in windows or ():
+        if isinstance(o, Outage):
+            outs.append(o)
+        elif isinstance(o, (tuple, list)) and len(o) == 2:
+            outs.append(Outage(*o))
+        else:
+            raise bad_input("GNSS", "outages", o, "a list of (t_start, t_end) pairs in s")
+    outs.sort(key=lambda o: (o.start, o.end))
+    for a, b in zip(outs, outs[1:]):
+        if b.start < a.end:
+            raise bad_input("GNSS", "outages", [[a.start, a.end], [b.start, b.end]],
+                            f"disjoint windows, but these overlap (one window [{a.start:g}, {max(a.end, b.end):g}] "
+                            "covers both)")
+    return tuple(outs)
+
+
 def _positive(where, name, v):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
         raise bad_input(where, name, v, "a finite number > 0")
@@ -71,7 +92,7 @@ class GNSS:
 
     rate: fixes per s (Hz); sigma_h, sigma_v: standard deviations (m) of the horizontal (north, east) and
     vertical (down) position noise; velocity: also measure NED velocity with standard deviation sigma_vel (m/s);
-    outages: windows `(t_start, t_end)` (s) without fixes; baro: standard deviation (m) of a barometric altitude
+    outages: windows `(t_start, t_end)` (s) without fixes, kept sorted by start (overlaps refused); baro: standard deviation (m) of a barometric altitude
     (-down) measured at every fix epoch, outages included, or None for no barometer.
     """
 
@@ -91,15 +112,7 @@ class GNSS:
             raise bad_input("GNSS", "velocity", self.velocity, "True or False")
         if self.baro is not None:
             _positive("GNSS", "baro", self.baro)
-        outs = []
-        for o in self.outages or ():
-            if isinstance(o, Outage):
-                outs.append(o)
-            elif isinstance(o, (tuple, list)) and len(o) == 2:
-                outs.append(Outage(*o))
-            else:
-                raise bad_input("GNSS", "outages", o, "a list of (t_start, t_end) pairs in s")
-        object.__setattr__(self, "outages", tuple(outs))
+        object.__setattr__(self, "outages", validated_outages(self.outages))
 
     # --- what is measured -------------------------------------------------------------------------------
     def rows(self) -> tuple:

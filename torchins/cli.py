@@ -20,6 +20,7 @@ import sys
 from . import __version__
 from .config import file_problem, output_problem
 from .errors import TorchinsError
+from .rng import check_seed
 
 
 def _check_out(path, flag: str = "--out", file: bool = False) -> None:
@@ -41,7 +42,7 @@ def _run(args) -> int:
         executor = FuturesExecutor(process_pool(args.workers))
     summary = run_scenario(args.config, out=args.out, n_runs=args.runs, seed=args.seed, device=args.device,
                            progress=not args.quiet, overrides=args.set, instances=args.instances,
-                           executor=executor, overwrite=args.overwrite)
+                           executor=executor, overwrite=args.overwrite, force=args.force)
     print(summary)
     return 0
 
@@ -51,7 +52,12 @@ def _report(args) -> int:
 
     if pathlib.Path(args.dir).is_file():
         raise TorchinsError(f"{args.dir}: is a file: expected a study output folder (torchins run --out)")
-    text = report(args.dir)
+    try:
+        text = report(args.dir)
+    except (KeyError, IndexError, TypeError, AttributeError, ZeroDivisionError) as e:
+        # what the checks of torchins.study.integrity did not foresee: still one line naming the folder
+        raise TorchinsError(f"{args.dir}: cannot report ({type(e).__name__}: {e}): expected a study folder "
+                            "written by torchins run (rerunning the study into it repairs it)") from None
     print(text)
     print(f"wrote {args.dir}/report.md, {args.dir}/report.html and figures", file=sys.stderr)
     return 0
@@ -68,6 +74,7 @@ def _calibrate(args) -> int:
         parse_model(args.model)
     except TorchinsError as e:
         raise TorchinsError(f"--model: {e}") from None
+    check_seed(args.seed, "--seed")
     _check_out(args.out)
     summary = calibrate_command(args.data, freq=args.freq, model=args.model, method=args.method, out=args.out,
                                 seed=args.seed)
@@ -140,7 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=_positive(int), default=1,
                    help="cells run in parallel on this many local processes (default 1)")
     r.add_argument("--overwrite", action="store_true",
-                   help="discard results of another study found in the output folder")
+                   help="discard results of another study found in the output folder (only the files it wrote)")
+    r.add_argument("--force", action="store_true",
+                   help="run even when the up-front memory or time estimate exceeds this machine")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=_run)
 
@@ -195,6 +204,10 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:  # an output that cannot be written: read-only, full disk, a file in the way
         where = f"{e.filename}: " if e.filename else ""
         print(f"torchins: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
+    except MemoryError as e:
+        print(f"torchins: error: out of memory{f' ({e})' if str(e) else ''}: expected a smaller run (n_runs, "
+              "trajectory duration or freq, chunk_size)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         resume = " (finished cells are saved; rerun to resume)" if args.command == "run" else ""

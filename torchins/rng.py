@@ -145,9 +145,11 @@ def derive_seeds(*keys) -> np.ndarray:
 
 
 def check_seed(seed, where: str = "seed") -> int:
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise bad_input("", where, seed, "a non-negative integer")
-    return seed
+    """`seed` if it is an integer in [0, 2**64) (the streams hash 64 bits: a larger one would repeat a smaller
+    one), else a TorchinsError naming `where`."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) <= _MASK64:
+        raise bad_input("", where, seed, "an integer in [0, 2**64)")
+    return int(seed)
 
 
 def native_library():

@@ -82,6 +82,10 @@ import yaml
 
 from .config import Section, file_problem, load_yaml, output_problem, parse_yaml
 from .errors import TorchinsError, describe
+from .paths import component_problem, file_clash
+from .plausibility import model_problem
+from .rng import check_seed
+from .sizing import check_trajectory
 
 GENERATORS = ("figure_eight", "fixed_wing_survey", "car_drive", "static")
 METHODS = ("gmwm", "avlr")
@@ -315,6 +319,7 @@ def _trajectory(sec: Section, base: pathlib.Path, hashes: dict):
                 elif isinstance(smooth, dict):
                     traj = traj.smooth(**smooth)
                 if freq is not None and abs(freq - traj.freq) > 1e-9 * freq:
+                    check_trajectory(float(traj.duration) * freq, sec.where + ": trajectory")
                     traj = traj.resample(freq)
             except TorchinsError as e:
                 raise sec.error("smooth" if freq is None else "freq", str(e)) from None
@@ -325,6 +330,7 @@ def _trajectory(sec: Section, base: pathlib.Path, hashes: dict):
     name = sec.string("generator", "figure_eight", choices=GENERATORS)
     duration = sec.number("duration", 120.0, lo=1.0)
     freq = sec.number("freq", 100.0, lo=1.0)
+    check_trajectory(duration * freq, sec.where + ": trajectory")
     try:
         return getattr(generators, name)(duration=duration, freq=freq)
     except TorchinsError as e:
@@ -504,6 +510,8 @@ def _model(sec: Section, key: str, freq: float, params: dict | None = None, stru
     if not structure and not model.is_set:
         raise sec.error(key, f"{v!r} has unset parameters: expected every parameter given, e.g. "
                              "'WN(sigma2=1e-6)'")
+    if not structure and model_problem(model, freq):
+        raise sec.error(key, model_problem(model, freq))
     return model
 
 
@@ -722,7 +730,7 @@ def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> Ca
         av = {s: _avlr_setting(a, s) for s in ("gyro", "accel")}
     elif a.data:
         raise sec.error("avlr", "given but avlr is not among the methods")
-    cal_seed = sec.number("seed", seed, lo=0, integer=True)
+    cal_seed = check_seed(sec.number("seed", seed, lo=0, integer=True), f"{sec.where}: calibration.seed")
     cap = sec.get("max_tau_c")
     if cap is not None and cap != "recording":
         cap = sec.number("max_tau_c", lo=0, lo_open=True) if not isinstance(cap, str) else None
@@ -758,12 +766,15 @@ def _filters(sec: Section, calib: CalibrationSpec | None, truth, freq: float) ->
                               "calibration.methods")
     # each filter's results are stored under its slug: two names with one file name would share a cell (and
     # names differing only in case do on case-insensitive file systems)
-    owner: dict = {}
+    # (and a name whose slug is another's + ".result" would take its full result's file)
+    clash = file_clash({name: _slug(name) for name in filters})
+    if clash:
+        raise sec.error(clash[0], f"its results file name {_slug(clash[0])!r} is that of{clash[2]} filter "
+                                  f"{clash[1]!r}: expected names that differ in letters, digits or _ . - (not only "
+                                  "in case; none another's name + '.result')")
     for name in filters:
-        first = owner.setdefault(_slug(name).casefold(), name)
-        if first != name:
-            raise sec.error(name, f"its results file name {_slug(name)!r} is that of filter {first!r}: expected "
-                                  "names that differ in letters, digits or _ . - (not only in case)")
+        if component_problem(_slug(name)):
+            raise sec.error(name, f"its results file name {_slug(name)!r}: expected {component_problem(_slug(name))}")
     return filters
 
 
@@ -879,8 +890,10 @@ def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
     name = root.string("name", path.stem)
     if not name.strip():
         raise root.error("name", f"got {name!r}: expected a non-empty name (it names the output folder)")
+    if component_problem(_slug(name)):  # `..` would name the folder above torchins-out
+        raise root.error("name", f"got {name!r}: expected {component_problem(_slug(name))}")
     n_runs_ = root.number("n_runs", 200, lo=1, integer=True)
-    seed_ = root.number("seed", 0, lo=0, integer=True)
+    seed_ = check_seed(root.number("seed", 0, lo=0, integer=True), f"{path}: seed")
     dtype = {"float64": torch.float64, "float32": torch.float32}[
         root.string("dtype", "float64", choices=["float64", "float32"])]
     device_ = _device(root)
@@ -916,17 +929,19 @@ def default_out(sc: Scenario) -> pathlib.Path:
 
 
 def run_scenario(config, out=None, n_runs=None, seed=None, device=None, progress=True, overrides=(),
-                 instances=None, executor=None, overwrite=False) -> str:
+                 instances=None, executor=None, overwrite=False, force=False) -> str:
     """Validate, run every cell not yet in `out` (default torchins-out/<name>), write the report; return its
-    summary text. See `torchins.study.run_study` for the output folder and `executor`."""
+    summary text. See `torchins.study.run_study` for the output folder, `executor` and `force`."""
+    from .sizing import allow_large
     from .study import raise_failures, report, run_study
 
-    sc = load_scenario(config, n_runs=n_runs, seed=seed, device=device, overrides=overrides, instances=instances)
+    with allow_large(force):
+        sc = load_scenario(config, n_runs=n_runs, seed=seed, device=device, overrides=overrides, instances=instances)
     out = pathlib.Path(out) if out is not None else default_out(sc)
     problem = output_problem(out)
     if problem:
         raise TorchinsError(f"{out}: expected {problem}")
-    summary = run_study(sc, out, executor=executor, progress=progress, overwrite=overwrite)
+    summary = run_study(sc, out, executor=executor, progress=progress, overwrite=overwrite, force=force)
     text = report(out)
     raise_failures(summary)
     return text

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..errors import TorchinsError, bad_input
 from ..files import read_npy, read_npz, write_figure, write_text
+from ..paths import component_problem
 from ..processes import SensorModel
 from .avlr import avlr_auto
 from .gmwm import gmwm
@@ -122,6 +123,9 @@ def calibrate_command(data, freq=None, model: str = "WN + 2*AR1", method: str = 
         raise bad_input(_WHERE, "method", method, "'gmwm', 'avlr' or 'both'")
     sensors, f = load_recording(data, freq)
     sensors = _select(sensors, channels)
+    for sensor in sensors:  # each names its figures <sensor>_wv.png: never a path out of the output folder
+        if component_problem(sensor):
+            raise bad_input(_WHERE, f"{pathlib.Path(data).name}: array name", sensor, component_problem(sensor))
     outdir = pathlib.Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     report = {"source": str(data), "freq": f, "method": method, "sensors": {}}

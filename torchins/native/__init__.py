@@ -5,10 +5,12 @@ so small that every torch operation costs more in dispatch and memory traffic th
 run the same computations replicate by replicate in C, eight replicates per SIMD lane group, so that a
 replicate's state stays in the L1 cache for a whole time chunk.
 
-The library is compiled once per source version, compiler and CPU with the system C compiler (`$CC`, default
-`cc`) and cached in `$TORCHINS_CACHE` (default `~/.cache/torchins`, or the temporary directory when the home
-is not writable). No compiler, a failed build, or `TORCHINS_NATIVE=0` leave `library()` returning None and the
-torch code in charge; `unavailable()` says why.
+The library is compiled once per source version, compiler and CPU with the system C compiler (`$CC`, a
+command line, default `cc`) and cached in a private folder, checked before anything is loaded from it
+(`torchins.native.cache`: owner, mode, checksum). No compiler, a failed build, or `TORCHINS_NATIVE=0` leave
+`library()` returning None and the torch code in charge; `unavailable()` says why. A cache another user could
+write raises `cache.UnsafeCache` (a `TorchinsError`) instead: running without the kernels would silently
+change the random numbers, and loading from it would run that user's code.
 """
 from __future__ import annotations
 
@@ -17,11 +19,11 @@ import hashlib
 import os
 import pathlib
 import platform
-import shutil
 import subprocess
 import sys
-import tempfile
 import threading
+
+from . import cache
 
 _HERE = pathlib.Path(__file__).resolve().parent
 FLAGS = ["-O3", "-march=native", "-std=c11", "-fPIC", "-shared", "-fno-math-errno", "-fno-trapping-math"]
@@ -33,20 +35,6 @@ _state: dict = {}
 
 def _sources() -> list[pathlib.Path]:
     return sorted(_HERE.glob("*.c")) + sorted(_HERE.glob("*.h"))
-
-
-def _cache_dir() -> pathlib.Path:
-    env = os.environ.get("TORCHINS_CACHE")
-    if env:
-        return pathlib.Path(env)
-    home = pathlib.Path.home() / ".cache" / "torchins"
-    try:
-        home.mkdir(parents=True, exist_ok=True)
-        if os.access(home, os.W_OK):
-            return home
-    except OSError:
-        pass
-    return pathlib.Path(tempfile.gettempdir()) / f"torchins-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
 
 
 def _cpu_id() -> str:
@@ -61,29 +49,15 @@ def _cpu_id() -> str:
 
 
 def _build() -> ctypes.CDLL:
-    cc = os.environ.get("CC", "cc")
-    if shutil.which(cc) is None:
-        raise RuntimeError(f"no C compiler found (looked for {cc!r}; set CC to use another)")
+    cc = cache.compiler()
     srcs = _sources()
     h = hashlib.sha256()
     for s in srcs:
         h.update(s.name.encode() + b"\0" + s.read_bytes())
-    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
-    h.update(" ".join(FLAGS).encode() + version.encode() + _cpu_id().encode() + platform.machine().encode())
-    root = _cache_dir()
-    root.mkdir(parents=True, exist_ok=True)
-    lib = root / f"torchins-native-{h.hexdigest()[:20]}.so"
-    if not lib.exists():
-        # build beside the target and rename: concurrent builds (several processes) never load a partial file
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=root)
-        os.close(fd)
-        cmd = [cc, *FLAGS, *[str(s) for s in srcs if s.suffix == ".c"], "-o", tmp, "-lm"]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            os.unlink(tmp)
-            raise RuntimeError(f"compiling the native kernels failed ({' '.join(cmd)}):\n{res.stderr[-2000:]}")
-        os.replace(tmp, lib)
-    return ctypes.CDLL(str(lib))
+    version = subprocess.run([*cc, "--version"], capture_output=True, text=True).stdout
+    h.update(" ".join(cc + FLAGS).encode() + version.encode() + _cpu_id().encode() + platform.machine().encode())
+    lib = cache.cache_dir() / f"torchins-native-{h.hexdigest()[:20]}.so"
+    return cache.load(lib, lambda: cache.build(cc, FLAGS, srcs, lib))
 
 
 def library() -> ctypes.CDLL | None:

@@ -83,7 +83,7 @@ class StudyData:
     @property
     def outage(self) -> tuple[float, float] | None:
         """(0, L): the first outage on the relative time axis, None without outages."""
-        o = self.study.get("outages") or []
+        o = sorted(self.study.get("outages") or [])  # the earliest, also in a folder written unsorted
         return (0.0, float(o[0][1] - o[0][0])) if o else None
 
     def t_rel(self) -> np.ndarray:

@@ -8,6 +8,7 @@ import time
 from typing import Callable
 
 from ..errors import TorchinsError
+from ..sizing import allow_large, check_run, estimate
 from .executor import SerialExecutor
 from .lock import study_lock
 from .pipeline import CellTask, execute, remember
@@ -92,7 +93,8 @@ def _fmt(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else (f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
 
 
-def run_study(sc, out, executor=None, progress: bool | Callable | None = True, overwrite: bool = False) -> RunSummary:
+def run_study(sc, out, executor=None, progress: bool | Callable | None = True, overwrite: bool = False,
+              force: bool = False) -> RunSummary:
     """Run every cell of the validated study `sc` that `out` does not hold yet; write each atomically.
 
     out: the output folder (layout in `torchins.study.store`). It must be new, empty, or hold this same study
@@ -101,16 +103,20 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
     results first. One folder is written by one run at a time.
     executor: a `SerialExecutor` (default) or `FuturesExecutor` (process pool, Dask; see `executor`).
     progress: True (stderr lines with an ETA), False, or a callable(done_cells, total_cells, eta_s).
+    force: run even when the up-front estimate (`torchins.sizing`) exceeds this machine. Another run writing
+    the folder is an error (`torchins.study.lock`).
     """
     t0 = time.perf_counter()
     store = Store(out)
     store.check(sc.digest, sc.name, overwrite=overwrite)  # before the lock: a foreign folder gets no lock file
     with study_lock(store.root):
         store.check(sc.digest, sc.name, overwrite=overwrite)  # again: another run may have begun meanwhile
-        return _run_locked(sc, store, executor, progress, overwrite, t0)
+        with allow_large(force):
+            return _run_locked(sc, store, executor, progress, overwrite, t0)
 
 
 def _run_locked(sc, store: Store, executor, progress, overwrite: bool, t0: float) -> RunSummary:
+    check_run(sc)  # before anything is removed or written
     if overwrite:
         store.clear()
     store.remove_temporaries()
@@ -141,6 +147,9 @@ def _run_locked(sc, store: Store, executor, progress, overwrite: bool, t0: float
                                  cell=cell, out=str(store.root)))
     if progress and not callable(progress) and len(todo) < len(cells):
         sys.stderr.write(f"{store.root}: {len(cells) - len(todo)} of {len(cells)} cells already finished\n")
+    est = estimate(sc, len(todo))
+    if progress and not callable(progress) and est.seconds > 60:
+        sys.stderr.write(f"{store.root}: {len(todo)} cells to run, estimated {est}\n")
     bar = Eta(len(todo), progress)
     failed = {}
     executor = executor or SerialExecutor()

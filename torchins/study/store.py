@@ -35,8 +35,8 @@ A cell is finished when its `.json` says status "ok" with the study's digest and
 the `.json` last, each through a temporary file and `os.replace` (`torchins.files`), so a killed run leaves
 either a whole cell or none (files of a cell without its `.json` are ignored and rewritten); a damaged cell is
 reported and recomputed by the next run. Temporaries are hidden names ending in `.tmp` (`.<name>.<random>.tmp`,
-a file or a folder), never `*.npz` or `*.json`. A run holds the folder's lock (`torchins.study.lock`, file
-`.torchins.lock`) from start to end, so a folder is written by one run at a time, and removes before it starts
+a file or a folder), never `*.npz` or `*.json`. A run holds the folder's lock (`torchins.study.lock`) from
+start to end, so a folder is written by one run at a time, and removes before it starts
 the temporaries a killed run left behind (those of a report only once they are an hour old: a report may be
 running beside it). `study.json` lists the names the study writes in the folder itself (`files`); with the
 cells' own file lists it is the manifest of what `Store.clear` (`--overwrite`) may remove, and nothing else.
@@ -57,7 +57,6 @@ import numpy as np
 from ..errors import TorchinsError
 from ..files import SUFFIX, read_npz, temporary_prefix, write_npz, write_text
 from .integrity import damaged_study_error, file_record, files_problem, study_problem
-from .lock import LOCK_NAME
 
 REPORT_TEMPORARY_AGE_S = 3600.0  # a report's temporaries younger than this may belong to a running report
 
@@ -146,7 +145,7 @@ class Store:
     def _holds_nothing(self) -> bool:
         """Whether the folder is empty but for what a run killed before its study.json leaves (an empty cells/,
         temporaries)."""
-        tmp = set(self.temporaries()) | {self.root / LOCK_NAME}
+        tmp = set(self.temporaries())
         for p in self.root.iterdir():
             if p in tmp or (p == self.cells_dir and p.is_dir() and all(q in tmp for q in p.iterdir())):
                 continue

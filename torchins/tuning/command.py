@@ -133,7 +133,7 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
     """Tune the filter model of `config_path` (module docstring); write its outputs into `out` (default
     torchins-out/tune/<name>); return a summary. iterations: replaces tuning.iterations; overrides:
     `key.path=value` strings applied to the file first (YAML values)."""
-    from ..scenario import apply_overrides, build_scenario
+    from ..scenario import _slug, apply_overrides, build_scenario
 
     path = pathlib.Path(config_path)
     raw = load_yaml(path)
@@ -182,7 +182,7 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
     except TorchinsError as e:
         raise TorchinsError(f"{path}: tuning: {e}") from None
 
-    outdir = pathlib.Path(out) if out is not None else pathlib.Path("torchins-out") / "tune" / sc.name
+    outdir = pathlib.Path(out) if out is not None else pathlib.Path("torchins-out") / "tune" / _slug(sc.name)
     outdir.mkdir(parents=True, exist_ok=True)
     h0, hb = res.history[0], res.history[res.best_iteration]
     doc = {"name": sc.name, "experimental": True, "tuned": model_yaml(res.model.export()),
