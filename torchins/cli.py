@@ -122,8 +122,15 @@ def _positive(cast):
     return convert
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with its usage errors on one line, as every other error (exit status 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"torchins: error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="torchins",
         description="Monte-Carlo evaluation of inertial navigation systems and stochastic calibration of IMUs.",
     )

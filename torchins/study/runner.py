@@ -108,15 +108,15 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
     """
     t0 = time.perf_counter()
     store = Store(out)
-    store.check(sc.digest, sc.name, overwrite=overwrite)  # before the lock: a foreign folder gets no lock file
+    store.check(sc.digest, sc.name, overwrite=overwrite)  # before the lock: a foreign folder is left as it is
+    with allow_large(force):  # and a run beyond the machine is refused before anything is written
+        check_run(sc, None if overwrite else sum(not store.finished(sc.cell_id(i, f), sc.digest) for i, f in sc.cells()))
     with study_lock(store.root):
         store.check(sc.digest, sc.name, overwrite=overwrite)  # again: another run may have begun meanwhile
-        with allow_large(force):
-            return _run_locked(sc, store, executor, progress, overwrite, t0)
+        return _run_locked(sc, store, executor, progress, overwrite, t0)
 
 
 def _run_locked(sc, store: Store, executor, progress, overwrite: bool, t0: float) -> RunSummary:
-    check_run(sc)  # before anything is removed or written
     if overwrite:
         store.clear()
     store.remove_temporaries()
