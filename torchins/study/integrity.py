@@ -25,6 +25,20 @@ ARRAY_KEYS = ("times", "t_rel", "position_mean", "orientation_mean", "orientatio
               "nees_bounds", "coverage", "coverage_band", "level", "n_runs")
 
 
+_SEEN: dict = {}  # (path, inode, size, mtime_ns) -> record: a file checked once per process, not per look
+
+
+def checked_record(path: pathlib.Path) -> dict:
+    """`file_record(path)`, computed again only when the file's inode, size or modification time changed."""
+    st = path.stat()
+    key = (str(path), st.st_ino, st.st_size, st.st_mtime_ns)
+    if key not in _SEEN:
+        if len(_SEEN) > 4096:
+            _SEEN.clear()
+        _SEEN[key] = file_record(path)
+    return _SEEN[key]
+
+
 def file_record(path: pathlib.Path) -> dict:
     """{"size": bytes, "sha256": hex digest} of the file `path`."""
     h = hashlib.sha256()
@@ -88,7 +102,7 @@ def files_problem(cells_dir: pathlib.Path, meta: dict) -> str | None:
         size = p.stat().st_size
         if size != rec.get("size"):
             return f"{name} holds {size} bytes, {rec.get('size')} were written"
-        if file_record(p)["sha256"] != rec.get("sha256"):
+        if checked_record(p)["sha256"] != rec.get("sha256"):
             return f"{name} differs from what was written (checksum)"
     return None
 
