@@ -18,8 +18,7 @@ import pytest
 import torch
 import yaml
 
-import torchins.native as native
-from torchins import TorchinsError
+from torchins import TorchinsError, native
 from torchins.aiding import GNSS
 from torchins.cli import main
 from torchins.results import MonteCarloResult
@@ -59,7 +58,7 @@ def fake_cc(tmp_path_factory) -> pathlib.Path:
     if native.unavailable():
         pytest.skip(f"native kernels unavailable: {native.unavailable()}")
     tmp = tmp_path_factory.mktemp("cc")
-    r = subprocess.run([sys.executable, "-c", "import torchins.native as n; assert n.library() is not None"],
+    r = subprocess.run([sys.executable, "-c", "import torchins.native as n; assert n.library() is not None"], check=False,
                        env=dict(env(), TORCHINS_CACHE=str(tmp / "cache")), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     shutil.copy(_built(tmp / "cache"), tmp / "kernels.so")
@@ -84,7 +83,8 @@ def fresh_kernels(monkeypatch, tmp_path, fake_cc):
 
 def child(code: str) -> subprocess.CompletedProcess:
     """`code` run by a new Python process with this environment (the kernel cache and compiler included)."""
-    return subprocess.run([sys.executable, "-c", code], env=env(), capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-c", code], env=env(), capture_output=True, text=True, timeout=300,
+                          check=False)
 
 
 def _built(cache: pathlib.Path) -> pathlib.Path:
@@ -294,7 +294,7 @@ def test_a_damaged_cell_is_reported_and_recomputed(finished, tmp_path, damage, c
 
 
 def test_the_report_leaves_out_a_damaged_cell_and_says_so(finished, tmp_path):
-    cfg, out = _copy(finished, tmp_path)
+    _, out = _copy(finished, tmp_path)
     shutil.copy(out / "cells" / "true.npz", out / "cells" / "wn.npz")
     data = load_study(out)
     assert list(data.cells) == ["true"] and data.failed["wn"].startswith("damaged: wn.npz differs")
@@ -326,7 +326,7 @@ def test_a_damaged_study_json_is_rebuilt_without_recomputing(finished, tmp_path,
 
 
 def test_a_damaged_study_json_beside_another_studys_cells_is_refused(finished, tmp_path):
-    cfg, out = _copy(finished, tmp_path)
+    _, out = _copy(finished, tmp_path)
     (out / "study.json").write_text("{")
     with pytest.raises(TorchinsError, match=r"study.json: damaged .* holds cells of another study"):
         run(write(tmp_path, seed=9), out)
@@ -428,14 +428,14 @@ def test_seeds_beyond_64_bits_are_refused(tmp_path, seed):
 
 
 @pytest.mark.parametrize("change, match", [
-    ({"n_runs": 10**9}, r"one cell of 1000000000 runs x 241 samples needs about .* TB, beyond the .* of memory "
-                        r"available here: expected smaller n_runs"),
+    ({"n_runs": 10**9}, (r"one cell of 1000000000 runs x 241 samples needs about .* TB, beyond the .* of memory "
+                         r"available here: expected smaller n_runs")),
     ({"trajectory": {"generator": "figure_eight", "duration": 1e10, "freq": 100}},
      r"a trajectory of 1e\+12 IMU samples needs about .*: expected smaller duration or freq"),
     ({"n_runs": 10**5}, r"4.8e\+07 replicate-steps needs about 24 s, beyond the limit of 1 s for one run"),
 ])
 def test_a_run_beyond_the_machine_is_refused_up_front_unless_forced(tmp_path, change, match, monkeypatch):
-    import torchins.sizing as sizing
+    from torchins import sizing
 
     monkeypatch.setattr(sizing, "available_memory", lambda: 8e9)
     monkeypatch.setattr(sizing, "TIME_LIMIT_S", 1.0 if change == {"n_runs": 10**5} else sizing.TIME_LIMIT_S)

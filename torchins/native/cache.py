@@ -179,7 +179,7 @@ def build(cmd: list[str], flags: list[str], sources: list[pathlib.Path], lib: pa
     side_tmp = root / f".{lib.name}.sha256.{os.getpid()}.{secrets.token_hex(4)}{TEMP_SUFFIX}"
     full = [*cmd, *flags, *[str(s) for s in sources if s.suffix == ".c"], "-o", str(tmp), "-lm"]
     try:
-        res = subprocess.run(full, capture_output=True, text=True)
+        res = subprocess.run(full, capture_output=True, text=True, check=False)
         if res.returncode != 0 or not tmp.is_file():
             raise RuntimeError(f"compiling the native kernels failed ({' '.join(full)}):\n{res.stderr[-2000:]}")
         os.chmod(tmp, 0o700)
