@@ -319,7 +319,7 @@ def _trajectory(sec: Section, base: pathlib.Path, hashes: dict):
                 elif isinstance(smooth, dict):
                     traj = traj.smooth(**smooth)
                 if freq is not None and abs(freq - traj.freq) > 1e-9 * freq:
-                    check_trajectory(float(traj.duration) * freq, sec.where + ": trajectory")
+                    check_trajectory(float(traj.duration) * freq, "resampled")
                     traj = traj.resample(freq)
             except TorchinsError as e:
                 raise sec.error("smooth" if freq is None else "freq", str(e)) from None
