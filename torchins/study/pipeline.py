@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from ..divergence import summarise_kept
 from ..errors import TorchinsError
 from .store import Store
 
@@ -183,11 +184,12 @@ def filter_model(sc, instance: int, name: str, draw: int | None = None):
 
 
 # ------------------------------------------------------------------------------------------ statistics
-def run_windows(result, level: float, outages, windows: dict) -> tuple[list, dict]:
+def run_windows(result, level: float, outages, windows: dict, diverged=None) -> tuple[list, dict]:
     """(window names, arrays) of per-run window means (`torchins.study.uncertainty`), each (W, N):
     win_position (m, mean absolute error over the 3 axes), win_orientation (rad, likewise),
     win_orientation_axis (W, N, 3) rad (roll, pitch, yaw axes of the body frame), win_coverage (fraction of
-    the window's epochs whose NEES lies inside the `level` ellipsoid)."""
+    the window's epochs whose NEES lies inside the `level` ellipsoid). Diverged runs (`diverged` (N,) bool)
+    are NaN, so that paired comparisons leave them out of both filters."""
     from scipy.stats import chi2
 
     from .. import metrics
@@ -195,6 +197,17 @@ def run_windows(result, level: float, outages, windows: dict) -> tuple[list, dic
 
     masks = window_masks(result.times.numpy(), [(o.start, o.end) for o in outages], windows["converge"],
                          windows["after"])
+    if diverged is not None and np.any(diverged):
+        keep = ~np.asarray(diverged, bool)
+        names, kept = run_windows(result.select(torch.as_tensor(keep)), level, outages, windows) if keep.any() \
+            else (list(masks), None)
+        full = {}
+        for k, shape in (("win_position", ()), ("win_orientation", ()), ("win_orientation_axis", (3,)),
+                         ("win_coverage", ())):
+            full[k] = np.full((len(masks), keep.size, *shape), np.nan)
+            if kept is not None:
+                full[k][:, keep] = kept[k]
+        return names, full
     pos = result.position_error.detach().abs().cpu().numpy()  # (N, E, 3) m
     att = result.orientation_error.detach().abs().cpu().numpy()  # (N, E, 3) rad
     inside = (metrics.nees(result).detach().cpu().numpy() <= chi2.ppf(level, 6)).astype(np.float64)
@@ -249,12 +262,12 @@ def run_cell(sc, instance: int, name: str, progress: Callable | None = None, dra
     t1 = time.perf_counter()
     res = monte_carlo(sc.trajectory, sc.noise[instance], model, sc.gnss, n_runs=sc.n_runs, seed=sc.seed,
                       device=sc.device, dtype=sc.dtype, output_rate=sc.output_rate, chunk_size=sc.chunk_size,
-                      p0=sc.initial, sensor_p0=sc.sensor_p0, progress=progress if progress is not None else False, threads=sc.threads,
-                      shared_gain=sc.shared_gain)
+                      p0=sc.initial, sensor_p0=sc.sensor_p0, progress=progress if progress is not None else False,
+                      threads=sc.threads, shared_gain=sc.shared_gain, divergence="record")
     t_mc = time.perf_counter() - t1
-    arrays = summarise(res, sc.outputs["level"], sc.outputs["alpha"], sc.gnss.outages)
+    arrays, div = summarise_kept(res, summarise, sc.outputs["level"], sc.outputs["alpha"], sc.gnss.outages)
     arrays.update(_variances(sc, instance, model, data))
-    win_names, win = run_windows(res, sc.outputs["level"], sc.gnss.outages, sc.outputs["windows"])
+    win_names, win = run_windows(res, sc.outputs["level"], sc.gnss.outages, sc.outputs["windows"], div.diverged)
     arrays.update(win)
     steps = sc.n_runs * (len(sc.trajectory) - 1)
     meta = dict(
@@ -262,6 +275,7 @@ def run_cell(sc, instance: int, name: str, progress: Callable | None = None, dra
         draw=draw, kind=sc.filters[name].kind, windows=win_names,
         filter_model={"gyro": model.gyro.to_string(), "accel": model.accel.to_string()},
         truth=sc.truth_text[instance], calibration=info, n_runs=sc.n_runs, seed=sc.seed,
+        divergence=div.summary(res.run_ids.tolist()),
         wall_s=dict(calibration=t_cal, monte_carlo=t_mc, total=time.perf_counter() - t_start),
         replicate_steps_per_s=steps / t_mc if t_mc > 0 else math.nan, device=str(sc.device),
         finished=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

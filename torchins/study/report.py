@@ -21,10 +21,12 @@ import re
 
 import numpy as np
 
+from .. import divergence
 from ..errors import TorchinsError
 from ..files import write_text
+from .integrity import usable_cell
 from .store import Store
-from .uncertainty import Estimate, mean_interval, ratio_interval, window_masks
+from .uncertainty import mean_interval, ratio_interval, window_masks
 
 DEG = 180.0 / math.pi
 CHANNELS = ("gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z")
@@ -103,7 +105,7 @@ class StudyData:
     @property
     def outage(self) -> tuple[float, float] | None:
         """(0, L): the first outage on the relative time axis, None without outages."""
-        o = self.study.get("outages") or []
+        o = sorted(self.study.get("outages") or [])  # the earliest, also in a folder written unsorted
         return (0.0, float(o[0][1] - o[0][0])) if o else None
 
     def t_rel(self) -> np.ndarray:
@@ -124,8 +126,12 @@ def load_study(out) -> StudyData:
     for m in store.cells():
         if m.get("digest") != study.get("digest"):
             continue
-        if m.get("status") == "ok" and store.arrays_path(m["cell"]).is_file():
-            cells[m["cell"]] = m
+        if m.get("status") == "ok":
+            problem = usable_cell(store, m, study)
+            if problem is None:
+                cells[m["cell"]] = m
+            else:
+                failed[m["cell"]] = problem
         else:
             failed[m["cell"]] = m.get("error", "unfinished")
     return StudyData(store.root, study, cells, failed)
@@ -462,6 +468,8 @@ def report(out) -> str:
         doc.p(setup)
     if not data.cells:
         doc.p("No finished cell yet.")
+        if data.failed:
+            doc.table(["cell", "error"], [[c, e] for c, e in data.failed.items()])
         return _write(doc, root, st["name"])
     for line in headline(data):
         doc.p(f"**Conclusion.** {line}")
@@ -480,6 +488,7 @@ def report(out) -> str:
               "stationary variance, which the filter also takes as that state's initial uncertainty, is "
               "extrapolated beyond the data.")
         doc.table(["cell", "warning"], warn)
+    divergence.report_section(doc, data.cells)
     if data.failed:
         doc.h(2, "Failed cells")
         doc.table(["cell", "error"], [[c, e] for c, e in data.failed.items()])

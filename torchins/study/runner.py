@@ -8,7 +8,9 @@ import time
 from typing import Callable
 
 from ..errors import TorchinsError
+from ..sizing import allow_large, check_run, estimate
 from .executor import SerialExecutor
+from .lock import study_lock
 from .pipeline import CellTask, execute, remember
 from .store import Store
 
@@ -97,7 +99,8 @@ def _fmt(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else (f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
 
 
-def run_study(sc, out, executor=None, progress: bool | Callable | None = True, overwrite: bool = False) -> RunSummary:
+def run_study(sc, out, executor=None, progress: bool | Callable | None = True, overwrite: bool = False,
+              force: bool = False) -> RunSummary:
     """Run every cell of the validated study `sc` that `out` does not hold yet; write each atomically.
 
     out: the output folder (layout in `torchins.study.store`). It must be new, empty, or hold this same study
@@ -106,28 +109,54 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
     results first. One folder is written by one run at a time.
     executor: a `SerialExecutor` (default) or `FuturesExecutor` (process pool, Dask; see `executor`).
     progress: True (stderr lines with an ETA), False, or a callable(done_cells, total_cells, eta_s).
+    force: run even when the up-front estimate (`torchins.sizing`) exceeds this machine. Another run writing
+    the folder is an error (`torchins.study.lock`).
     """
     t0 = time.perf_counter()
     store = Store(out)
-    store.check(sc.digest, sc.name, overwrite=overwrite)
+    store.check(sc.digest, sc.name, overwrite=overwrite)  # before the lock: a foreign folder is left as it is
+    with allow_large(force):  # and a run beyond the machine is refused before anything is written
+        check_run(sc, None if overwrite else sum(not store.finished(sc.cell_id(i, f, d), sc.digest)
+                                                  for i, f, d in sc.cells()))
+    with study_lock(store.root):
+        store.check(sc.digest, sc.name, overwrite=overwrite)  # again: another run may have begun meanwhile
+        return _run_locked(sc, store, executor, progress, overwrite, t0)
+
+
+def _run_locked(sc, store: Store, executor, progress, overwrite: bool, t0: float) -> RunSummary:
     if overwrite:
         store.clear()
     store.remove_temporaries()
     desc = study_description(sc)
-    old = store.study()
+    old, problem = store.read_study()
+    if problem:
+        _note(f"{store.study_file}: damaged ({problem}); rebuilt from {sc.source}, whose digest its "
+                        "cells carry")
     if old is not None:
         desc["cells"] = dict(old.get("cells", {}), **desc["cells"])
         desc["created"] = old.get("created")
+    for m in store.cells():  # cells of this study that a lost study.json no longer listed
+        if m.get("digest") == sc.digest and isinstance(m.get("instance"), int) and m.get("filter") in sc.filters:
+            desc["cells"].setdefault(m["cell"], [m["instance"], m["filter"], m.get("draw")])
     desc.setdefault("created", None)
     desc["created"] = desc["created"] or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     store.init(desc)
     remember(sc)
     cells = sc.cells()
-    todo = [CellTask(source=sc.source, config=sc.config, digest=sc.digest, instance=i, filter=f,
-                     cell=sc.cell_id(i, f, d), out=str(store.root), draw=d)
-            for i, f, d in cells if not store.finished(sc.cell_id(i, f, d), sc.digest)]
+    todo = []
+    for i, f, d in cells:
+        cell = sc.cell_id(i, f, d)
+        damage = store.damage(cell, sc.digest)
+        if damage:
+            _note(f"{store.root}: cell {cell} is damaged ({damage}); recomputing it")
+        if damage or not store.finished(cell, sc.digest):
+            todo.append(CellTask(source=sc.source, config=sc.config, digest=sc.digest, instance=i, filter=f,
+                                 cell=cell, out=str(store.root), draw=d))
     if progress and not callable(progress) and len(todo) < len(cells):
         sys.stderr.write(f"{store.root}: {len(cells) - len(todo)} of {len(cells)} cells already finished\n")
+    est = estimate(sc, len(todo))
+    if progress and not callable(progress) and est.seconds > 60:
+        sys.stderr.write(f"{store.root}: {len(todo)} cells to run, estimated {est}\n")
     bar = Eta(len(todo), progress)
     failed = {}
     executor = executor or SerialExecutor()
@@ -141,6 +170,12 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
         store.write_index()
     return RunSummary(out=str(store.root), planned=len(cells), skipped=len(cells) - len(todo), ran=len(todo),
                       failed=failed, wall_s=time.perf_counter() - t0)
+
+
+def _note(text: str) -> None:
+    """A line on stderr about the folder, progress or not: what was found damaged and is repaired."""
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()
 
 
 def raise_failures(summary: RunSummary) -> None:
