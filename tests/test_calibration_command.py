@@ -32,7 +32,8 @@ def recording(tmp_path_factory):
 
 def test_npz_both_methods(recording, tmp_path):
     summary = calibrate_command(recording / "static.npz", model="WN + AR1", method="both", out=tmp_path)
-    assert summary.count("GMWM") == 6 and summary.count("AVLR") == 6
+    lines = summary.splitlines()
+    assert sum(": GMWM " in ln for ln in lines) == 6 and sum(": AVLR " in ln for ln in lines) == 6
     js = json.loads((tmp_path / "models.json").read_text())
     ym = yaml.safe_load((tmp_path / "models.yaml").read_text())
     assert js == ym
@@ -70,7 +71,7 @@ def test_bad_input(recording, tmp_path):
     with pytest.raises(TorchinsError, match="process"):
         calibrate_command(recording / "static.npz", model="WN + FOO", out=tmp_path)
     (tmp_path / "x.txt").write_text("1\n2\n")
-    with pytest.raises(TorchinsError, match=r"\.npz, \.npy or \.csv"):
+    with pytest.raises(TorchinsError, match=r"\.csv, \.npz, \.npy, \.mat file or a data-set name"):
         calibrate_command(tmp_path / "x.txt", out=tmp_path)
 
 

@@ -18,7 +18,7 @@ import pathlib
 import sys
 
 from . import __version__
-from .config import file_problem, output_problem
+from .config import output_problem
 from .errors import TorchinsError
 
 
@@ -60,17 +60,16 @@ def _report(args) -> int:
 def _calibrate(args) -> int:
     from .calibration.command import calibrate_command
     from .processes import parse_model
+    from .recordings import options_from_cli, resolve
 
-    problem = file_problem(pathlib.Path(args.data), "a recording file (.npz, .npy, .csv)")
-    if problem:
-        raise TorchinsError(f"{args.data}: {problem}")
+    resolve(args.data, "calibrate")
     try:
         parse_model(args.model)
     except TorchinsError as e:
         raise TorchinsError(f"--model: {e}") from None
     _check_out(args.out)
     summary = calibrate_command(args.data, freq=args.freq, model=args.model, method=args.method, out=args.out,
-                                seed=args.seed)
+                                seed=args.seed, progress=not args.quiet, **options_from_cli(args))
     print(summary)
     return 0
 
@@ -149,8 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_report)
 
     c = sub.add_parser("calibrate", help="fit sensor noise models to a static recording (GMWM and/or AVLR)")
-    c.add_argument("data", help="static recording: .npz with gyro/accel (N, 3) and freq; .npy (N, channels) with "
-                                "--freq; .csv with a header (gyro_x, ...) and a t column or --freq")
+    c.add_argument("data", help="static recording: .csv with a header (gyro_x, ...) and a t column or --freq; .npz or "
+                                ".mat with gyro/accel (N, 3) and freq; .npy (N, channels) with --freq; or the name "
+                                "of a data set (e.g. adis16405_imu1)")
     c.add_argument("--freq", type=_positive(float), default=None,
                    help="sampling rate in Hz (default: read from the file)")
     c.add_argument("--model", default="WN + 2*AR1",
@@ -161,6 +161,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="torchins-out/calibration",
                    help="output folder (default: torchins-out/calibration)")
     c.add_argument("--seed", type=int, default=0, help="seed of the GMWM random starts (default 0)")
+    from .recordings import add_cli_options
+
+    add_cli_options(c)
+    c.add_argument("--max-tau-c", default="recording", metavar="S|recording|none",
+                   help="bound on fitted AR1 correlation times, in s; default 'recording': the recording's length "
+                        "(beyond it a recording cannot tell them from a random walk); 'none': the fits as they are")
+    c.add_argument("--quiet", action="store_true", help="no progress output")
     c.set_defaults(func=_calibrate)
 
     t = sub.add_parser("tune", help="(experimental) tune filter noise parameters through the EKF; needs a "

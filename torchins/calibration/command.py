@@ -6,73 +6,31 @@ import pathlib
 
 import numpy as np
 
-from ..errors import TorchinsError, bad_input
-from ..files import read_npy, read_npz, write_figure, write_text
+from ..errors import bad_input
+from ..files import write_figure, write_text
 from ..processes import SensorModel
+from ..progress import Progress
+from ..recordings import read_recording
 from .avlr import avlr_auto
+from .diagnostics import bound_tau_c, fit_warnings, ieee952_summary, summary_table
 from .gmwm import gmwm
 from .variance import allan_variance, wavelet_variance
 
 _WHERE = "calibrate"
 _UNITS = {"gyro": "rad/s", "accel": "m/s^2"}
-_AXES = ("x", "y", "z")
-_NO_RATE = {".npy": "an .npy file holds samples only (an .npz can store the rate as a scalar array freq)",
-            ".npz": "the file has no scalar array freq", ".csv": "the file has no t or time column (s)"}
+# relative cost of the steps of one channel, for the ETA
+_COST = {"wv": 0.3, "gmwm": 1.0, "avlr": 0.05, "figures": 0.5}
 
 
-def _channel_names(sensor: str, k: int) -> list[str]:
-    return [f"{sensor} {_AXES[i]}" if k == 3 else f"{sensor} {i}" for i in range(k)] if k > 1 else [sensor]
-
-
-def load_recording(data, freq=None) -> tuple[dict, float]:
+def load_recording(data, freq=None, **options) -> tuple[dict, float]:
     """Read a static recording: ``({sensor: (samples (k, N) float64, channel names)}, freq)``.
 
-    Formats: .npz with arrays ``gyro`` (N, 3) rad/s, ``accel`` (N, 3) m/s^2 (any other (N,) or (N, k) array
-    is one more sensor) and ``freq``; .npy, one array (N,) or (N, k); .csv with a header, columns grouped into
-    sensors by the prefix before '_' (``gyro_x``, ...), a ``t``/``time`` column (s) giving the rate if `freq`
-    is not given. An explicit `freq` (Hz) overrides the file's.
+    `data`: a file (.csv, .npz, .npy, .mat) or a data-set name; `options` (columns, units, time_column,
+    time_unit) and the formats, units and checks are those of `torchins.recordings.read_recording`. The
+    samples are in SI units (gyro rad/s, accel m/s^2). An explicit `freq` (Hz) overrides the file's.
     """
-    p = pathlib.Path(data)
-    if not p.is_file():
-        raise bad_input(_WHERE, "data", str(data), "an existing .npz, .npy or .csv file")
-    sensors, file_freq = {}, None
-    suffix = p.suffix.lower()
-    if suffix == ".npz":
-        for k, a in read_npz(p, _WHERE).items():
-            if k == "freq":
-                if a.size != 1:
-                    raise bad_input(f"{_WHERE}: {p}", "freq.shape", a.shape, "a scalar, the sampling rate in Hz")
-                file_freq = float(a.reshape(()))
-            elif a.ndim in (1, 2) and a.shape[0] > 3:
-                sensors[k] = a.reshape(a.shape[0], -1)
-    elif suffix == ".npy":
-        a = read_npy(p, _WHERE)
-        if a.ndim not in (1, 2):
-            raise bad_input(_WHERE, f"{p.name} shape", a.shape, "(N,) or (N, channels)")
-        sensors["data"] = a.reshape(a.shape[0], -1)
-    elif suffix == ".csv":
-        tab = np.genfromtxt(p, delimiter=",", names=True)
-        if tab.dtype.names is None or tab.size < 4:
-            raise bad_input(_WHERE, p.name, "no header or too few rows", "a CSV with a header row and samples")
-        cols = list(tab.dtype.names)
-        tcol = next((c for c in cols if c.lower() in ("t", "time")), None)
-        if tcol is not None:
-            file_freq = 1.0 / float(np.median(np.diff(tab[tcol])))
-        groups: dict[str, list[str]] = {}
-        for c in cols:
-            if c != tcol:
-                groups.setdefault(c.split("_")[0] if "_" in c else "data", []).append(c)
-        sensors = {g: np.stack([tab[c] for c in cs], -1) for g, cs in groups.items()}
-    else:
-        raise bad_input(_WHERE, "data", str(data), "a .npz, .npy or .csv file")
-    if not sensors:
-        raise bad_input(_WHERE, p.name, "no sample arrays", "arrays such as gyro (N, 3) and accel (N, 3)")
-    f = freq if freq is not None else file_freq
-    if f is None:
-        raise TorchinsError(f"{_WHERE}: {p}: no sampling rate: expected --freq (the freq argument in Python), "
-                            f"the rate in Hz, since {_NO_RATE[suffix]}")
-    out = {s: (np.ascontiguousarray(a.T, dtype=np.float64), _channel_names(s, a.shape[1])) for s, a in sensors.items()}
-    return out, float(f)
+    rec = read_recording(data, freq, where=_WHERE, **options)
+    return {s: (np.ascontiguousarray(a.T), rec.channel_names(s)) for s, a in rec.sensors.items()}, rec.freq
 
 
 def _select(sensors: dict, channels) -> dict:
@@ -103,69 +61,129 @@ def _models_dict(models: list) -> dict:
 
 
 def calibrate_command(data, freq=None, model: str = "WN + 2*AR1", method: str = "both", out="calibration",
-                      channels=None, seed: int = 0, robust: bool = False) -> str:
-    """Calibrate every channel of a static recording and write models and figures to `out`.
+                      channels=None, seed: int = 0, robust: bool = False, max_tau_c="recording", columns=None,
+                      units=None, time_column=None, time_unit=None, progress: bool = False) -> str:
+    """Calibrate every channel of a static recording and write models, checks and figures to `out`.
 
     Args:
-        data: path of a .npz/.npy/.csv recording (see `load_recording`).
+        data: a recording file (.csv, .npz, .npy, .mat) or a data-set name (see `load_recording`).
         freq: sampling rate in Hz when the file does not give it (or to override it).
         model: GMWM model for each channel, e.g. "WN + 2*AR1".
         method: "gmwm", "avlr" (automatic WN + RW regions, `avlr_auto`) or "both" (the default, as in the CLI).
-        out: output folder: ``models.yaml``, ``models.json`` and one ``<sensor>_wv.png`` (and, with AVLR,
-            ``<sensor>_av.png``) per sensor.
+        out: output folder: ``models.yaml``, ``models.json``, ``summary.md`` (IEEE-952 figures per channel)
+            and one ``<sensor>_wv.png`` (and, with AVLR, ``<sensor>_av.png``) per sensor.
         channels: sensors ("gyro") or channels ("gyro x") to calibrate; all by default.
         seed: seed of the GMWM random starts. robust: robust wavelet variance.
+        max_tau_c: bound on fitted AR1 correlation times: "recording" (the default: the recording's length,
+            beyond which it cannot tell them from a random walk), a time in s, or None (the fits as they are).
+        columns, units, time_column, time_unit: how to read the file (`torchins.recordings.read_recording`).
+        progress: show progress with an ETA on stderr (`torchins.progress`).
     Returns:
-        A short text summary, one line per channel and method.
+        A short text summary: one line per channel and method, the warnings of `diagnostics.fit_warnings`,
+        the IEEE-952 table and the files written.
     """
     if method not in ("gmwm", "avlr", "both"):
         raise bad_input(_WHERE, "method", method, "'gmwm', 'avlr' or 'both'")
-    sensors, f = load_recording(data, freq)
+    if not (max_tau_c is None or max_tau_c == "recording" or (isinstance(max_tau_c, (int, float)) and
+                                                            not isinstance(max_tau_c, bool) and max_tau_c > 0)):
+        raise bad_input(_WHERE, "max_tau_c", max_tau_c, "'recording', a time in s > 0, or None")
+    sensors, f = load_recording(data, freq, columns=columns, units=units, time_column=time_column,
+                                time_unit=time_unit)
     sensors = _select(sensors, channels)
     outdir = pathlib.Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
-    report = {"source": str(data), "freq": f, "method": method, "sensors": {}}
-    lines = []
+    n = next(iter(sensors.values()))[0].shape[1]
+    duration = n / f
+    cap = duration if max_tau_c == "recording" else max_tau_c
+    methods = [m for m in ("gmwm", "avlr") if method in (m, "both")]
+    report = {"source": str(data), "freq": f, "method": method, "duration_s": duration,
+              "max_tau_c": cap, "sensors": {}}
+    lines, tables = [], []
+    bar = Progress(_WHERE, sum(len(names) * (sum(_COST[m] for m in methods) + _COST["wv"] + _COST["figures"])
+                               for _, names in sensors.values()), enabled=progress)
+    done = 0.0
     for sensor, (x, names) in sensors.items():
-        wv = wavelet_variance(x, f, robust=robust)
+        k = len(names)
+        with bar.running(f"{sensor}: wavelet variance"):
+            wv = wavelet_variance(x, f, robust=robust)
+            av = allan_variance(x, f) if "avlr" in methods else None
+        done += k * _COST["wv"]
         entry = {"unit": _UNITS.get(sensor), "channels": names, "n": int(x.shape[1])}
-        fit = avl = av = None
-        if method in ("gmwm", "both"):
-            fit = gmwm(wv, model, seed=seed)
-            entry["gmwm"] = {"model": _models_dict(fit.models), "strings": [m.to_string() for m in fit.models],
-                             "objective": fit.objective.tolist(), "requested": model}
-            lines += [f"{n}: GMWM {m!r} (objective {float(o):.4g})" for n, m, o in zip(names, fit.models, fit.objective)]
-        if method in ("avlr", "both"):
-            av = allan_variance(x, f)
-            avl = [avlr_auto(av[i]) for i in range(len(names))]
-            entry["avlr"] = {"model": _models_dict([a.model for a in avl]), "strings": [a.model.to_string() for a in avl],
-                             "coefficients": [a.coefficients for a in avl], "regions": [a.regions for a in avl],
-                             "notes": [list(a.notes) for a in avl]}
-            lines += [f"{n}: AVLR {a.model!r}" for n, a in zip(names, avl)]
+        fitted, rows = {}, []
+        for m in methods:
+            with bar.running(f"{sensor}: {m.upper()} of {k} channel{'s' if k > 1 else ''}"):
+                fitted[m], entry[m] = _fit(m, sensor, x, wv, av, names, model, seed, cap, duration)
+            done += k * _COST[m]
+            for name, model_, warns in zip(names, fitted[m]["models"], fitted[m]["warnings"]):
+                lines.append(f"{name}: {m.upper()} {model_!r}" + (f" (objective {fitted[m]['objective'][names.index(name)]:.4g})"
+                                                                  if m == "gmwm" else ""))
+                lines += [f"  warning: {w.message}" for w in warns]
+                rows.append((name, m.upper(), entry[m]["ieee952"][name]))
         report["sensors"][sensor] = entry
-        _figures(outdir, sensor, wv, fit, avl, av, names, _UNITS.get(sensor))
+        tables.append(f"### {sensor}\n\n" + summary_table(rows))
+        with bar.running(f"{sensor}: figures"):
+            _figures(outdir, sensor, wv, av, fitted, names, _UNITS.get(sensor))
+        done += k * _COST["figures"]
     write_text(outdir / "models.json", json.dumps(report, indent=2))
     import yaml
 
     write_text(outdir / "models.yaml", yaml.safe_dump(report, sort_keys=False))
-    lines.append(f"wrote {outdir / 'models.yaml'}, {outdir / 'models.json'} and figures")
+    heading = (f"# IEEE-952 figures of {data} ({n} samples at {f:g} Hz, {duration:g} s)\n\nFrom each fitted model: "
+               "random walks from its white noise and random-walk terms, bias instability = min of its Allan "
+               "deviation / 0.664 over the recording's cluster times; Gauss-Markov terms as correlation time and "
+               "stationary sd (in the unit of the bias instability).\n\n")
+    write_text(outdir / "summary.md", heading + "\n\n".join(tables) + "\n")
+    bar.close(f"{sum(len(v[1]) for v in sensors.values())} channels")
+    figures = ", ".join(f"{s}_{kind}.png" for s in sensors for kind in (["wv", "av"] if "avlr" in methods else ["wv"]))
+    n_warn = sum(1 for ln in lines if ln.startswith("  warning:"))
+    lines += ["", *tables, ""]
+    if n_warn:
+        lines.append(f"{n_warn} warning{'s' if n_warn > 1 else ''}: also in models.yaml and on the figures")
+    lines.append(f"wrote {outdir}/: models.yaml, models.json, summary.md, {figures}")
     return "\n".join(lines)
 
 
-def _figures(outdir, sensor, wv, fit, avl, av, names, unit):
+def _fit(method, sensor, x, wv, av, names, model, seed, cap, duration) -> tuple[dict, dict]:
+    """One method on one sensor -> (fitted {models, warnings, objective}, its YAML entry)."""
+    f = float(wv.freq)
+    if method == "gmwm":
+        fit = fits = gmwm(wv, model, seed=seed)
+        models, objective = list(fit.models), fit.objective.reshape(-1).tolist()
+        entry = {"requested": model, "objective": objective}
+    else:
+        fits = [avlr_auto(av[i]) for i in range(len(names))]
+        models, objective = [a.model for a in fits], None
+        entry = {"coefficients": [a.coefficients for a in fits], "regions": [a.regions for a in fits],
+                 "notes": [list(a.notes) for a in fits]}
+    bounded = [[] for _ in names]
+    if cap is not None:
+        for i, m in enumerate(models):
+            models[i], bounded[i] = bound_tau_c(m, cap, f)
+    warns = [fit_warnings(m, wv, i, duration, cap) for i, m in enumerate(models)]
+    taus = av.taus.numpy() if av is not None else wv.scales.numpy() / 2
+    entry = {"model": _models_dict(models), "strings": [m.to_string() for m in models], **entry,
+             "bounded": {n: b for n, b in zip(names, bounded) if b},
+             "warnings": {n: [w.message for w in ws] for n, ws in zip(names, warns) if ws},
+             "ieee952": {n: ieee952_summary(m, sensor, f, taus) for n, m in zip(names, models)}}
+    return {"models": models, "warnings": warns, "objective": objective, "results": fits}, entry
+
+
+def _figures(outdir, sensor, wv, av, fitted, names, unit):
     from matplotlib.figure import Figure
 
     from .plot import plot_av, plot_wv
 
     k = len(names)
-    fig = Figure(figsize=(5.0 * k, 4.2), layout="constrained")
+    main = "gmwm" if "gmwm" in fitted else "avlr"
+    fig = Figure(figsize=(5.0 * k, 4.6), layout="constrained")
     for i, ax in enumerate(fig.subplots(1, k, squeeze=False)[0]):
-        others = {"AVLR": avl[i]} if (avl and fit is not None) else None
-        plot_wv(wv, fit if fit is not None else (avl[i] if avl else None), series=i, ax=ax, unit=unit,
-                title=names[i], others=others)
+        others = {"AVLR": fitted["avlr"]["models"][i]} if main == "gmwm" and "avlr" in fitted else None
+        warns = {m.upper(): fitted[m]["warnings"][i] for m in fitted}
+        plot_wv(wv, fitted[main]["models"][i], series=i, ax=ax, unit=unit, title=names[i], others=others,
+                warnings=warns, model_label=f"{main.upper()} model WV")
     write_figure(outdir / f"{sensor}_wv.png", fig, dpi=110)
-    if avl:
+    if "avlr" in fitted:
         fig = Figure(figsize=(5.0 * k, 4.2), layout="constrained")
         for i, ax in enumerate(fig.subplots(1, k, squeeze=False)[0]):
-            plot_av(av, avl[i], series=i, ax=ax, unit=unit, title=names[i])
+            plot_av(av, fitted["avlr"]["results"][i], series=i, ax=ax, unit=unit, title=names[i])
         write_figure(outdir / f"{sensor}_av.png", fig, dpi=110)

@@ -38,22 +38,27 @@ def _model_of(model, series: int) -> Sum:
 
 
 def plot_wv(wv: WaveletVariance, model=None, series: int = 0, ax=None, unit: str | None = None,
-            title: str | None = None, components: bool = True, others: dict | None = None):
+            title: str | None = None, components: bool = True, others: dict | None = None,
+            warnings: dict | None = None, model_label: str = "model WV"):
     """Plot series `series` of `wv` (red, with its interval band) and, if given, a model's WV (brown) with one
     dashed line per process; `others` adds labelled comparison models (e.g. ``{"AVLR": result}``).
 
     `model` and the values of `others` may be a `GMWMResult`, an `AVLRResult` or a fully set `Sum`.
-    `unit` is the unit of the data (e.g. "rad/s"); the WV is in its square. Returns the matplotlib axes.
+    `unit` is the unit of the data (e.g. "rad/s"); the WV is in its square. `warnings`: {method: list of
+    `diagnostics.FitWarning`} written in the panel; the scales where the first method's model leaves the band
+    are shaded. The y-axis spans the data (band and estimate) and a decade around them: a term far below, e.g.
+    a vanished one, leaves the view instead of squashing the data. Returns the matplotlib axes.
     """
     ax = _axes(ax)
     s = wv.scales.numpy()
     tau = wv.tau.to(torch.float64)
-    ax.fill_between(s, _series(wv.ci_low, series).numpy(), _series(wv.ci_high, series).numpy(), color="tab:red",
-                    alpha=0.2, lw=0, label=f"{100 * (1 - wv.alpha):g}% interval")
-    ax.loglog(s, _series(wv.variance, series).numpy(), "o-", color="tab:red", ms=3, lw=1, label="empirical WV")
+    low, high, est = (_series(v, series).numpy() for v in (wv.ci_low, wv.ci_high, wv.variance))
+    ax.fill_between(s, low, high, color="tab:red", alpha=0.2, lw=0, label=f"{100 * (1 - wv.alpha):g}% interval")
+    ax.loglog(s, est, "o-", color="tab:red", ms=3, lw=1, label="empirical WV")
+    _data_limits(ax, low, high, est)
     if model is not None:
         m = _model_of(model, series)
-        ax.loglog(s, m.haar_wv(tau).detach().numpy(), color="saddlebrown", lw=2, label="model WV")
+        ax.loglog(s, m.haar_wv(tau).detach().numpy(), color="saddlebrown", lw=2, label=model_label)
         if components and len(m) > 1:
             for k, p in enumerate(m):
                 ax.loglog(s, p.haar_wv(tau).detach().numpy(), "--", lw=1,
@@ -68,8 +73,43 @@ def plot_wv(wv: WaveletVariance, model=None, series: int = 0, ax=None, unit: str
     if title:
         ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    if warnings:
+        _show_warnings(ax, warnings)
+    # below the panel: inside, it would hide the long scales, where the data and the models part
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, frameon=False)
     return ax
+
+
+def _data_limits(ax, *curves) -> None:
+    """y-limits: the positive values of `curves`, one decade beyond each end."""
+    import numpy as np
+
+    v = np.concatenate([np.asarray(c, dtype=np.float64).ravel() for c in curves])
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size:
+        ax.set_ylim(v.min() / 10.0, v.max() * 10.0)
+        ax.set_autoscaley_on(False)
+
+
+_SHORT = {"vanished": "term vanished", "long_memory": "AR1 beyond the recording", "outside_band": "outside the band"}
+
+
+def _show_warnings(ax, warnings: dict) -> None:
+    """Shade where the first method's model leaves the band; list each method's warnings in the panel."""
+    first = True
+    text = []
+    for method, warns in warnings.items():
+        for w in warns:
+            if w.kind == "outside_band" and first:
+                ax.axvspan(*w.span, color="tab:orange", alpha=0.15, lw=0)
+            detail = f" {w.span[0]:.3g}-{w.span[1]:.3g} s" if w.span else ""
+            term = f" {w.message.split('(')[0]}" if w.kind == "vanished" else ""
+            text.append(f"{method}: {_SHORT[w.kind]}{term}{detail}")
+        first = False
+    if text:
+        ax.text(0.02, 0.02, "warning:\n" + "\n".join(dict.fromkeys(text)), transform=ax.transAxes, fontsize=6.5,
+                color="darkred", va="bottom", ha="left",
+                bbox={"boxstyle": "round", "fc": "white", "ec": "darkred", "alpha": 0.85})
 
 
 def _term_label(p, freq: float) -> str:
