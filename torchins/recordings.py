@@ -165,10 +165,12 @@ def _rows(idx, line0: int | None) -> str:
     return f"row{'s' if len(idx) > 1 else ''} {shown}{lines}"
 
 
-def check_times(t, where: str, line0: int | None = None, regular: bool = True) -> float:
+def check_times(t, where: str, line0: int | None = None, regular: bool = True, tol: float = JITTER_TOL,
+                remedy: str = "give the rate (--freq, freq:) to take the samples as regular") -> float:
     """Check time stamps `t (N,)`: finite, strictly increasing and (with `regular`) on a regular grid within
-    `JITTER_TOL` samples; return the sampling interval `(t_{N-1} - t_0) / (N - 1)` in the stamps' unit.
-    `line0`: file line of row 0, to name the lines of offending rows."""
+    `tol` sampling intervals; return the sampling interval `(t_{N-1} - t_0) / (N - 1)` in the stamps' unit.
+    `line0`: file line of row 0, to name the lines of offending rows; `remedy`: what the user can do about
+    irregular stamps."""
     t = np.asarray(t, dtype=np.float64)
     bad = np.flatnonzero(~np.isfinite(t))
     if bad.size:
@@ -185,15 +187,14 @@ def check_times(t, where: str, line0: int | None = None, regular: bool = True) -
                             "time stamps")
     dt = float(t[-1] - t[0]) / (t.size - 1)
     if regular:
+        # a step off by more than 2 tol moves one of its ends off the grid by more than tol: the grid suffices
         off = np.abs(t - (t[0] + dt * np.arange(t.size))) / dt
-        jump = np.abs(steps / dt - 1.0)
-        rows = np.union1d(np.flatnonzero(off > JITTER_TOL), np.flatnonzero(jump > 2 * JITTER_TOL) + 1)
+        rows = np.flatnonzero(off > tol)
         if rows.size:
             raise TorchinsError(f"{where}: irregular time stamps at {_rows(rows, line0)}: up to "
-                                f"{max(off.max(), jump.max()):.3g} sampling intervals off the regular grid of dt = "
+                                f"{off.max():.3g} sampling intervals off the regular grid of dt = "
                                 f"{dt:.6g} (steps from {steps.min():.6g} to {steps.max():.6g}): expected regular "
-                                "sampling (a gap, a burst or jitter); give the rate (--freq, freq:) to take the "
-                                "samples as regular")
+                                f"sampling within {tol:g} dt (a gap, a burst or jitter); {remedy}")
     return dt
 
 

@@ -274,11 +274,10 @@ _TRAJ_CACHE: dict = {}
 
 
 def _trajectory(sec: Section, base: pathlib.Path, hashes: dict):
-    from . import generators
-    from .trajectory import Trajectory
+    from . import generators, trajectory_csv
 
     if "file" in sec or "data" in sec:
-        sec.check_keys(["file", "data", "smooth", "start", "duration", "freq"])
+        sec.check_keys(["file", "data", "smooth", "start", "duration", "freq", "angles", "origin", "resample"])
         if "file" in sec and "data" in sec:
             raise sec.error("data", "give either `file` (a CSV path) or `data` (a data-set name), not both")
         key = "file" if "file" in sec else "data"
@@ -294,11 +293,13 @@ def _trajectory(sec: Section, base: pathlib.Path, hashes: dict):
         start = sec.number("start", 0.0, lo=0.0)
         duration = sec.number("duration", math.inf, lo=0.0, lo_open=True) if "duration" in sec else None
         freq = sec.number("freq", None, lo=0.0, lo_open=True) if "freq" in sec else None
-        key_ = (hashes[str(path)], json.dumps(smooth, sort_keys=True), start, duration, freq)
+        csv_options = trajectory_csv.options(sec)
+        key_ = (hashes[str(path)], json.dumps(smooth, sort_keys=True), start, duration, freq,
+                json.dumps(csv_options, sort_keys=True))
         traj = _TRAJ_CACHE.get(key_)
         if traj is None:
             try:
-                traj = Trajectory.from_csv(path)
+                traj = trajectory_csv.read_trajectory_csv(path, **csv_options)
             except TorchinsError as e:
                 raise sec.error(key, str(e)) from None
             t0, span = float(traj.t[0]), float(traj.duration)
@@ -567,12 +568,16 @@ class _PoolStream:
         return g[inv], a[inv]
 
 
-def _static_list(sec: Section, key: str, base, hashes) -> list[pathlib.Path]:
+def _static_list(sec: Section, key: str, base, hashes) -> list:
+    """The recordings (`torchins.recordings.Recording`) named by `sec[key]`: one or a list."""
+    from . import recordings
+
     v = sec.get(key)
-    names = [v] if isinstance(v, str) else v
-    if not (isinstance(names, list) and names and all(isinstance(x, str) for x in names)):
-        raise sec.error(key, f"got {describe(v)}: expected a recording (data-set name or .npz path) or a list")
-    return [_data_file(Section({key: n}, sec.where, sec.path), key, base, "static", ".npz", hashes) for n in names]
+    names = [v] if isinstance(v, (str, dict)) else v
+    if not (isinstance(names, list) and names and all(isinstance(x, (str, dict)) for x in names)):
+        raise sec.error(key, f"got {describe(v)}: expected a recording (data-set name, path or {{file: ..., "
+                             "units: ...}}) or a list")
+    return [recordings.from_config(Section({key: n}, sec.where, sec.path), key, base, hashes) for n in names]
 
 
 def _check_length(sec: Section, key: str, n_have: int, n_need: int, freq: float, what: str):
@@ -583,20 +588,17 @@ def _check_length(sec: Section, key: str, n_have: int, n_need: int, freq: float,
 
 def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict):
     """(true ImuModel or None, noise source, description) per instance."""
-    from .noise import ImuNoise, ModelNoise, StaticNoise
+    from .noise import ImuNoise, ModelNoise
 
     freq, need = float(traj.freq), len(traj) - 1
     if "static" in sec:
         sec.check_keys(["static", "remove_mean"])
         remove_mean = sec.boolean("remove_mean", True)
         recs = []
-        for p in _static_list(sec, "static", base, hashes):
-            try:
-                rec = StaticNoise.from_npz(p, remove_mean=remove_mean)
-            except TorchinsError as e:
-                raise sec.error("static", str(e)) from None
-            _check_rate(sec, "static", rec.freq, freq, p)
-            _check_length(sec, "static", rec.n_samples, need, freq, f"recording {p.name}")
+        for r in _static_list(sec, "static", base, hashes):
+            rec = _static_noise(sec, "static", r, remove_mean)
+            _check_rate(sec, "static", rec.freq, freq, r.path)
+            _check_length(sec, "static", rec.n_samples, need, freq, f"recording {r.path.name}")
             recs.append(rec)
         src = recs[0] if len(recs) == 1 else RecordingPool(recs)
         text = {"static": [p.gyro.name for p in recs]}
@@ -607,15 +609,12 @@ def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict):
         if isinstance(sec.get(sensor), dict):
             s = sec.section(sensor)
             s.check_keys(["static", "remove_mean"], required=["static"])
-            p = _data_file(s, "static", base, "static", ".npz", hashes)
-            try:
-                rec = StaticNoise.from_npz(p, remove_mean=s.boolean("remove_mean", True))
-            except TorchinsError as e:
-                raise s.error("static", str(e)) from None
-            _check_rate(s, "static", rec.freq, freq, p)
-            _check_length(s, "static", rec.n_samples, need, freq, f"recording {p.name}")
+            (r,) = _static_list(s, "static", base, hashes)
+            rec = _static_noise(s, "static", r, s.boolean("remove_mean", True))
+            _check_rate(s, "static", rec.freq, freq, r.path)
+            _check_length(s, "static", rec.n_samples, need, freq, f"recording {r.path.name}")
             parts[sensor] = getattr(rec, sensor)
-            static_text[sensor] = f"static {p.stem}"
+            static_text[sensor] = f"static {r.name}"
     out = []
     for params in instances:
         models = {s: _model(sec, s, freq, params) for s in ("gyro", "accel") if s not in parts}
@@ -630,6 +629,17 @@ def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict):
             text = {s: static_text.get(s) or models[s].to_string() for s in ("gyro", "accel")}
             out.append((None, src, text))
     return out
+
+
+def _static_noise(sec: Section, key: str, rec, remove_mean: bool):
+    """The `StaticNoise` of a `torchins.recordings.Recording` (gyro and accel, 3 axes each)."""
+    from .noise import StaticNoise
+
+    try:
+        static = rec.to_static()
+        return StaticNoise(static.gyro, static.accel, static.freq, remove_mean, static.name)
+    except TorchinsError as e:
+        raise sec.error(key, str(e)) from None
 
 
 def _check_rate(sec: Section, key: str, rec_freq: float, freq: float, path):
@@ -664,7 +674,7 @@ def _avlr_setting(sec: Section, key: str):
 
 
 def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> CalibrationSpec | None:
-    from . import data
+    from . import recordings
 
     if not sec.data:
         return None
@@ -682,12 +692,12 @@ def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> Ca
     static = None
     duration = sec.number("duration", None, lo=0, lo_open=True) if "duration" in sec else None
     if "static" in sec:
-        p = _data_file(sec, "static", base, "static", ".npz", hashes)
+        rec = recordings.from_config(sec, "static", base, hashes)
         try:
-            static = data.load_static(p)
+            static = rec.to_static()
         except TorchinsError as e:
             raise sec.error("static", str(e)) from None
-        _check_rate(sec, "static", static.freq, freq, p)
+        _check_rate(sec, "static", static.freq, freq, rec.path)
         n = len(static) if duration is None else int(round(duration * freq))
         if n > len(static):
             raise sec.error("duration", f"got {duration:g} s: expected at most the recording's {static.duration:g} s")

@@ -140,6 +140,24 @@ def _read_table(lines: list[str], header: list[str], where: str) -> np.ndarray:
     raise TorchinsError(f"{where}: cannot parse the data lines as numbers")
 
 
+def regular_grid(t0: float, t1: float, freq: float) -> np.ndarray:
+    """Times `t0 + k / freq` (s) inside [t0, t1], the last one clamped to `t1` against rounding."""
+    n = math.floor((t1 - t0) * freq * (1 + 1e-12)) + 1
+    tn = t0 + np.arange(n) / freq
+    tn[-1] = min(tn[-1], t1)
+    return tn
+
+
+def interpolate(t: np.ndarray, p: np.ndarray, R: np.ndarray, tn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions `(n, 3)` and rotations `(n, 3, 3)` at times `tn (n,)` inside [t_0, t_{T-1}] from samples at
+    strictly increasing (not necessarily regular) times `t (T,)`: a not-a-knot cubic spline of `p (T, 3)` and
+    scipy's `RotationSpline` of `R (T, 3, 3)` (continuous angular rate and acceleration)."""
+    from scipy.interpolate import CubicSpline
+    from scipy.spatial.transform import Rotation, RotationSpline
+
+    return CubicSpline(t, p, axis=0)(tn), RotationSpline(t, Rotation.from_matrix(R))(tn).as_matrix()
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Trajectory:
     """Regularly sampled trajectory in a local NED frame (validated; see the module docstring).
@@ -301,21 +319,15 @@ class Trajectory:
         the default figure-eight). Interpolation does not remove noise; smooth first when downsampling jittery
         data.
         """
-        from scipy.interpolate import CubicSpline
-        from scipy.spatial.transform import Rotation, RotationSpline
-
         where = self.source or self.name
         if not (isinstance(freq, (int, float)) and math.isfinite(freq) and freq > 0):
             raise bad_input(where, "freq", freq, "a finite sampling frequency > 0 in Hz")
         t = self.t.numpy()
-        n = int(math.floor(self.duration * freq * (1 + 1e-12))) + 1
-        if n < MIN_SAMPLES:
+        tn = regular_grid(t[0], t[-1], freq)
+        if tn.size < MIN_SAMPLES:
             raise bad_input(where, "freq", freq, f"a rate giving at least {MIN_SAMPLES} samples over "
                             f"{self.duration} s")
-        tn = t[0] + np.arange(n) / freq
-        tn[-1] = min(tn[-1], t[-1])
-        p = CubicSpline(t, self.p.numpy(), axis=0)(tn)
-        R = RotationSpline(t, Rotation.from_matrix(self.R.numpy()))(tn).as_matrix()
+        p, R = interpolate(t, self.p.numpy(), self.R.numpy(), tn)
         return self._with(torch.from_numpy(tn), torch.from_numpy(p), torch.from_numpy(R))
 
     def smooth(self, cutoff=(5.0, 5.0, 2.0), attitude_cutoff: float | None = 10.0) -> "Trajectory":
