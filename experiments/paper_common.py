@@ -38,14 +38,14 @@ def parse(argv, name: str):
 
 
 def run_experiment(config: str, claims, argv=None, compare_with: str | None = None, name: str | None = None) -> int:
-    """Run `configs/<config>.yaml` at the requested size and write `experiments/<name>/results.md` (name:
+    """Run the built-in study `<config>` (torchins/scenarios/<config>.yaml) at the requested size and write `experiments/<name>/results.md` (name:
     default the config's); `claims(data, extra)` returns rows (claim, measured, verdict); `compare_with` names
     another experiment whose store `extra` loads (None when it has not run)."""
     name = name or config
     args = parse(argv, name)
     out = pathlib.Path(args.out or HERE / name)
     store = pathlib.Path(args.store or out / "study")
-    cli = ["run", str(ROOT / "configs" / f"{config}.yaml"), "--out", str(store)]
+    cli = ["run", config, "--out", str(store)]
     if args.runs:
         cli += ["--runs", str(args.runs)]
     if args.instances:

@@ -28,7 +28,7 @@ from torchins.study.report import cell_stats, load_study  # noqa: E402
 
 
 def run(config: str, store: pathlib.Path, shared: bool, runs, instances) -> float:
-    cli = ["run", str(ROOT / "configs" / f"{config}.yaml"), "--out", str(store), "--quiet",
+    cli = ["run", config, "--out", str(store), "--quiet",
            "--set", f"shared_gain={'true' if shared else 'false'}"]
     if runs:
         cli += ["--runs", str(runs)]

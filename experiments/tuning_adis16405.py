@@ -22,14 +22,14 @@ from torchins.scenario import RecordingPool
 from torchins.statespace import ImuModel
 from torchins.tuning import LearnableModel, TuningProblem, model_yaml, plot_learning_curve, run_losses, train
 
-STRUCTURE = {"gyro": "WN + 2*AR1", "accel": "WN + 3*AR1"}  # configs/real_adis16405.yaml
+STRUCTURE = {"gyro": "WN + 2*AR1", "accel": "WN + 3*AR1"}  # torchins/scenarios/real_adis16405.yaml
 SIZES = dict(flight="uav_flight_600s (smoothed), t = 240..360 s", outage="300..360 s", gnss="1 Hz, sigma 1 m / 2 m",
              calibration="GMWM and AVLR on all 10^6 samples of recording 1", train="recordings 2-4, 48 windows (the "
              "same every iteration)", validation="recordings 5-6, 32 windows", test_runs=160,
              test="recordings 5-6, other windows (seed)", loss="nll from t = 270 s", iterations="10 (patience 4)",
              lr="Adam 0.1, x0.85 per iteration",
              learned="all 36 parameters (per axis)")
-SEEDS = dict(calibration=2023, train=1001, validation=2002, test=3003)  # calibration: as configs/real_adis16405.yaml
+SEEDS = dict(calibration=2023, train=1001, validation=2002, test=3003)  # calibration: as torchins/scenarios/real_adis16405.yaml
 
 
 def pool(names):
@@ -89,7 +89,7 @@ def main():
         description=("Real noise: windows of the static ADIS16405 recordings (mean removed per recording) are added "
                      "to the noise-free IMU readings of the flight. GMWM and AVLR (automatic WN + RW) are fitted "
                      f"on recording 1 (gyro `{STRUCTURE['gyro']}`, accel `{STRUCTURE['accel']}` per axis, the "
-                     "structures of configs/real_adis16405.yaml); the tuned filter starts from the GMWM fit and "
+                     "structures of torchins/scenarios/real_adis16405.yaml); the tuned filter starts from the GMWM fit and "
                      "learns all its parameters, each axis on its own."),
         sizes=SIZES, seeds=SEEDS, models={k: model_yaml(v) for k, v in models.items()}, evaluation=ev,
         verdict=verdict,

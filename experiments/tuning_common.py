@@ -119,7 +119,7 @@ def _section_adis16405(d: dict) -> str:
              "Sizes: " + ", ".join(f"{k} = {v}" for k, v in s.items()) + ".\n",
              "Models (6 digits; full precision in adis16405.json):\n"] + _models(d["models"])
     ref = ev["gmwm"]
-    lines += ["", "Calibration seed: that of configs/real_adis16405.yaml (2023), so that the GMWM model is the one "
+    lines += ["", "Calibration seed: that of torchins/scenarios/real_adis16405.yaml (2023), so that the GMWM model is the one "
               "of the paper study. With seed 0 GMWM ends, on the gyro z axis, at an AR1 whose phi equals 1 to six "
               "digits: the filter's initial variance of that state, sigma2 / (1 - phi^2), is then absurdly large and "
               "every filter built on that model loses its attitude within a second (checked against the NumPy "

@@ -24,7 +24,7 @@ from torchins.statespace import ImuModel
 from torchins.tuning import LearnableModel, TuningProblem, model_yaml, plot_learning_curve, project, train
 
 FREQ = 100.0
-TAU1, TAU2, VAR, WN_SIGMA2 = 8.11, 81.1, 5e-9, 1e-8  # configs/paper_model2.yaml, instance 7 of 12 (tau_c1 = 8.11 s)
+TAU1, TAU2, VAR, WN_SIGMA2 = 8.11, 81.1, 5e-9, 1e-8  # torchins/scenarios/paper_model2.yaml, instance 7 of 12 (tau_c1 = 8.11 s)
 ACCEL = "WN(sigma2=2.5e-9)"
 SIZES = dict(flight="uav_flight_600s (smoothed), t = 240..360 s", outage="300..360 s", gnss="1 Hz, sigma 1 m / 2 m",
              calibration_recording="10800 s at 100 Hz", train_runs="64 fresh replicates per iteration",
@@ -91,7 +91,7 @@ def main():
     doc = dict(
         description=(f"Truth (per sample at 100 Hz): gyro `{gyro_truth!r}` (WN sigma2 = 1e-8, two "
                      f"Gauss-Markov processes of variance {VAR:g} rad^2/s^2 with tau_c = {TAU1} s and {TAU2} s: the "
-                     "instance tau_c1 = 8.11 s of configs/paper_model2.yaml, whose WV has the flat region), accel "
+                     "instance tau_c1 = 8.11 s of torchins/scenarios/paper_model2.yaml, whose WV has the flat region), accel "
                      f"`{ACCEL}` (all filters use it). AVLR: automatic WN + RW regions on a 3 h static recording "
                      "sampled from the truth; GMWM: WN + 2*AR1 on its Haar WV. The tuned filter starts from the AVLR "
                      "model projected onto WN + 2*AR1 (`torchins.tuning.project`) and learns phi and the stationary "

@@ -9,7 +9,7 @@ import pytest
 from torchins.cli import build_parser, main
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-CONFIGS = ROOT / "configs"
+CONFIGS = ROOT / "torchins" / "scenarios"
 # a 12 s stretch of the real flight around a 4 s outage, 2 instances, 4 runs, a 10 min calibration recording
 SMALL_FLIGHT = ["--set", "trajectory.start=288", "--set", "trajectory.duration=12", "--set", "gnss.outages=[[294, 298]]"]
 SMALL_SWEEP = SMALL_FLIGHT + ["--runs", "4", "--instances", "2", "--set", "calibration.duration=600",
@@ -27,6 +27,17 @@ def test_shipped_configs_are_the_expected_ones():
                                                          "paper_model1_small.yaml", "paper_model2.yaml",
                                                          "real_adis16405.yaml"}
     assert build_parser().parse_args(["run"]).config == "quickstart"
+
+
+def test_shipped_configs_run_by_name_from_any_folder(monkeypatch, tmp_path, shared_data):
+    from torchins.scenario import builtin_scenarios, load_scenario
+
+    monkeypatch.chdir(tmp_path)  # no configs/ and no ../shared/data here: the package finds both
+    assert set(builtin_scenarios()) >= {"quickstart", "paper_model1_large", "paper_model1_small", "paper_model2",
+                                        "real_adis16405", "car_adis16405"}
+    for name in builtin_scenarios():
+        sc = load_scenario(name)
+        assert pathlib.Path(sc.source).parent == CONFIGS and sc.name == name, name
 
 
 def test_quickstart_runs_and_resumes(capsys, tmp_path):

@@ -7,7 +7,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def test_tune_without_a_tuning_section_is_a_one_line_error(capsys):
-    assert main(["tune", str(ROOT / "configs" / "quickstart.yaml"), "--quiet"]) == 2
+    assert main(["tune", str(ROOT / "torchins" / "scenarios" / "quickstart.yaml"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("torchins: error:") and "tuning: missing required section" in err[0]
 

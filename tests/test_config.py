@@ -105,7 +105,7 @@ def test_path_value_names_a_folder_as_a_folder(tmp_path):
 def test_shipped_configs_read_as_pyyaml_reads_them():
     """The loader only adds numbers and refusals: the shipped files (and so their studies' digests) are unchanged."""
     root = pathlib.Path(__file__).resolve().parent.parent
-    files = sorted(root.glob("configs/*.yaml")) + sorted(root.glob("torchins/scenarios/*.yaml"))
+    files = sorted(root.glob("torchins/scenarios/*.yaml"))
     assert len(files) >= 6
     for f in files:
         text = f.read_text()

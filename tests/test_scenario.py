@@ -306,9 +306,9 @@ def test_builtin_quickstart_validates():
     assert not sc.is_sweep and list(sc.filters) == ["true model", "white noise only"]
     assert sc.cells() == [(0, "true model"), (0, "white noise only")]
     assert sc.gnss.outages[0].start == 60.0
-    # the README points users to configs/quickstart.yaml as the file `torchins run` runs
+    # the README points users to torchins/scenarios/quickstart.yaml as the file `torchins run` runs
     root = pathlib.Path(__file__).resolve().parent.parent
-    assert (root / "configs" / "quickstart.yaml").read_text() == pathlib.Path(sc.source).read_text()
+    assert pathlib.Path(sc.source).resolve() == root / "torchins" / "scenarios" / "quickstart.yaml"
 
 
 # ------------------------------------------------------------------------------------------ recording pools

@@ -1,5 +1,5 @@
 # Tune a WN + 2*AR1 gyro filter model from its AVLR fit through the EKF (experimental), for the Model 2 instance
-# of experiments/tuning_model2.py (configs/paper_model2.yaml with tau_c1 = 8.11 s):
+# of experiments/tuning_model2.py (torchins/scenarios/paper_model2.yaml with tau_c1 = 8.11 s):
 #   torchins tune experiments/tuning/paper_model2_tune.yaml --out out/tune_model2
 # A scenario file (trajectory, gnss, truth, calibration, initial) plus the `tuning` section
 # (see torchins/tuning/command.py for every key).

@@ -2,7 +2,7 @@
 
     from torchins.scenario import load_scenario
     from torchins.study import run_study, report
-    sc = load_scenario("configs/paper_model1_large.yaml", n_runs=50, instances=4)
+    sc = load_scenario("paper_model1_large", n_runs=50, instances=4)
     run_study(sc, "out/model1")          # resumable: finished cells are skipped on a rerun
     print(report("out/model1"))          # figures, report.md, report.html
 
