@@ -161,7 +161,7 @@ def test_config_given_as_a_folder_or_empty_file(capsys, tmp_path):
 
 def test_calibrate_arguments_are_checked_first(capsys, tmp_path):
     one_line_error(capsys, ["calibrate", str(tmp_path)], r"error: .*: is a folder \(.*\): expected a recording file "
-                                                         r"\(.npz, .npy, .csv\)$")
+                                                         r"\(.csv, .npz, .npy, .mat\)$")
     one_line_error(capsys, ["calibrate", str(tmp_path / "rec.npz")],
                    r"rec.npz: does not exist \(looked for .*rec.npz\)$")
     (tmp_path / "rec.npz").write_text("x")

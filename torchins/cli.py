@@ -16,9 +16,10 @@ import argparse
 import math
 import pathlib
 import sys
+import time
 
 from . import __version__
-from .config import output_problem
+from .config import file_problem, output_problem
 from .errors import TorchinsError
 
 
@@ -60,9 +61,14 @@ def _report(args) -> int:
 def _calibrate(args) -> int:
     from .calibration.command import calibrate_command
     from .processes import parse_model
-    from .recordings import options_from_cli, resolve
+    from .recordings import SUFFIXES, is_name, options_from_cli, resolve
 
-    resolve(args.data, "calibrate")
+    if is_name(args.data) and not pathlib.Path(args.data).exists():
+        resolve(args.data, "calibrate")  # a data set of the data folder
+    else:
+        problem = file_problem(pathlib.Path(args.data), f"a recording file ({', '.join(SUFFIXES)})")
+        if problem:
+            raise TorchinsError(f"{args.data}: {problem}")
     try:
         parse_model(args.model)
     except TorchinsError as e:
@@ -86,9 +92,17 @@ def _tune(args) -> int:
 def _bench(args) -> int:
     from .bench import format_table, run_bench
 
-    def log(row):
-        if sys.stderr.isatty():
-            print(f"  {row['section']}: {row['case']} ({row['backend']}) done", file=sys.stderr)
+    from .progress import EVERY, format_seconds
+
+    clock = {"start": time.monotonic(), "last": -math.inf, "rows": 0}
+
+    def log(row):  # every row on a terminal, else a line every EVERY s
+        clock["rows"] += 1
+        now = time.monotonic()
+        if sys.stderr.isatty() or now - clock["last"] >= EVERY:
+            clock["last"] = now
+            print(f"  bench: {clock['rows']} figures measured, last {row['section']}: {row['case']} "
+                  f"({row['backend']}) | elapsed {format_seconds(now - clock['start'])}", file=sys.stderr, flush=True)
 
     _check_out(args.out, file=True)
     rows = run_bench(quick=args.quick, out=args.out, device=args.device, log=log)

@@ -938,5 +938,10 @@ def run_scenario(config, out=None, n_runs=None, seed=None, device=None, progress
         raise TorchinsError(f"{out}: expected {problem}")
     summary = run_study(sc, out, executor=executor, progress=progress, overwrite=overwrite)
     text = report(out)
+    if progress:
+        import sys
+
+        sys.stderr.write(f"wrote {out}/: report.md, report.html, figures (*.png), cells/ ({summary.ran} cells run now, "
+                         f"{summary.skipped} found finished)\n")
     raise_failures(summary)
     return text

@@ -3,11 +3,14 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import math
 import sys
 import time
 from typing import Callable
 
 from ..errors import TorchinsError
+from ..progress import EVERY, REDRAW
+from ..progress import format_seconds as _fmt
 from .executor import SerialExecutor
 from .pipeline import CellTask, execute, remember
 from .store import Store
@@ -43,7 +46,8 @@ def study_description(sc) -> dict:
 
 
 class Eta:
-    """Progress of a study on stderr: cells done, the running cell's share, elapsed time and an ETA."""
+    """Progress of a study on stderr: cells done, the running cell's share, elapsed time and an ETA; on a
+    terminal one line redrawn in place, elsewhere a line every `torchins.progress.EVERY` s (and one per cell)."""
 
     def __init__(self, total: int, enabled, stream=None):
         self.stream = stream or sys.stderr
@@ -51,7 +55,7 @@ class Eta:
         self.enabled = bool(enabled)
         self.tty = getattr(self.stream, "isatty", lambda: False)()
         self.total, self.done, self.t0 = total, 0, time.perf_counter()
-        self._last = 0.0
+        self._last = -math.inf
 
     def eta(self, frac: float = 0.0) -> float:
         work = self.done + frac
@@ -59,14 +63,14 @@ class Eta:
         return el * (self.total - work) / work if work > 0 else float("nan")
 
     def running(self, task, frac: float):
-        if not self.enabled or self.callback or not self.tty:
+        if not self.enabled or self.callback:
             return
         now = time.perf_counter()
-        if now - self._last < 0.5 and frac < 1:
+        if now - self._last < (REDRAW if self.tty else EVERY) and (frac < 1 or not self.tty):
             return
         self._last = now
-        self.stream.write(f"\r[{self.done + 1}/{self.total}] {task.cell} {100 * frac:3.0f}% | "
-                          f"elapsed {_fmt(now - self.t0)} | ETA {_fmt(self.eta(frac))}   ")
+        self.stream.write(("\r" if self.tty else "") + f"[{self.done + 1}/{self.total}] {task.cell} {100 * frac:3.0f}% | "
+                          f"elapsed {_fmt(now - self.t0)} | ETA {_fmt(self.eta(frac))}" + ("   " if self.tty else "\n"))
         self.stream.flush()
 
     def finished(self, task, meta: dict):
@@ -84,11 +88,6 @@ class Eta:
         self.stream.flush()
 
 
-def _fmt(s: float) -> str:
-    if s != s:
-        return "?"
-    s = int(round(s))
-    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else (f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
 
 
 def run_study(sc, out, executor=None, progress: bool | Callable | None = True, overwrite: bool = False) -> RunSummary:

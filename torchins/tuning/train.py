@@ -64,10 +64,15 @@ def apply_gradients(model: LearnableModel, optimizer: torch.optim.Optimizer, cli
 
 
 def _progress(entry: dict, total: int) -> None:
+    from ..progress import format_seconds
+
     it = entry["iteration"]
     tr = "-" if entry["train_objective"] is None else f"{entry['train_objective']:.5g}"
+    # iteration 0 is the starting model's validation; the ETA assumes the iterations left cost as the past ones
+    eta = entry["seconds"] * (total - it) / it if it > 0 else float("nan")
     sys.stderr.write(f"tune: iteration {it}/{total}  train {tr}  val {entry['val_objective']:.5g}"
-                     f"{'  (skipped)' if entry['skipped'] else ''}  {entry['seconds']:.0f} s\n")
+                     f"{'  (skipped)' if entry['skipped'] else ''}  {entry['seconds']:.0f} s | ETA "
+                     f"{format_seconds(eta)} (at most; early stopping ends sooner)\n")
     sys.stderr.flush()
 
 
