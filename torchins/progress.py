@@ -76,9 +76,10 @@ class Progress:
         self._write(self.line(note))
 
     @contextlib.contextmanager
-    def running(self, note: str = ""):
-        """Show `note` now and keep the line alive (elapsed, ETA) while the one long step inside runs."""
-        self.update(self.done, note, force=True)
+    def running(self, note: str = "", done: float | None = None):
+        """Record `done` units finished (if given), show `note` when due and keep the line alive (elapsed,
+        ETA) while the one long step inside runs."""
+        self.update(self.done if done is None else done, note, force=True)
         if not self.enabled:
             yield self
             return

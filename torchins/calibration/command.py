@@ -19,7 +19,7 @@ from .variance import allan_variance, wavelet_variance
 _WHERE = "calibrate"
 _UNITS = {"gyro": "rad/s", "accel": "m/s^2"}
 # relative cost of the steps of one channel, for the ETA
-_COST = {"wv": 0.3, "gmwm": 1.0, "avlr": 0.05, "figures": 0.5}
+_COST = {"wv": 0.6, "gmwm": 1.0, "avlr": 0.1, "figures": 1.0}
 
 
 def load_recording(data, freq=None, **options) -> tuple[dict, float]:
@@ -104,14 +104,14 @@ def calibrate_command(data, freq=None, model: str = "WN + 2*AR1", method: str = 
     done = 0.0
     for sensor, (x, names) in sensors.items():
         k = len(names)
-        with bar.running(f"{sensor}: wavelet variance"):
+        with bar.running(f"{sensor}: wavelet variance", done):
             wv = wavelet_variance(x, f, robust=robust)
             av = allan_variance(x, f) if "avlr" in methods else None
         done += k * _COST["wv"]
         entry = {"unit": _UNITS.get(sensor), "channels": names, "n": int(x.shape[1])}
         fitted, rows = {}, []
         for m in methods:
-            with bar.running(f"{sensor}: {m.upper()} of {k} channel{'s' if k > 1 else ''}"):
+            with bar.running(f"{sensor}: {m.upper()} of {k} channel{'s' if k > 1 else ''}", done):
                 fitted[m], entry[m] = _fit(m, sensor, x, wv, av, names, model, seed, cap, duration)
             done += k * _COST[m]
             for name, model_, warns in zip(names, fitted[m]["models"], fitted[m]["warnings"]):
@@ -121,7 +121,7 @@ def calibrate_command(data, freq=None, model: str = "WN + 2*AR1", method: str = 
                 rows.append((name, m.upper(), entry[m]["ieee952"][name]))
         report["sensors"][sensor] = entry
         tables.append(f"### {sensor}\n\n" + summary_table(rows))
-        with bar.running(f"{sensor}: figures"):
+        with bar.running(f"{sensor}: figures", done):
             _figures(outdir, sensor, wv, av, fitted, names, _UNITS.get(sensor))
         done += k * _COST["figures"]
     write_text(outdir / "models.json", json.dumps(report, indent=2))

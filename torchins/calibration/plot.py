@@ -107,8 +107,9 @@ def _show_warnings(ax, warnings: dict) -> None:
             text.append(f"{method}: {_SHORT[w.kind]}{term}{detail}")
         first = False
     if text:
-        ax.text(0.02, 0.02, "warning:\n" + "\n".join(dict.fromkeys(text)), transform=ax.transAxes, fontsize=6.5,
-                color="darkred", va="bottom", ha="left",
+        # top right: the WV of an inertial sensor falls from its white noise at short scales, leaving it empty
+        ax.text(0.98, 0.98, "warning:\n" + "\n".join(dict.fromkeys(text)), transform=ax.transAxes, fontsize=6.5,
+                color="darkred", va="top", ha="right",
                 bbox={"boxstyle": "round", "fc": "white", "ec": "darkred", "alpha": 0.85})
 
 
