@@ -225,18 +225,24 @@ def _check_gravity(where: str, sensors: dict, units: dict) -> None:
 
 
 # ------------------------------------------------------------------------------------------------ readers
+def csv_lines(p: pathlib.Path, where: str, example: str) -> list[str]:
+    """The lines of the CSV text file `p`, refusing an unreadable file or one without a header row (`example`
+    shows one in the message)."""
+    try:
+        lines = p.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TorchinsError(f"{where}: cannot read as a CSV text file ({getattr(exc, 'strerror', None) or exc})") from None
+    if not lines or not lines[0].strip():
+        raise TorchinsError(f"{where}: no header row: expected a first line naming the columns, e.g. {example}, "
+                            "then the data lines")
+    return lines
+
+
 def _csv(p: pathlib.Path, where: str, columns, time_column):
     """(arrays {sensor: (N, k)}, times or None, file line of row 0) of a CSV file with a header row."""
     from .trajectory import _read_table
 
-    try:
-        text = p.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TorchinsError(f"{where}: cannot read as a CSV text file ({getattr(exc, 'strerror', None) or exc})") from None
-    lines = text.splitlines()
-    if not lines or not lines[0].strip():
-        raise TorchinsError(f"{where}: no header row: expected a first line naming the columns, e.g. "
-                            "t,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z")
+    lines = csv_lines(p, where, "t,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z")
     header = [c.strip() for c in lines[0].split(",")]
     if any(not c for c in header) or len(set(header)) != len(header):
         raise bad_input(where, "header", lines[0], "distinct, non-empty column names")

@@ -28,7 +28,7 @@ import torch
 
 from . import geodetic, so3
 from .errors import TorchinsError, bad_input, one_of
-from .recordings import check_times
+from .recordings import check_times, csv_lines
 from .trajectory import MIN_SAMPLES, TIME_TOL, Trajectory, _read_table, interpolate, regular_grid
 
 MAX_RATE = 10.0
@@ -82,13 +82,7 @@ def read_trajectory_csv(path, angles: str | None = None, origin=None, resample=N
     where = str(path)
     if angles is not None and angles not in ANGLE_UNITS:
         raise bad_input(where, "angles", angles, one_of(ANGLE_UNITS))
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TorchinsError(f"{where}: cannot read trajectory file ({getattr(exc, 'strerror', None) or exc})") from None
-    lines = text.splitlines()
-    if not lines or not lines[0].strip():
-        raise TorchinsError(f"{where}: file is empty: expected a header line (t, position, attitude) and data lines")
+    lines = csv_lines(path, where, "t,north,east,down,roll,pitch,yaw or t,lat,lon,height,roll,pitch,yaw")
     raw = [c.strip().lower() for c in lines[0].split(",")]
     header = [_ALIASES.get(c, c) for c in raw]
     found, kind = _columns(header, where, lines[0])
