@@ -50,7 +50,7 @@ def test_format_seconds():
 
 
 def test_study_progress_off_a_terminal_is_a_line_every_ten_seconds(monkeypatch):
-    import torchins.study.runner as runner
+    from torchins.study import runner
 
     now = [0.0]
     monkeypatch.setattr(runner.time, "perf_counter", lambda: now[0])

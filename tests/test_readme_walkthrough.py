@@ -28,7 +28,7 @@ def section() -> str:
 
 
 def blocks(kind: str) -> list[str]:
-    return re.findall(rf"```{kind}\n(.*?)```", section(), flags=re.S)
+    return re.findall(rf"```{kind}\n(.*?)```", section(), flags=re.DOTALL)
 
 
 def commands() -> list[list[str]]:

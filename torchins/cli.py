@@ -3,6 +3,8 @@
     torchins run [CONFIG] [--out DIR] [--runs N] [--instances K] [--set KEY=VALUE ...] [--workers W]
     torchins report DIR
     torchins calibrate DATA [--freq F] [--model M] [--method gmwm|avlr|both] [--out DIR] [--seed S]
+                       [--columns SENSOR=COLS ...] [--units SENSOR=UNIT ...] [--time-column C] [--time-unit U]
+                       [--max-tau-c S|recording|none] [--quiet]
     torchins tune CONFIG [--out DIR] [--iterations N] [--set KEY=VALUE ...]
     torchins bench [--quick] [--device D] [--out FILE.json]
 
