@@ -88,6 +88,16 @@ def test_degrees_read_as_radians_are_refused(tmp_path, flight):
         read_trajectory_csv(ned)
     ok = read_trajectory_csv(ned, angles="deg")
     torch.testing.assert_close(ok.euler, torch.from_numpy(e), atol=1e-12, rtol=0)
+    # a study file naming it is refused when it is read, before any work, with the key
+    import yaml
+
+    from torchins.scenario import load_scenario
+
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump({"trajectory": {"file": "ned.csv"},
+                                                     "truth": {"gyro": "WN(sigma2=1e-6)", "accel": "WN(sigma2=1e-4)"},
+                                                     "filters": {"f": "truth"}}))
+    with pytest.raises(TorchinsError, match=r"s.yaml: trajectory.file: .*ned.csv: angular rate .*angles in degrees\?"):
+        load_scenario(tmp_path / "s.yaml")
 
 
 def test_irregular_stamps_named_or_resampled(tmp_path, flight):

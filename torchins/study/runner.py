@@ -84,7 +84,7 @@ class Eta:
         wall = meta.get("wall_s", {}).get("total", float("nan"))
         self.stream.write(("\r" if self.tty else "") + f"[{self.done}/{self.total}] {task.cell}: {status} in "
                           f"{wall:.1f} s | elapsed {_fmt(time.perf_counter() - self.t0)} | ETA "
-                          f"{_fmt(self.eta())}          \n")
+                          f"{_fmt(self.eta())}" + ("          \n" if self.tty else "\n"))
         self.stream.flush()
 
 
