@@ -3,6 +3,7 @@ checks of shapes, dtypes, time stamps and rates that keep a wrong file from bein
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -182,3 +183,20 @@ def test_recording_too_short(tmp_path):
     with pytest.raises(TorchinsError, match=r"samples = 10: expected at least 64 samples"):
         read_recording(tmp_path / "s.npz")
     assert math.isfinite(FREQ)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--units", "gyro=rpm"], r"units.gyro = 'rpm': expected rad/s, deg/s, deg/h or rad/h"),
+    (["--columns", "gyro"], r"--columns 'gyro': expected SENSOR=VALUE, e.g. --columns gyro=wx,wy,wz"),
+    (["--max-tau-c", "-3"], r"--max-tau-c = '-3': expected a time in s > 0, 'recording' or 'none'"),
+    (["--columns", "gyro=a,b"], r"columns.gyro = \['a', 'b'\]: expected columns of the header"),
+])
+def test_cli_recording_options_are_one_line_errors_before_any_work(tmp_path, capsys, args, message):
+    from torchins.cli import main
+
+    gyro, accel = _samples()
+    p = _imu_csv(tmp_path / "r.csv", np.arange(N) / FREQ, gyro, accel)
+    assert main(["calibrate", str(p), "--out", str(tmp_path / "out"), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("torchins: error: ") and re.search(message, err), err
+    assert not (tmp_path / "out").exists()

@@ -443,19 +443,20 @@ def add_cli_options(parser) -> None:
     parser.add_argument("--time-unit", default=None, choices=list(TIME_UNITS), help="unit of the time stamps (default s)")
 
 
-def _pairs(items, flag: str) -> dict:
+def _pairs(items, flag: str, example: str) -> dict:
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip() or not value.strip():
-            raise TorchinsError(f"{flag} {item!r}: expected SENSOR=VALUE, e.g. {flag} gyro=deg/s")
+            raise TorchinsError(f"{flag} {item!r}: expected SENSOR=VALUE, e.g. {flag} {example}")
         out[key.strip()] = value.strip()
     return out
 
 
 def options_from_cli(args) -> dict:
     """`read_recording` keyword arguments (and `max_tau_c`) from parsed `torchins calibrate` arguments."""
-    columns = {k: [c.strip() for c in v.split(",")] for k, v in _pairs(args.columns, "--columns").items()}
+    pairs = _pairs(args.columns, "--columns", "gyro=wx,wy,wz")
+    columns = {k: [c.strip() for c in v.split(",")] for k, v in pairs.items()}
     cap = str(args.max_tau_c).strip().lower()
     if cap in ("none", "null", "off"):
         max_tau_c = None
@@ -468,5 +469,5 @@ def options_from_cli(args) -> dict:
             max_tau_c = -1.0
         if not (math.isfinite(max_tau_c) and max_tau_c > 0):
             raise bad_input("calibrate", "--max-tau-c", args.max_tau_c, "a time in s > 0, 'recording' or 'none'")
-    return {"columns": columns or None, "units": _pairs(args.units, "--units") or None,
+    return {"columns": columns or None, "units": _pairs(args.units, "--units", "gyro=deg/s") or None,
             "time_column": args.time_column, "time_unit": args.time_unit, "max_tau_c": max_tau_c}
