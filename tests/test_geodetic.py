@@ -152,3 +152,24 @@ def test_scenario_takes_a_geodetic_flight_and_a_csv_recording(tmp_path, flight):
     (tmp_path / "s3.yaml").write_text(yaml.safe_dump(data))
     with pytest.raises(TorchinsError, match=r"s3.yaml: truth.static.file: .*static.csv: units.gyro = 'rpm': expected rad/s, deg/s"):
         load_scenario(tmp_path / "s3.yaml")
+
+
+def test_a_project_config_finds_its_data_from_any_folder(tmp_path, monkeypatch, flight):
+    import yaml
+
+    from torchins.scenario import load_scenario
+
+    data = tmp_path / "shared" / "data" / "trajectories"
+    data.mkdir(parents=True)
+    flight.to_csv(data / "my_flight.csv")
+    project = tmp_path / "project" / "configs"
+    project.mkdir(parents=True)
+    (project / "s.yaml").write_text(yaml.safe_dump({
+        "trajectory": {"data": "my_flight", "smooth": False},
+        "truth": {"gyro": "WN(sigma2=1e-6)", "accel": "WN(sigma2=1e-4)"}, "filters": {"f": "truth"}}))
+    elsewhere = tmp_path / "a" / "b"
+    elsewhere.mkdir(parents=True)
+    monkeypatch.chdir(elsewhere)
+    monkeypatch.delenv("TORCHINS_DATA", raising=False)
+    sc = load_scenario(project / "s.yaml")
+    assert len(sc.trajectory) == len(flight)

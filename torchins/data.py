@@ -20,9 +20,11 @@ from .files import read_npz
 from .trajectory import Trajectory
 
 
-def data_dir() -> pathlib.Path:
+def data_dir(near=None) -> pathlib.Path:
     """The data folder: `$TORCHINS_DATA` if set, else `../shared/data` relative to the current directory, else
-    `shared/data` beside the directory holding the package's project. Raises `TorchinsError` when none exists."""
+    (with `near`, e.g. the folder of a config file, so that a project's config finds its data from any folder)
+    `shared/data` in `near` or one of the three folders above it, else `shared/data` beside the directory
+    holding the package's project. Raises `TorchinsError` when none exists."""
     env = os.environ.get("TORCHINS_DATA")
     if env:
         path = pathlib.Path(env).expanduser()
@@ -30,7 +32,11 @@ def data_dir() -> pathlib.Path:
             raise TorchinsError(f"data_dir: $TORCHINS_DATA = {env!r}: expected an existing directory")
         return path
     package_parent = pathlib.Path(__file__).resolve().parent.parent
-    candidates = [pathlib.Path.cwd().parent / "shared" / "data", package_parent.parent / "shared" / "data"]
+    candidates = [pathlib.Path.cwd().parent / "shared" / "data"]
+    if near is not None:
+        near = pathlib.Path(near).resolve()
+        candidates += [q / "shared" / "data" for q in (near, *near.parents[:3])]
+    candidates.append(package_parent.parent / "shared" / "data")
     for path in candidates:
         if path.is_dir():
             return path

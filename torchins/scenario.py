@@ -239,7 +239,7 @@ def _data_file(sec: Section, key: str, base: pathlib.Path, folder: str, suffix: 
             raise sec.error(key, f"file {v!r} {problem}")
     else:
         try:
-            root = data.data_dir()
+            root = data.data_dir(near=base)
         except TorchinsError as e:
             raise sec.error(key, f"{v!r} names a data-set file, but {e}") from None
         p = root / folder / f"{v}{suffix}"
