@@ -588,7 +588,7 @@ def _check_length(sec: Section, key: str, n_have: int, n_need: int, freq: float,
 
 def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict):
     """(true ImuModel or None, noise source, description) per instance."""
-    from .noise import ImuNoise, ModelNoise
+    from .noise import ImuNoise, ModelNoise, StaticNoise
 
     freq, need = float(traj.freq), len(traj) - 1
     if "static" in sec:
@@ -596,7 +596,7 @@ def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict):
         remove_mean = sec.boolean("remove_mean", True)
         recs = []
         for r in _static_list(sec, "static", base, hashes):
-            rec = _static_noise(sec, "static", r, remove_mean)
+            rec = StaticNoise(*_static_arrays(sec, "static", r), remove_mean=remove_mean, name=r.name)
             _check_rate(sec, "static", rec.freq, freq, r.path)
             _check_length(sec, "static", rec.n_samples, need, freq, f"recording {r.path.name}")
             recs.append(rec)
@@ -610,7 +610,7 @@ def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict):
             s = sec.section(sensor)
             s.check_keys(["static", "remove_mean"], required=["static"])
             (r,) = _static_list(s, "static", base, hashes)
-            rec = _static_noise(s, "static", r, s.boolean("remove_mean", True))
+            rec = StaticNoise(*_static_arrays(s, "static", r), remove_mean=s.boolean("remove_mean", True), name=r.name)
             _check_rate(s, "static", rec.freq, freq, r.path)
             _check_length(s, "static", rec.n_samples, need, freq, f"recording {r.path.name}")
             parts[sensor] = getattr(rec, sensor)
@@ -631,15 +631,13 @@ def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict):
     return out
 
 
-def _static_noise(sec: Section, key: str, rec, remove_mean: bool):
-    """The `StaticNoise` of a `torchins.recordings.Recording` (gyro and accel, 3 axes each)."""
-    from .noise import StaticNoise
-
+def _static_arrays(sec: Section, key: str, rec) -> tuple:
+    """(gyro (N, 3) rad/s, accel (N, 3) m/s^2, freq Hz) of a `torchins.recordings.Recording`."""
     try:
         static = rec.to_static()
-        return StaticNoise(static.gyro, static.accel, static.freq, remove_mean, static.name)
     except TorchinsError as e:
         raise sec.error(key, str(e)) from None
+    return static.gyro, static.accel, static.freq
 
 
 def _check_rate(sec: Section, key: str, rec_freq: float, freq: float, path):
@@ -693,11 +691,12 @@ def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> Ca
     duration = sec.number("duration", None, lo=0, lo_open=True) if "duration" in sec else None
     if "static" in sec:
         rec = recordings.from_config(sec, "static", base, hashes)
+        p = rec.path
         try:
             static = rec.to_static()
         except TorchinsError as e:
             raise sec.error("static", str(e)) from None
-        _check_rate(sec, "static", static.freq, freq, rec.path)
+        _check_rate(sec, "static", static.freq, freq, p)
         n = len(static) if duration is None else int(round(duration * freq))
         if n > len(static):
             raise sec.error("duration", f"got {duration:g} s: expected at most the recording's {static.duration:g} s")
