@@ -16,7 +16,10 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
       freq: 100                           #   IMU rate, Hz
     # trajectory: {data: uav_flight_600s, smooth: true, start: 0, duration: 600}
     #   ... or a recorded flight: `data` names a file of the data folder, `file` is a CSV path (relative to
-    #   this file); smooth: true | false | {cutoff: [5, 5, 2], attitude_cutoff: 10} (Hz); freq resamples
+    #   this file); smooth: true | false | {cutoff: [5, 5, 2], attitude_cutoff: 10} (Hz); freq resamples;
+    #   columns t,north,east,down or t,lat,lon,height (WGS-84, to NED at `origin: [lat, lon, height]`,
+    #   default the first sample), attitudes roll,pitch,yaw or qw..qz; angles: rad | deg (undeclared: rad,
+    #   refused if evidently degrees); resample: true | Hz for irregular time stamps (torchins.trajectory_csv)
     gnss: {rate: 1, sigma_h: 1.0, sigma_v: 2.0, velocity: false, sigma_vel: 0.1, baro: null,
            outages: [[60, 90]]}           # outage windows [t_start, t_end) in s
     instances:                            # optional sweep: one true model per instance
@@ -30,6 +33,8 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
       accel: "WN(sigma2=2.5e-9)"
     # truth: {static: [adis16405_imu2, adis16405_imu3], remove_mean: true}   # ... or real recordings
     # truth: {gyro: {static: rec.npz}, accel: "WN(sigma2=1e-4)"}             # ... or one sensor of one
+    # a recording: a data-set name, a path (.npz, .csv, .mat) or {file: rec.csv, units: {gyro: deg/s,
+    #   accel: g}, columns: {gyro: [wx, wy, wz], ...}, time_unit: ms, freq: 100} (torchins.recordings)
     calibration:                          # filters fitted to a static recording
       methods: [gmwm, avlr]               #   gmwm | avlr | both; filters named GMWM and AVLR
       duration: 10800                     #   s of synthetic recording sampled from the truth, or
