@@ -131,7 +131,7 @@ def tiny(tmp_path_factory):
 
 def test_run_bench_rows(tiny):
     rows, _, logged = tiny
-    assert logged == list(rows)
+    assert logged == list(rows) and bench.planned_rows(_grid_override=TINY) == len(rows)  # the progress total
     assert [r["section"] for r in rows] == ["oracle"] + ["filter"] * len(BACKENDS) + ["noise", "calibration",
                                                                                       "calibration", "scenario"]
     for r in rows:

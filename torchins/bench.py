@@ -462,6 +462,17 @@ def run_bench(quick: bool = False, out=None, device: str = "cpu", target_s: floa
     return rows
 
 
+def planned_rows(quick: bool = False, _grid_override: dict | None = None) -> int:
+    """How many rows `run_bench` measures with these arguments (it calls `log` once per row): the total of its
+    progress. Oracle: one per state count; filter: one per (states, dtype, backend, B), skipped ones included;
+    noise: one per batch size; calibration: the wavelet variance and the GMWM fit; scenario: one cell."""
+    grid = _grid(quick, _grid_override)
+    counts = {"oracle": len(grid["states"]),
+              "filter": len(grid["states"]) * len(grid["dtypes"]) * len(backends()) * len(grid["batches"]),
+              "noise": len(grid["noise_batches"]), "calibration": 2, "scenario": 1}
+    return sum(n for section, n in counts.items() if section in grid["sections"])
+
+
 def save_json(path, rows: BenchRows) -> pathlib.Path:
     path = pathlib.Path(path)
     if path.parent != pathlib.Path(""):

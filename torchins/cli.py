@@ -18,7 +18,6 @@ import argparse
 import math
 import pathlib
 import sys
-import time
 
 from . import __version__
 from .config import file_problem, output_problem
@@ -94,20 +93,17 @@ def _tune(args) -> int:
 def _bench(args) -> int:
     from .bench import format_table, run_bench
 
-    from .progress import EVERY, format_seconds
+    from .bench import planned_rows
+    from .progress import Progress
 
-    clock = {"start": time.monotonic(), "last": -math.inf, "rows": 0}
+    bar = Progress("bench", planned_rows(quick=args.quick))
 
-    def log(row):  # every row on a terminal, else a line every EVERY s
-        clock["rows"] += 1
-        now = time.monotonic()
-        if sys.stderr.isatty() or now - clock["last"] >= EVERY:
-            clock["last"] = now
-            print(f"  bench: {clock['rows']} figures measured, last {row['section']}: {row['case']} "
-                  f"({row['backend']}) | elapsed {format_seconds(now - clock['start'])}", file=sys.stderr, flush=True)
+    def log(row):  # redrawn on a terminal, else a line every 10 s
+        bar.update(bar.done + 1, f"{row['section']}: {row['case']} ({row['backend']})")
 
     _check_out(args.out, file=True)
     rows = run_bench(quick=args.quick, out=args.out, device=args.device, log=log)
+    bar.close(f"{len(rows)} figures")
     print(format_table(rows))
     if args.out:
         print(f"wrote {args.out}", file=sys.stderr)
