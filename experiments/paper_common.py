@@ -38,7 +38,7 @@ def parse(argv, name: str):
 
 
 def run_experiment(config: str, claims, argv=None, compare_with: str | None = None, name: str | None = None) -> int:
-    """Run the built-in study `<config>` (torchins/scenarios/<config>.yaml) at the requested size and write `experiments/<name>/results.md` (name:
+    """Run `configs/<config>.yaml` at the requested size and write `experiments/<name>/results.md` (name:
     default the config's); `claims(data, extra)` returns rows (claim, measured, verdict); `compare_with` names
     another experiment whose store `extra` loads (None when it has not run)."""
     name = name or config

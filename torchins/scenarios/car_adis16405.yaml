@@ -1,7 +1,7 @@
 # A car instead of a UAV: the real ADIS16405 noise of real_adis16405.yaml on the built-in 10-minute urban drive
 # (stops at lights, 90-degree turns, a graded road) with a 60 s GNSS outage (a tunnel). Models calibrated on one
 # static recording (adis16405_imu1), the drive's IMU readings corrupted with windows of the five others.
-#   torchins run car_adis16405 --out out/car_adis16405
+#   torchins run configs/car_adis16405.yaml --out out/car_adis16405
 name: car_adis16405
 trajectory:
   generator: car_drive

@@ -3,7 +3,7 @@
 # time tau_c spanning 10 ms to 10^4 s. Each instance: a 3 h synthetic static recording sampled from the true
 # model, GMWM and AVLR fits, then 500 Monte-Carlo runs of the real 600 s UAV flight with a 60 s GNSS outage,
 # all fitted models on the same noise realisations.
-#   torchins run paper_model1_large --out out/paper_model1_large
+#   torchins run configs/paper_model1_large.yaml --out out/paper_model1_large
 #   reduced size:  ... --runs 50 --instances 4
 name: paper_model1_large
 trajectory:

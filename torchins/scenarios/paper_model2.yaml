@@ -3,7 +3,7 @@
 # typical of MEMS gyros; 12 instances with the first correlation time tau_c1 spanning 0.1 s to 316 s
 # (tau_c2 = 10 tau_c1). The paper does not list its parameters; these reproduce the shapes of its Fig. 9.
 # Same pipeline as paper_model1_large.yaml (3 h calibration recording, GMWM "WN + 2*AR1" vs AVLR).
-#   torchins run paper_model2 --out out/paper_model2
+#   torchins run configs/paper_model2.yaml --out out/paper_model2
 name: paper_model2
 trajectory:
   data: uav_flight_600s

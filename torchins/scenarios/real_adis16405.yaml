@@ -1,7 +1,7 @@
 # Paper section VI-B with a real sensor, an Analog Devices ADIS16405 MEMS IMU: the models are calibrated on
 # one static recording (adis16405_imu1, 10^4 s) and the flight's IMU readings are corrupted with windows of
 # the five other recordings of the same sensor (imu2..imu6), one recording and start drawn per run.
-#   torchins run real_adis16405 --out out/real_adis16405
+#   torchins run configs/real_adis16405.yaml --out out/real_adis16405
 name: real_adis16405
 trajectory:
   data: uav_flight_600s
