@@ -219,3 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         resume = " (finished cells are saved; rerun to resume)" if args.command == "run" else ""
         print(f"torchins: interrupted{resume}", file=sys.stderr)
         return 130
+
+
+if __name__ == "__main__":  # python -m torchins.cli
+    raise SystemExit(main())
