@@ -53,7 +53,7 @@ def run_experiment(config: str, claims, argv=None, compare_with=None, name: str 
     args = parse(argv, name)
     out = pathlib.Path(args.out or HERE / name)
     store = pathlib.Path(args.store or out / "study")
-    cli = ["run", str(ROOT / "configs" / f"{config}.yaml"), "--out", str(store)]
+    cli = ["run", config, "--out", str(store)]
     if args.runs:
         cli += ["--runs", str(args.runs)]
     if args.instances:

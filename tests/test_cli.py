@@ -29,6 +29,17 @@ def test_shipped_configs_are_the_expected_ones():
     assert build_parser().parse_args(["run"]).config == "quickstart"
 
 
+def test_shipped_configs_run_by_name_from_any_folder(monkeypatch, tmp_path, shared_data):
+    from torchins.scenario import builtin_scenarios, load_scenario
+
+    monkeypatch.chdir(tmp_path)  # no configs/ and no ../shared/data here: the package finds both
+    assert set(builtin_scenarios()) >= {"quickstart", "paper_model1_large", "paper_model1_small", "paper_model2",
+                                        "real_adis16405", "car_adis16405"}
+    for name in builtin_scenarios():
+        sc = load_scenario(name)
+        assert pathlib.Path(sc.source).parent == CONFIGS and sc.name == name, name
+
+
 def test_quickstart_runs_and_resumes(capsys, tmp_path):
     args = [CONFIGS / "quickstart.yaml", "--out", tmp_path / "q", "--runs", "4", "--set", "trajectory.duration=20",
             "--set", "gnss.outages=[[8, 14]]"]
@@ -152,7 +163,7 @@ def test_config_given_as_a_folder_or_empty_file(capsys, tmp_path):
 
 def test_calibrate_arguments_are_checked_first(capsys, tmp_path):
     one_line_error(capsys, ["calibrate", str(tmp_path)], r"error: .*: is a folder \(.*\): expected a recording file "
-                                                         r"\(.npz, .npy, .csv\)$")
+                                                         r"\(.csv, .npz, .npy, .mat\)$")
     one_line_error(capsys, ["calibrate", str(tmp_path / "rec.npz")],
                    r"rec.npz: does not exist \(looked for .*rec.npz\)$")
     (tmp_path / "rec.npz").write_text("x")

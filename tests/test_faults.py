@@ -398,15 +398,25 @@ def test_divergence_is_found_per_replicate_and_left_out_of_the_statistics():
     assert int(arrays["n_diverged"]) == 3 and int(arrays["n_runs"]) == 3
 
 
-@pytest.mark.parametrize("change", [{"gnss": {"rate": 1, "sigma_h": 1e-300}},
-                                    {"truth": {"gyro": "WN(sigma2=1e300)", "accel": "WN(sigma2=1e-4)"}}])
-def test_a_diverging_cell_is_a_result_and_the_report_flags_it(tmp_path, change):
+def test_a_diverging_cell_is_a_result_and_the_report_flags_it(tmp_path):
     out = tmp_path / "out"
-    s = run(write(tmp_path, **change), out)
+    s = run(write(tmp_path, truth={"gyro": "WN(sigma2=1e300)", "accel": "WN(sigma2=1e-4)"}), out)
     assert s.failed == {}  # not torch's "cholesky ... not positive-definite"
     metas = {m["cell"]: m for m in Store(out).cells()}
     assert metas["true"]["status"] == "ok" and metas["true"]["divergence"]["count"] == 4
     assert "all 4 replicates diverged" in report(out)
+
+
+def test_exact_fixes_give_a_singular_covariance_and_a_valid_result(tmp_path):
+    """sigma_h = 1e-300: horizontal fixes are exact, so the covariance is singular (positive semi-definite) but
+    every statistic exists (NEES through the pseudo-inverse); not a divergence, and not torch's Cholesky error."""
+    out = tmp_path / "out"
+    s = run(write(tmp_path, gnss={"rate": 1, "sigma_h": 1e-300}), out)
+    assert s.failed == {}
+    metas = {m["cell"]: m for m in Store(out).cells()}
+    assert metas["true"]["status"] == "ok" and metas["true"]["divergence"]["count"] == 0
+    z = np.load(out / "cells" / "true.npz")
+    assert np.isfinite(z["nees_mean"]).all() and np.isfinite(z["position_mean"]).all()
 
 
 def test_an_ar1_with_phi_meaninglessly_close_to_one_is_refused(tmp_path):

@@ -308,7 +308,7 @@ def test_builtin_quickstart_validates():
     assert sc.gnss.outages[0].start == 60.0
     # the README points users to configs/quickstart.yaml as the file `torchins run` runs
     root = pathlib.Path(__file__).resolve().parent.parent
-    assert (root / "configs" / "quickstart.yaml").read_text() == pathlib.Path(sc.source).read_text()
+    assert pathlib.Path(sc.source).resolve() == root / "configs" / "quickstart.yaml"
 
 
 # ------------------------------------------------------------------------------------------ recording pools

@@ -3,6 +3,8 @@
     torchins run [CONFIG] [--out DIR] [--runs N] [--instances K] [--set KEY=VALUE ...] [--workers W]
     torchins report DIR
     torchins calibrate DATA [--freq F] [--model M] [--method gmwm|avlr|both] [--out DIR] [--seed S]
+                       [--columns SENSOR=COLS ...] [--units SENSOR=UNIT ...] [--time-column C] [--time-unit U]
+                       [--max-tau-c S|recording|none] [--quiet]
     torchins tune CONFIG [--out DIR] [--iterations N] [--set KEY=VALUE ...]
     torchins bench [--quick] [--device D] [--out FILE.json]
 
@@ -66,10 +68,14 @@ def _report(args) -> int:
 def _calibrate(args) -> int:
     from .calibration.command import calibrate_command
     from .processes import parse_model
+    from .recordings import SUFFIXES, is_name, options_from_cli, resolve
 
-    problem = file_problem(pathlib.Path(args.data), "a recording file (.npz, .npy, .csv)")
-    if problem:
-        raise TorchinsError(f"{args.data}: {problem}")
+    if is_name(args.data) and not pathlib.Path(args.data).exists():
+        resolve(args.data, "calibrate")  # a data set of the data folder
+    else:
+        problem = file_problem(pathlib.Path(args.data), f"a recording file ({', '.join(SUFFIXES)})")
+        if problem:
+            raise TorchinsError(f"{args.data}: {problem}")
     try:
         parse_model(args.model)
     except TorchinsError as e:
@@ -77,7 +83,7 @@ def _calibrate(args) -> int:
     check_seed(args.seed, "--seed")
     _check_out(args.out)
     summary = calibrate_command(args.data, freq=args.freq, model=args.model, method=args.method, out=args.out,
-                                seed=args.seed)
+                                seed=args.seed, progress=not args.quiet, **options_from_cli(args))
     print(summary)
     return 0
 
@@ -94,12 +100,17 @@ def _tune(args) -> int:
 def _bench(args) -> int:
     from .bench import format_table, run_bench
 
-    def log(row):
-        if sys.stderr.isatty():
-            print(f"  {row['section']}: {row['case']} ({row['backend']}) done", file=sys.stderr)
+    from .bench import planned_rows
+    from .progress import Progress
+
+    bar = Progress("bench", planned_rows(quick=args.quick))
+
+    def log(row):  # redrawn on a terminal, else a line every 10 s
+        bar.update(bar.done + 1, f"{row['section']}: {row['case']} ({row['backend']})")
 
     _check_out(args.out, file=True)
     rows = run_bench(quick=args.quick, out=args.out, device=args.device, log=log)
+    bar.close(f"{len(rows)} figures")
     print(format_table(rows))
     if args.out:
         print(f"wrote {args.out}", file=sys.stderr)
@@ -165,8 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_report)
 
     c = sub.add_parser("calibrate", help="fit sensor noise models to a static recording (GMWM and/or AVLR)")
-    c.add_argument("data", help="static recording: .npz with gyro/accel (N, 3) and freq; .npy (N, channels) with "
-                                "--freq; .csv with a header (gyro_x, ...) and a t column or --freq")
+    c.add_argument("data", help="static recording: .csv with a header (gyro_x, ...) and a t column or --freq; .npz or "
+                                ".mat with gyro/accel (N, 3) and freq; .npy (N, channels) with --freq; or the name "
+                                "of a data set (e.g. adis16405_imu1)")
     c.add_argument("--freq", type=_positive(float), default=None,
                    help="sampling rate in Hz (default: read from the file)")
     c.add_argument("--model", default="WN + 2*AR1",
@@ -177,6 +189,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="torchins-out/calibration",
                    help="output folder (default: torchins-out/calibration)")
     c.add_argument("--seed", type=int, default=0, help="seed of the GMWM random starts (default 0)")
+    from .recordings import add_cli_options
+
+    add_cli_options(c)
+    c.add_argument("--max-tau-c", default="recording", metavar="S|recording|none",
+                   help="bound on fitted AR1 correlation times, in s; default 'recording': the recording's length "
+                        "(beyond it a recording cannot tell them from a random walk); 'none': the fits as they are")
+    c.add_argument("--quiet", action="store_true", help="no progress output")
     c.set_defaults(func=_calibrate)
 
     t = sub.add_parser("tune", help="(experimental) tune filter noise parameters through the EKF; needs a "
@@ -220,3 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         resume = " (finished cells are saved; rerun to resume)" if args.command == "run" else ""
         print(f"torchins: interrupted{resume}", file=sys.stderr)
         return 130
+
+
+if __name__ == "__main__":  # python -m torchins.cli
+    raise SystemExit(main())

@@ -3,8 +3,9 @@
 A replicate has diverged at the first output epoch where its filter no longer estimates anything meaningful:
 
 - a non-finite error or covariance entry ("non-finite");
-- a covariance of the reported errors that is not positive definite, so that its NEES does not exist
-  ("not positive definite", the same Cholesky test as `torchins.metrics.nees`);
+- a covariance of the reported errors that is not positive semi-definite (an eigenvalue below -1e-9 times the
+  largest), so that its NEES does not exist ("not positive definite"); a singular one, e.g. a state the filter
+  knows exactly (P0 = 0), is fine: `torchins.metrics.nees` uses its pseudo-inverse;
 - an attitude error beyond `ATTITUDE_LIMIT` rad, where the error-state filter's small-angle linearisation no
   longer holds, or a position error beyond `POSITION_LIMIT` m ("exploding").
 
@@ -63,6 +64,10 @@ def detect(result) -> Divergence:
               & torch.isfinite(result.velocity_error.detach()).all(-1) & torch.isfinite(cov).flatten(-2).all(-1))
     safe = torch.where(finite[..., None, None], cov, torch.eye(6, dtype=cov.dtype, device=cov.device))
     pd = torch.linalg.cholesky_ex(safe)[1] == 0
+    if not bool(pd.all()):  # singular but positive semi-definite is still a covariance
+        idx = (~pd).nonzero(as_tuple=True)
+        lam = torch.linalg.eigvalsh(safe[idx])
+        pd = pd.index_put(idx, lam.min(-1).values >= -1e-9 * lam.abs().max(-1).values)
     big = (torch.linalg.vector_norm(torch.nan_to_num(att, nan=0.0), dim=-1) > ATTITUDE_LIMIT) | (
         torch.linalg.vector_norm(torch.nan_to_num(pos, nan=0.0), dim=-1) > POSITION_LIMIT)
     bad = torch.stack([~finite, finite & ~pd, finite & pd & big])  # (3, N, E), one reason per epoch

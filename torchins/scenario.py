@@ -16,7 +16,10 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
       freq: 100                           #   IMU rate, Hz
     # trajectory: {data: uav_flight_600s, smooth: true, start: 0, duration: 600}
     #   ... or a recorded flight: `data` names a file of the data folder, `file` is a CSV path (relative to
-    #   this file); smooth: true | false | {cutoff: [5, 5, 2], attitude_cutoff: 10} (Hz); freq resamples
+    #   this file); smooth: true | false | {cutoff: [5, 5, 2], attitude_cutoff: 10} (Hz); freq resamples;
+    #   columns t,north,east,down or t,lat,lon,height (WGS-84, to NED at `origin: [lat, lon, height]`,
+    #   default the first sample), attitudes roll,pitch,yaw or qw..qz; angles: rad | deg (undeclared: rad,
+    #   refused if evidently degrees); resample: true | Hz for irregular time stamps (torchins.trajectory_csv)
     gnss: {rate: 1, sigma_h: 1.0, sigma_v: 2.0, velocity: false, sigma_vel: 0.1, baro: null,
            outages: [[60, 90]]}           # outage windows [t_start, t_end) in s
     instances:                            # optional sweep: one true model per instance
@@ -30,6 +33,8 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
       accel: "WN(sigma2=2.5e-9)"
     # truth: {static: [adis16405_imu2, adis16405_imu3], remove_mean: true}   # ... or real recordings
     # truth: {gyro: {static: rec.npz}, accel: "WN(sigma2=1e-4)"}             # ... or one sensor of one
+    # a recording: a data-set name, a path (.npz, .csv, .mat) or {file: rec.csv, units: {gyro: deg/s,
+    #   accel: g}, columns: {gyro: [wx, wy, wz], ...}, time_unit: ms, freq: 100} (torchins.recordings)
     calibration:                          # filters fitted to a static recording
       methods: [gmwm, avlr]               #   gmwm | avlr | both; filters named GMWM and AVLR; or variants
                                           #   {method: avlr, name: AVLR-long, rule: long} (own settings)
@@ -294,7 +299,7 @@ def _data_file(sec: Section, key: str, base: pathlib.Path, folder: str, suffix: 
             raise sec.error(key, f"file {v!r} {problem}")
     else:
         try:
-            root = data.data_dir()
+            root = data.data_dir(near=base)
         except TorchinsError as e:
             raise sec.error(key, f"{v!r} names a data-set file, but {e}") from None
         p = root / folder / f"{v}{suffix}"
@@ -329,11 +334,10 @@ _TRAJ_CACHE: dict = {}
 
 
 def _trajectory(sec: Section, base: pathlib.Path, hashes: dict):
-    from . import generators
-    from .trajectory import Trajectory
+    from . import generators, trajectory_csv
 
     if "file" in sec or "data" in sec:
-        sec.check_keys(["file", "data", "smooth", "start", "duration", "freq"])
+        sec.check_keys(["file", "data", "smooth", "start", "duration", "freq", "angles", "origin", "resample"])
         if "file" in sec and "data" in sec:
             raise sec.error("data", "give either `file` (a CSV path) or `data` (a data-set name), not both")
         key = "file" if "file" in sec else "data"
@@ -349,11 +353,13 @@ def _trajectory(sec: Section, base: pathlib.Path, hashes: dict):
         start = sec.number("start", 0.0, lo=0.0)
         duration = sec.number("duration", math.inf, lo=0.0, lo_open=True) if "duration" in sec else None
         freq = sec.number("freq", None, lo=0.0, lo_open=True) if "freq" in sec else None
-        key_ = (hashes[str(path)], json.dumps(smooth, sort_keys=True), start, duration, freq)
+        csv_options = trajectory_csv.options(sec)
+        key_ = (hashes[str(path)], json.dumps(smooth, sort_keys=True), start, duration, freq,
+                json.dumps(csv_options, sort_keys=True))
         traj = _TRAJ_CACHE.get(key_)
         if traj is None:
             try:
-                traj = Trajectory.from_csv(path)
+                traj = trajectory_csv.read_trajectory_csv(path, **csv_options)
             except TorchinsError as e:
                 raise sec.error(key, str(e)) from None
             t0, span = float(traj.t[0]), float(traj.duration)
@@ -626,12 +632,16 @@ class _PoolStream:
         return g[inv], a[inv]
 
 
-def _static_list(sec: Section, key: str, base, hashes) -> list[pathlib.Path]:
+def _static_list(sec: Section, key: str, base, hashes) -> list:
+    """The recordings (`torchins.recordings.Recording`) named by `sec[key]`: one or a list."""
+    from . import recordings
+
     v = sec.get(key)
-    names = [v] if isinstance(v, str) else v
-    if not (isinstance(names, list) and names and all(isinstance(x, str) for x in names)):
-        raise sec.error(key, f"got {describe(v)}: expected a recording (data-set name or .npz path) or a list")
-    return [_data_file(Section({key: n}, sec.where, sec.path), key, base, "static", ".npz", hashes) for n in names]
+    names = [v] if isinstance(v, (str, dict)) else v
+    if not (isinstance(names, list) and names and all(isinstance(x, (str, dict)) for x in names)):
+        raise sec.error(key, f"got {describe(v)}: expected a recording (data-set name, path or {{file: ..., "
+                             "units: ...}}) or a list")
+    return [recordings.from_config(Section({key: n}, sec.where, sec.path), key, base, hashes) for n in names]
 
 
 def _check_length(sec: Section, key: str, n_have: int, n_need: int, freq: float, what: str):
@@ -650,13 +660,10 @@ def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict, start:
         sec.check_keys(["static", "remove_mean"])
         remove_mean = sec.boolean("remove_mean", True)
         recs = []
-        for p in _static_list(sec, "static", base, hashes):
-            try:
-                rec = StaticNoise.from_npz(p, remove_mean=remove_mean)
-            except TorchinsError as e:
-                raise sec.error("static", str(e)) from None
-            _check_rate(sec, "static", rec.freq, freq, p)
-            _check_length(sec, "static", rec.n_samples, need, freq, f"recording {p.name}")
+        for r in _static_list(sec, "static", base, hashes):
+            rec = StaticNoise(*_static_arrays(sec, "static", r), remove_mean=remove_mean, name=r.name)
+            _check_rate(sec, "static", rec.freq, freq, r.path)
+            _check_length(sec, "static", rec.n_samples, need, freq, f"recording {r.path.name}")
             recs.append(rec)
         src = recs[0] if len(recs) == 1 else RecordingPool(recs)
         text = {"static": [p.gyro.name for p in recs]}
@@ -667,15 +674,12 @@ def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict, start:
         if isinstance(sec.get(sensor), dict):
             s = sec.section(sensor)
             s.check_keys(["static", "remove_mean"], required=["static"])
-            p = _data_file(s, "static", base, "static", ".npz", hashes)
-            try:
-                rec = StaticNoise.from_npz(p, remove_mean=s.boolean("remove_mean", True))
-            except TorchinsError as e:
-                raise s.error("static", str(e)) from None
-            _check_rate(s, "static", rec.freq, freq, p)
-            _check_length(s, "static", rec.n_samples, need, freq, f"recording {p.name}")
+            (r,) = _static_list(s, "static", base, hashes)
+            rec = StaticNoise(*_static_arrays(s, "static", r), remove_mean=s.boolean("remove_mean", True), name=r.name)
+            _check_rate(s, "static", rec.freq, freq, r.path)
+            _check_length(s, "static", rec.n_samples, need, freq, f"recording {r.path.name}")
             parts[sensor] = getattr(rec, sensor)
-            static_text[sensor] = f"static {p.stem}"
+            static_text[sensor] = f"static {r.name}"
     out = []
     for params in instances:
         models = {s: _model(sec, s, freq, params) for s in ("gyro", "accel") if s not in parts}
@@ -691,6 +695,15 @@ def _truth(sec: Section, base, traj, instances: list[dict], hashes: dict, start:
             text = {s: static_text.get(s) or models[s].to_string() for s in ("gyro", "accel")}
             out.append((None, src, text))
     return out
+
+
+def _static_arrays(sec: Section, key: str, rec) -> tuple:
+    """(gyro (N, 3) rad/s, accel (N, 3) m/s^2, freq Hz) of a `torchins.recordings.Recording`."""
+    try:
+        static = rec.to_static()
+    except TorchinsError as e:
+        raise sec.error(key, str(e)) from None
+    return static.gyro, static.accel, static.freq
 
 
 def _check_rate(sec: Section, key: str, rec_freq: float, freq: float, path):
@@ -784,7 +797,7 @@ def _variants(sec: Section, freq: float) -> dict:
 
 
 def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> CalibrationSpec | None:
-    from . import data
+    from . import recordings
 
     if not sec.data:
         return None
@@ -797,9 +810,10 @@ def _calibration(sec: Section, base, traj, truth, seed: int, hashes: dict) -> Ca
     static = None
     duration = sec.number("duration", None, lo=0, lo_open=True) if "duration" in sec else None
     if "static" in sec:
-        p = _data_file(sec, "static", base, "static", ".npz", hashes)
+        rec = recordings.from_config(sec, "static", base, hashes)
+        p = rec.path
         try:
-            static = data.load_static(p)
+            static = rec.to_static()
         except TorchinsError as e:
             raise sec.error("static", str(e)) from None
         _check_rate(sec, "static", static.freq, freq, p)
@@ -1061,5 +1075,10 @@ def run_scenario(config, out=None, n_runs=None, seed=None, device=None, progress
         raise TorchinsError(f"{out}: expected {problem}")
     summary = run_study(sc, out, executor=executor, progress=progress, overwrite=overwrite, force=force)
     text = report(out)
+    if progress:
+        import sys
+
+        sys.stderr.write(f"wrote {out}/: report.md, report.html, figures (*.png), cells/ ({summary.ran} cells run now, "
+                         f"{summary.skipped} found finished)\n")
     raise_failures(summary)
     return text
