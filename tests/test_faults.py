@@ -456,3 +456,28 @@ def test_a_run_beyond_the_machine_is_refused_up_front_unless_forced(tmp_path, ch
     if change == {"n_runs": 10**9}:  # forced, the estimate no longer refuses
         with sizing.allow_large():
             assert sizing.check_run(load_scenario(write(tmp_path, **change))).memory_bytes > 8e9
+
+
+# ---------------------------------------------------------------------------------------- 9: trajectory units
+def _flight_csv(path, t_scale=1.0, p_scale=1.0):
+    from torchins.generators import figure_eight
+    from torchins.so3 import matrix_to_euler
+
+    traj = figure_eight(duration=20, freq=100)
+    e = matrix_to_euler(traj.R).numpy()
+    rows = ["t,north,east,down,roll,pitch,yaw"] + [
+        ",".join(repr(float(v)) for v in (float(traj.t[k]) * t_scale, *(traj.p[k].numpy() * p_scale), *e[k]))
+        for k in range(len(traj.t))]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("scales, match", [((1e3, 1.0), r"time stamps in ms\? expected seconds"),
+                                           ((1.0, 1e12), r"positions in mm or another unit\? expected metres")])
+def test_trajectory_in_ms_or_scaled_positions_is_refused(tmp_path, scales, match):
+    from torchins.trajectory_csv import read_trajectory_csv
+
+    f = _flight_csv(tmp_path / "f.csv", *scales)
+    with pytest.raises(TorchinsError, match=match):
+        read_trajectory_csv(f)
+    read_trajectory_csv(_flight_csv(tmp_path / "ok.csv"))  # the same flight in s and m reads

@@ -33,6 +33,10 @@ from .trajectory import MIN_SAMPLES, TIME_TOL, Trajectory, _read_table, interpol
 
 MAX_RATE = 10.0
 """Peak angular rate (rad/s, about 570 deg/s) above which undeclared angles are taken for degrees."""
+MAX_SPEED = 3000.0
+"""Peak speed (m/s, about Mach 9) above which positions are taken for another unit than metres."""
+MIN_FREQ = 1.0
+"""Sample rate (Hz) below which time stamps are taken for another unit than seconds (an IMU runs faster)."""
 FRAMES = ("ned", "geodetic")
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 _ALIASES = {"time": "t", "latitude": "lat", "longitude": "lon", "h": "height", "alt": "height",
@@ -67,6 +71,21 @@ def check_angle_units(R: np.ndarray, t: np.ndarray, pitch: np.ndarray | None, wh
         raise TorchinsError(f"{where}: angular rate {rate[k]:.3g} rad/s between rows {k} and {k + 1} (above "
                             f"{MAX_RATE:g} rad/s): angles in degrees? expected the unit given (angles: deg, or "
                             "angles: rad for a vehicle that turns this fast)")
+
+
+def check_time_and_position_units(t: np.ndarray, p: np.ndarray | None, where: str) -> None:
+    """Refuse time stamps that are evidently not seconds (a rate below `MIN_FREQ`: "times in ms?") and NED
+    positions that are evidently not metres (a speed above `MAX_SPEED`); `t (T,)`, `p (T, 3)` or None."""
+    rate = (t.size - 1) / (t[-1] - t[0])
+    if rate < MIN_FREQ:
+        raise TorchinsError(f"{where}: t: {rate:.3g} samples per unit of t, an IMU rate below {MIN_FREQ:g} Hz if "
+                            "t is in s: time stamps in ms? expected seconds")
+    if p is not None:
+        speed = np.linalg.norm(np.diff(p, axis=0), axis=-1) / np.diff(t)
+        k = int(np.argmax(speed))
+        if speed[k] > MAX_SPEED:
+            raise TorchinsError(f"{where}: speed {speed[k]:.3g} m/s between rows {k} and {k + 1} (above "
+                                f"{MAX_SPEED:g} m/s): positions in mm or another unit? expected metres")
 
 
 def read_trajectory_csv(path, angles: str | None = None, origin=None, resample=None, name: str | None = None,
@@ -114,6 +133,8 @@ def read_trajectory_csv(path, angles: str | None = None, origin=None, resample=N
         pitch = None
     if angles is None:
         check_angle_units(R, t, pitch, where)
+    check_time_and_position_units(t, None if found == "geodetic" else np.stack([col[c] for c in _POSITION["ned"]], -1),
+                                  where)
     if found == "geodetic":
         lat, lon, h = col["lat"] * unit, col["lon"] * unit, col["height"]
         o = _origin(origin, (lat[0], lon[0], h[0]), unit, where)
