@@ -538,7 +538,8 @@ def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
                        title=f"{st['name']}: {a} / {b} mean error ({st['n_runs']} runs)")
         doc.fig(figdir / "relative_error.png", f"Mean position and orientation error of {a} relative to {b} "
                 "(100% = equal; above = worse), over time from the outage start (dashed lines: outage) and the "
-                "instance parameter, as in the paper's Figs. 5, 6 and 10.")
+                "instance parameter, as in the paper's Figs. 5, 6 and 10"
+                + (" (first calibration draw; the tables give every draw)." if st.get("repeats", 1) > 1 else "."))
     cov = {f: (data.stack(f, "coverage") - level) * 100 for f in filters}
     band = data.arrays(next(iter(data.cells)))["coverage_band"]
     half = 100 * (band[1] - band[0]) / 2
