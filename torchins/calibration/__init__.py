@@ -1,17 +1,21 @@
 """Stochastic calibration of inertial sensors (the paper's section III).
 
 static recording -> `wavelet_variance` / `allan_variance` -> `gmwm` (+ `rank_models`, `select_model`) or
-`avlr` / `avlr_auto` -> a `torchins.processes` model for the noise generator and the filter.
+`avlr` / `avlr_auto`; or the recording itself -> `fit_mle` (exact Kalman-filter likelihood) -> a
+`torchins.processes` model for the noise generator and the filter. `plugins` runs any of them, or a
+user's calibrator, through one protocol.
 """
 from .avlr import AVLRResult, avlr, avlr_auto
 from .gmwm import BootstrapResult, GMWMResult, gmwm, gmwm_bootstrap, objective_at
+from .likelihood import log_likelihood
+from .mle import MLEResult, fit_mle
 from .selection import ModelRanking, rank_models, select_model, submodels, wic
 from .variance import (AllanVariance, WaveletVariance, allan_variance, load_av_json, load_wv_json,
                        wavelet_variance)
 
-__all__ = ["AVLRResult", "AllanVariance", "BootstrapResult", "GMWMResult", "ModelRanking", "WaveletVariance",
-           "allan_variance", "avlr", "avlr_auto", "calibrate_command", "gmwm", "gmwm_bootstrap", "load_av_json",
-           "load_wv_json", "objective_at", "plot_av", "plot_wv", "rank_models", "select_model", "submodels",
+__all__ = ["AVLRResult", "AllanVariance", "BootstrapResult", "GMWMResult", "MLEResult", "ModelRanking",
+           "WaveletVariance", "allan_variance", "avlr", "avlr_auto", "calibrate_command", "fit_mle", "gmwm",
+           "gmwm_bootstrap", "load_av_json", "load_wv_json", "log_likelihood", "objective_at", "plot_av", "plot_wv", "rank_models", "select_model", "submodels",
            "wavelet_variance", "wic"]
 
 
