@@ -45,6 +45,17 @@ _BLOCK = 64  # block length of the Toeplitz products (flops per sample grow with
 
 # ------------------------------------------------------------------------------------------- linear algebra
 
+def _solve(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """A^{-1} B, batched; a numerically singular problem gives NaN in its own batch element (a step the
+    optimiser then rejects) instead of an error for the whole batch, in the forward and backward passes."""
+    with torch.no_grad():
+        info = torch.linalg.solve_ex(A, B)[1]
+    bad = (info != 0).reshape(info.shape + (1, 1))
+    eye = torch.eye(A.shape[-1], dtype=A.dtype, device=A.device)
+    X = torch.linalg.solve(torch.where(bad, eye, A), B)
+    return torch.where(bad, torch.full_like(X, math.nan), X)
+
+
 def _powers(A: torch.Tensor, N: int) -> torch.Tensor:
     """A^t for t = 0..N: `(B, N + 1, n, n)` from A `(B, n, n)`, by doubling (log2 N batched products)."""
     B, n, _ = A.shape
@@ -92,8 +103,8 @@ def _block_states(Bm: torch.Tensor, u: torch.Tensor, L: int) -> torch.Tensor:
 def _innovations(A: torch.Tensor, K: torch.Tensor, H: torch.Tensor, y: torch.Tensor):
     """Steady-state innovations from x_hat_0 = 0, with the products of G_k = H A^k (k < T) they need.
 
-    A `(B, n, n)`, K, H `(B, n)`, y `(B, m, T)` -> e `(B, m, T)`, G'e `(B, m, n)`, G'G `(B, n, n)`,
-    G'1 `(B, n)`, where e_k = y_k - H x_hat_k, x_hat_{k+1} = A x_hat_k + K y_k.
+    A `(B, n, n)`, K, H `(B, n)`, y `(B, m, T)` -> e `(B, m, T)`, G'e `(B, m, n)`, G'G `(B, n, n)`, where
+    e_k = y_k - H x_hat_k, x_hat_{k+1} = A x_hat_k + K y_k.
     """
     B, m, T = y.shape
     L = _BLOCK
@@ -121,8 +132,7 @@ def _innovations(A: torch.Tensor, K: torch.Tensor, H: torch.Tensor, y: torch.Ten
     PLf = PL[:, : nb - 1]
     GG = PLf.transpose(-1, -2).matmul(gram.unsqueeze(1)).matmul(PLf).sum(1) + \
         PL[:, -1].transpose(-1, -2) @ gram_last @ PL[:, -1]
-    G1 = torch.einsum("bjde,bd->be", PLf, GL.sum(1)) + (GL[:, :rem].sum(1).unsqueeze(-2) @ PL[:, -1]).squeeze(-2)
-    return e, Ge, GG, G1
+    return e, Ge, GG
 
 
 def _dare(F, Q, s, H, R, max_iter: int = 80):
@@ -140,8 +150,8 @@ def _dare(F, Q, s, H, R, max_iter: int = 80):
     eye = torch.eye(F.shape[-1], dtype=F.dtype, device=F.device)
     for _ in range(max_iter):
         W = eye + Gk @ Hk
-        WA = torch.linalg.solve(W, Ak)  # W^{-1} A_k
-        WG = torch.linalg.solve(W, Gk)
+        WA = _solve(W, Ak)  # W^{-1} A_k
+        WG = _solve(W, Gk)
         H_new = Hk + Ak.transpose(-1, -2) @ Hk @ WA
         Gk = Gk + Ak @ WG @ Ak.transpose(-1, -2)
         Ak = Ak @ WA
@@ -181,35 +191,20 @@ def matrices(models: list[Sum], dtype=torch.float64) -> Matrices:
                      s=torch.stack(cols["cross"]), H=torch.stack(cols["c"]), R=torch.stack(cols["white"]))
 
 
-def gaussian_terms(mats: Matrices, y: torch.Tensor, ones: bool = False):
-    """Log-determinant `(B,)` of Cov(y) and the quadratic forms `(B, m', m')` a' Cov^{-1} b of the columns of
-    y `(B, m, T)`, followed (m' = m + 1) by the constant 1 when `ones`.
-
-    The constant's innovations need no pass over the data: from x_hat_0 = 0 the filter's state tends to
-    z = (I - A)^{-1} K, so e(1)_k = c0 + G_k z with c0 = 1 - H z.
-    """
+def gaussian_terms(mats: Matrices, y: torch.Tensor):
+    """Log-determinant `(B,)` of Cov(y) and the quadratic forms `(B, m, m)` a' Cov^{-1} b of the columns of
+    y `(B, m, T)` (a series and, for the profiled mean, its regressors)."""
     B, _, T = y.shape
     n = mats.F.shape[-1]
     P = _dare(mats.F, mats.Q, mats.s, mats.H, mats.R)
     S = (mats.H.unsqueeze(-2) @ P @ mats.H.unsqueeze(-1)).reshape(B) + mats.R
     K = ((mats.F @ P @ mats.H.unsqueeze(-1)).squeeze(-1) + mats.s) / S.unsqueeze(-1)
     A = mats.F - K.unsqueeze(-1) * mats.H.unsqueeze(-2)
-    e, Ge, GG, G1 = _innovations(A, K, mats.H, y)
-    EE = e @ e.transpose(-1, -2)  # (B, m, m)
-    if ones:
-        eye = torch.eye(n, dtype=y.dtype, device=y.device)
-        z = torch.linalg.solve(eye - A, K.unsqueeze(-1)).squeeze(-1)  # (B, n)
-        c0 = 1.0 - (mats.H * z).sum(-1)  # (B,)
-        Ge1 = c0.unsqueeze(-1) * G1 + (GG @ z.unsqueeze(-1)).squeeze(-1)
-        e1e1 = c0 * c0 * T + 2.0 * c0 * (G1 * z).sum(-1) + (z.unsqueeze(-2) @ GG @ z.unsqueeze(-1)).reshape(B)
-        ey1 = c0.unsqueeze(-1) * e.sum(-1) + (Ge @ z.unsqueeze(-1)).squeeze(-1)  # (B, m)
-        EE = torch.cat([torch.cat([EE, ey1.unsqueeze(-1)], -1),
-                        torch.cat([ey1, e1e1.unsqueeze(-1)], -1).unsqueeze(-2)], -2)
-        Ge = torch.cat([Ge, Ge1.unsqueeze(-2)], -2)
+    e, Ge, GG = _innovations(A, K, mats.H, y)
     D = mats.P0 - P
     M = S[:, None, None] * torch.eye(n, dtype=y.dtype, device=y.device) + D @ GG
-    corr = Ge @ torch.linalg.solve(M, D @ Ge.transpose(-1, -2))
-    quad = (EE - corr) / S[:, None, None]
+    corr = Ge @ _solve(M, D @ Ge.transpose(-1, -2))
+    quad = (e @ e.transpose(-1, -2) - corr) / S[:, None, None]
     quad = 0.5 * (quad + quad.transpose(-1, -2))
     logdet = (T - n) * torch.log(S) + torch.linalg.slogdet(M)[1]
     return logdet, quad
@@ -223,14 +218,16 @@ def profile_nll(mats: Matrices, y: torch.Tensor, mean: bool, drift: bool):
     cols = [y.unsqueeze(1)]
     if drift:
         cols.append(torch.arange(1, T + 1, dtype=y.dtype, device=y.device).expand(B, 1, T))
-    logdet, Qm = gaussian_terms(mats, torch.cat(cols, 1), ones=mean)
+    if mean:
+        cols.append(torch.ones(B, 1, T, dtype=y.dtype, device=y.device))
+    logdet, Qm = gaussian_terms(mats, torch.cat(cols, 1))
     q = Qm[:, 0, 0]
     r = Qm.shape[-1] - 1
     if r:
         Qxx, Qxy = Qm[:, 1:, 1:], Qm[:, 1:, :1]
-        beta = torch.linalg.solve(Qxx, Qxy)  # (B, r, 1)
+        beta = _solve(Qxx, Qxy)  # (B, r, 1)
         q = q - (Qxy.transpose(-1, -2) @ beta).reshape(B)
-        cov = torch.linalg.inv(Qxx)
+        cov = _solve(Qxx, torch.eye(r, dtype=y.dtype, device=y.device).expand_as(Qxx))
         beta = beta.squeeze(-1)
     else:
         beta = cov = torch.zeros(B, 0, dtype=y.dtype)

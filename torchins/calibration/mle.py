@@ -184,7 +184,8 @@ def _minimise(fun, theta: torch.Tensor, max_iter: int, tol: float, H0: torch.Ten
         elif ok.any():
             H[acc] = Hc[ok]
         theta[acc], f[acc], g[acc] = cand[ok], fc[ok], gc[ok]
-        lam[idx] = torch.where(ok, lam[idx] / 5.0, lam[idx] * 8.0).clamp(1e-10, 1e12)
+        # a rejected step halves its length at the next try (the damping grows with 1 / lam)
+        lam[idx] = torch.where(ok, lam[idx] / 5.0, (lam[idx] * 4.0).clamp_min(1.0)).clamp(1e-10, 1e12)
         # an accepted step that no longer changes f, or damping at its limit, ends the problem
         stall = (ok & (gain.abs() < 0.01 * tol)) | (lam[idx] >= 1e12)
         conv[idx[stall & ok]] = True
