@@ -30,10 +30,12 @@ _LAZY = {
     "AR1": "processes",
     "RC": "processes",
     "run_scenario": "scenario",
+    "sensor_model": "sensors",
+    "sensor_models": "sensors",
 }
 _MODULES = {"so3", "processes", "trajectory", "generators", "imu", "data", "rng", "metrics", "calibration",
             "aiding", "noise", "ekf", "montecarlo", "results", "oracle", "cli", "errors", "plots",
-            "statespace", "scenario", "study", "tuning", "config"}
+            "statespace", "scenario", "study", "tuning", "config", "sensors"}
 
 
 def __getattr__(name: str):
