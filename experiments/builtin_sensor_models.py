@@ -25,7 +25,6 @@ from __future__ import annotations
 import datetime
 import json
 import math
-import os
 import pathlib
 import sys
 
@@ -36,6 +35,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from torchins.calibration import gmwm, load_wv_json, wavelet_variance
+from torchins.data import data_dir
+from torchins.errors import TorchinsError
 from torchins.processes import AR1, DR, QN, RW, WN, Sum
 
 OUT = ROOT / "experiments" / "builtin_sensor_models"
@@ -50,14 +51,6 @@ SENSORS = {
     "imar": "iMAR (fibre-optic gyroscopes only)",
 }
 ADIS = ("adis16405", "Analog Devices ADIS16405 (MEMS), static recording adis16405_imu1")
-def data_dir() -> pathlib.Path:
-    env = os.environ.get("TORCHINS_DATA")
-    d = pathlib.Path(env) if env else ROOT.parent / "shared" / "data"
-    if not d.is_dir():
-        sys.exit(f"real data folder not found: {d} (set TORCHINS_DATA)")
-    return d
-
-
 def weights(wv) -> torch.Tensor:
     """Floored CI weights `(channels, J)` (see the module docstring)."""
     return 1.0 / (wv.variance**2 * (FLOOR + ((wv.ci_high - wv.ci_low) / wv.variance) ** 2))
@@ -109,7 +102,10 @@ def entry(description, freq, source, models, share, res, structure, n_gyro):
 
 def main():
     torch.set_default_dtype(torch.float64)
-    d = data_dir()
+    try:
+        d = data_dir()
+    except TorchinsError as e:
+        sys.exit(str(e))
     OUT.mkdir(parents=True, exist_ok=True)
     sensors, rows = {}, []
     for name, description in SENSORS.items():

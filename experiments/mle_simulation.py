@@ -1,7 +1,7 @@
 """Maximum likelihood (exact Kalman-filter likelihood) beside GMWM on simulated static series.
 
-For each model, 30 series of 10^5 samples at 100 Hz (1000 s) are simulated with scipy's lfilter (independent
-of the package's sampler), fitted by `gmwm` (CI weights) and by `fit_mle` with the same structure, and the
+For each model, 30 series of 10^5 samples at 100 Hz (1000 s) are drawn from the package's sampler (AR1 from
+the stationary law, RW from 0), fitted by `gmwm` (CI weights) and by `fit_mle` with the same structure, and the
 relative bias and RMSE of every parameter are tabulated; AR1 terms as correlation time tau_c and stationary
 variance, in increasing tau_c. For MLE also the mean standard error from the observed information (relative
 to the truth) and the coverage of the 95% intervals estimate +- 1.96 stderr of the fitted per-sample
@@ -20,12 +20,12 @@ import time
 
 import numpy as np
 import torch
-from scipy.signal import lfilter
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from torchins.calibration import fit_mle, gmwm, log_likelihood
+from torchins.calibration.gmwm import _natural
 from torchins.processes import AR1, RW, WN, Sum
 
 OUT = ROOT / "experiments" / "mle_simulation"
@@ -37,22 +37,6 @@ MODELS = {
     # white noise with a random walk visible over the last decades of the WV
     "WN + RW": Sum([WN(sigma2=1e-6), RW(gamma2=1e-12)]),
 }
-
-
-def simulate(model: Sum, n: int, T: int, seed: int) -> np.ndarray:
-    """`(n, T)` realisations: stationary AR1, RW from 0 (x_0 = e_0)."""
-    rng = np.random.default_rng(seed)
-    x = np.zeros((n, T))
-    for p in model:
-        e = math.sqrt(float(p.params[p.param_names[-1]])) * rng.standard_normal((n, T))
-        if p.name == "WN":
-            x += e
-        elif p.name == "AR1":
-            e[:, 0] /= math.sqrt(1 - p.phi**2)
-            x += lfilter([1.0], [1.0, -p.phi], e, axis=-1)
-        elif p.name == "RW":
-            x += np.cumsum(e, -1)
-    return x
 
 
 def readable(model: Sum) -> dict:
@@ -70,16 +54,12 @@ def readable(model: Sum) -> dict:
 
 def per_sample(model: Sum) -> dict:
     """Natural per-sample parameters by name, as in `MLEResult.names`."""
-    out, counts = {}, {}
-    for t in model:
-        counts[t.name] = counts.get(t.name, 0) + 1
-        for p in t.param_names:
-            out[f"{t.name}[{counts[t.name]}].{p}"] = float(getattr(t, p))
-    return out
+    names, values = _natural(None, model)
+    return dict(zip(names, values.tolist()))
 
 
 def study(label: str, true: Sum, seed: int) -> list[str]:
-    x = simulate(true, N_SERIES, T, seed)
+    x = true.sample(N_SERIES, T, seed=seed).numpy()
     t0 = time.time()
     g = gmwm(x, label, freq=FREQ, n_starts=200)
     t_g = time.time() - t0
@@ -137,7 +117,7 @@ def study(label: str, true: Sum, seed: int) -> list[str]:
 
 def timing() -> list[str]:
     true = MODELS["WN + 2*AR1"]
-    x = simulate(true, 1, 1_000_000, 99)[0]
+    x = true.sample(1, 1_000_000, seed=99)[0].numpy()
     fit_mle(x[:20_000], "WN + 2*AR1", freq=FREQ)  # imports and first-call costs out of the timing
     load0 = os.getloadavg()[0]
     t0 = time.time()

@@ -28,6 +28,7 @@ MODELS = [
     "QN(q2=0.5)",
     "WN(sigma2=1e-3) + AR1(phi=0.999, sigma2=1e-3)",
     "WN(sigma2=1e-6) + AR1(phi=0.0, sigma2=2e-6)",
+    "WN(sigma2=2.0)",
 ]
 
 

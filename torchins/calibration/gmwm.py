@@ -375,11 +375,7 @@ class GMWMResult:
     @property
     def model(self):
         """The fitted model: a `Sum` for one series, a `SensorModel` for three (x, y, z axes)."""
-        if len(self.models) == 1:
-            return self.models[0]
-        if len(self.models) == 3:
-            return SensorModel(list(self.models))
-        raise TorchinsError(f"gmwm result: {len(self.models)} series fitted; use .models (one Sum per series)")
+        return one_model(self.models, "gmwm")
 
     def components(self, i: int = 0) -> torch.Tensor:
         """Per-term WVs `(n_terms, J)` of series `i`'s fitted model, in the order of `models[i]`."""
@@ -391,6 +387,15 @@ class GMWMResult:
         """`(...)` number of polished optima within 1% (relative objective) of the best."""
         best = self.polished_objective[..., :1]
         return ((self.polished_objective - best) <= 0.01 * best.abs() + 1e-12).sum(-1)
+
+
+def one_model(models: list, where: str):
+    """A fit's models as one: the `Sum` of a single series, the `SensorModel` of three (x, y, z axes)."""
+    if len(models) == 1:
+        return models[0]
+    if len(models) == 3:
+        return SensorModel(list(models))
+    raise TorchinsError(f"{where} result: {len(models)} series fitted; use .models (one Sum per series)")
 
 
 def _as_wv(x_or_wv, freq, robust, max_scale) -> tuple[WaveletVariance, object]:

@@ -196,6 +196,9 @@ def gaussian_terms(mats: Matrices, y: torch.Tensor):
     y `(B, m, T)` (a series and, for the profiled mean, its regressors)."""
     B, _, T = y.shape
     n = mats.F.shape[-1]
+    if n == 0:  # white noise only
+        R = mats.R[:, None, None]
+        return T * torch.log(mats.R), y @ y.transpose(-1, -2) / R
     P = _dare(mats.F, mats.Q, mats.s, mats.H, mats.R)
     S = (mats.H.unsqueeze(-2) @ P @ mats.H.unsqueeze(-1)).reshape(B) + mats.R
     K = ((mats.F @ P @ mats.H.unsqueeze(-1)).squeeze(-1) + mats.s) / S.unsqueeze(-1)

@@ -27,16 +27,18 @@ from dataclasses import dataclass
 
 import torch
 
-from ..errors import TorchinsError, bad_input
-from ..processes import AR1, DR, SensorModel, Sum
+from ..errors import bad_input
+from ..processes import AR1, DR, Sum
 from .gmwm import (
     Structure,
     _diverse,
+    _natural,
     _parse_models,
     _single_thread,
     _starts,
     gmwm,
     objective,
+    one_model,
 )
 from .likelihood import (
     NOISE,
@@ -235,11 +237,7 @@ class MLEResult:
     @property
     def model(self):
         """The fitted model: a `Sum` for one series, a `SensorModel` for three (x, y, z axes)."""
-        if len(self.models) == 1:
-            return self.models[0]
-        if len(self.models) == 3:
-            return SensorModel(list(self.models))
-        raise TorchinsError(f"fit_mle result: {len(self.models)} series fitted; use .models (one Sum per series)")
+        return one_model(self.models, "fit_mle")
 
 
 def _sorted_ar(st: Structure, theta: torch.Tensor) -> torch.Tensor:
@@ -423,14 +421,9 @@ def _describe(full: Structure, st: Structure, theta, f, H, conv: bool, one: _Pro
         terms.insert(at, DR(omega=float(beta[0])))
         se["DR[1].omega"] = math.sqrt(max(float(bcov[0, 0]), 0.0))
     fitted = Sum(terms)
-    names, vals, counts = [], [], {}
-    for t in fitted:
-        counts[t.name] = counts.get(t.name, 0) + 1
-        for p in t.param_names:
-            names.append(f"{t.name}[{counts[t.name]}].{p}")
-            vals.append(float(getattr(t, p)))
+    names, vals = _natural(st, fitted)
     shift = -T * math.log(scale)  # log-density of the series in its unit
-    return {"model": fitted, "ll": float(-f) + shift, "names": names, "est": torch.tensor(vals, dtype=torch.float64),
+    return {"model": fitted, "ll": float(-f) + shift, "names": names, "est": vals,
             "se": {n: se[n] for n in names}, "cov": cov, "tnames": _labels(st)[1],
             "mu": float(beta[-1]) if mean else 0.0,
             "mu_se": math.sqrt(max(float(bcov[-1, -1]), 0.0)) if mean else 0.0, "conv": conv,

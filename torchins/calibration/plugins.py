@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -36,6 +35,7 @@ import numpy as np
 from ..errors import TorchinsError, bad_input, describe, one_of
 from ..processes import Process, SensorModel, Sum, as_sum
 from ..statespace import CHANNELS, ImuModel
+from .variance import check_freq
 
 _EXPECTED = ("an ImuModel, a SensorModel or a list of one fully set Sum per channel, optionally as a pair "
              "(model, diagnostics dict)")
@@ -60,12 +60,7 @@ class Recording:
             raise bad_input(where, "samples.shape", x.shape, "(N, k) with N >= 2 samples of k >= 1 channels")
         if not np.isfinite(x).all():
             raise bad_input(where, "samples", "non-finite values", "finite samples")
-        try:
-            f = float(freq)
-        except (TypeError, ValueError):
-            raise bad_input(where, "freq", freq, "the sampling rate in Hz") from None
-        if not (math.isfinite(f) and f > 0):
-            raise bad_input(where, "freq", freq, "a sampling rate > 0 Hz")
+        f = check_freq(freq, where)
         if channels is None:
             if x.shape[1] != len(CHANNELS):
                 raise bad_input(where, "channels", None, f"{x.shape[1]} channel names (defaults exist for 6)")
