@@ -17,7 +17,7 @@ Search (as `gmwm`, whose local minima the likelihood shares: sums of AR1 are wea
 
 Standard errors come from the observed information: the exact Hessian of the negative log-likelihood at the
 optimum with respect to theta (mean and drift profiled out, which gives the same block of the inverse as the
-full information) is inverted (`cov_theta`) and mapped to the natural per-sample parameters by the delta
+full information) is inverted over the parameters not at a numerical bound (`cov_theta`) and mapped to the natural per-sample parameters by the delta
 method (`stderr`); the drift omega and the mean take their GLS standard errors at the optimum.
 """
 from __future__ import annotations
@@ -52,15 +52,27 @@ from .likelihood import (
 
 _WHERE = "fit_mle"
 _LOGIT_MAX = 30.0  # phi <= 1 - 1e-13: keeps AR1(phi) valid and the stationary variance finite
+# amplitudes >= e^-35 ~ 6e-16 of the series variance: a term below is absent (it cannot move the likelihood),
+# and without a floor the search would follow it towards zero for ever
+_LOG_AMP_MIN = -35.0
 _FIELD = {"WN": "sigma2", "QN": "q2", "RW": "gamma2", "AR1": "sigma2"}
 
 
 # ----------------------------------------------------------------------------------------- parameterisation
 
 def _split(st: Structure, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """theta `(B, P)` -> amplitudes `(B, K)`, phi `(B, n_ar)`."""
+    """theta `(B, P)` -> amplitudes `(B, K)`, phi `(B, n_ar)` (both held inside their numerical bounds)."""
     K = len(st.kinds)
-    return torch.exp(theta[:, :K]), torch.sigmoid(theta[:, K:].clamp(max=_LOGIT_MAX))
+    return torch.exp(theta[:, :K].clamp(min=_LOG_AMP_MIN)), torch.sigmoid(theta[:, K:].clamp(max=_LOGIT_MAX))
+
+
+def _bounds(st: Structure) -> tuple[torch.Tensor, torch.Tensor]:
+    """Box (lo, hi) `(P,)` of theta: amplitudes at least e^_LOG_AMP_MIN, logit phi at most _LOGIT_MAX."""
+    K, P = len(st.kinds), st.n_params
+    lo = torch.full((P,), -math.inf, dtype=torch.float64)
+    hi = torch.full((P,), math.inf, dtype=torch.float64)
+    lo[:K], hi[K:] = _LOG_AMP_MIN, _LOGIT_MAX
+    return lo, hi
 
 
 def _models(st: Structure, theta: torch.Tensor) -> list[Sum]:
@@ -127,14 +139,16 @@ def _positive_definite(H: torch.Tensor, floor: float = 1e-6) -> torch.Tensor:
     return V @ torch.diag_embed(w) @ V.transpose(-1, -2)
 
 
-def _minimise(fun, theta: torch.Tensor, max_iter: int, tol: float, H0: torch.Tensor | None = None):
+def _minimise(fun, theta: torch.Tensor, max_iter: int, tol: float, bounds, H0: torch.Tensor | None = None):
     """Batched damped (quasi-)Newton on independent problems: theta `(B, P)` -> (theta, f `(B,)`, H
     `(B, P, P)`, converged `(B,)`).
 
     Without H0 every accepted step takes the autograd Hessian; with H0 (positive definite) the Hessian
-    approximation starts there and takes BFGS updates from the gradients. Each problem has its own
-    Levenberg damping and stops when its Newton decrement g' H^{-1} g / 2 (the expected decrease, in nats)
-    falls below `tol`; steps are capped at 3 per coordinate (a factor e^3 on an amplitude).
+    approximation starts there and takes BFGS updates from the gradients. `bounds` = (lo, hi) `(P,)` keep
+    theta in a box: a coordinate at a bound whose gradient points out of the box is held there (projected
+    Newton). Each problem has its own Levenberg damping and stops when its Newton decrement
+    g' H^{-1} g / 2 over the free coordinates (the expected decrease, in nats) falls below `tol`, or when an
+    accepted step gains less than `tol`; steps are capped at 3 per coordinate (a factor e^3 on an amplitude).
     """
     B, P = theta.shape
     quasi = H0 is not None
@@ -147,30 +161,38 @@ def _minimise(fun, theta: torch.Tensor, max_iter: int, tol: float, H0: torch.Ten
     active = torch.isfinite(f)
     conv = torch.zeros(B, dtype=torch.bool)
     eye = torch.eye(P, dtype=theta.dtype)
+    lo, hi = bounds
     for _ in range(max_iter):
         idx = active.nonzero().flatten()
         if idx.numel() == 0:
             break
-        C, info = torch.linalg.cholesky_ex(H[idx])
+        th, gi = theta[idx], g[idx]
+        held = ((th <= lo + 1e-9) & (gi > 0)) | ((th >= hi - 1e-9) & (gi < 0))
+        free = (~held).to(theta.dtype)
+        gi = gi * free
+        Hd = torch.diagonal(H[idx], dim1=-2, dim2=-1).abs().clamp_min(1e-12)
+        Hi = H[idx] * free.unsqueeze(-1) * free.unsqueeze(-2) + torch.diag_embed(Hd * (1 - free))
+        C, info = torch.linalg.cholesky_ex(Hi)
         dec = torch.full((len(idx),), math.inf, dtype=theta.dtype)
         pd = info == 0
         if pd.any():
-            dec[pd] = 0.5 * (g[idx][pd].unsqueeze(-2) @ torch.cholesky_solve(g[idx][pd].unsqueeze(-1), C[pd])).reshape(-1)
+            dec[pd] = 0.5 * (gi[pd].unsqueeze(-2) @ torch.cholesky_solve(gi[pd].unsqueeze(-1), C[pd])).reshape(-1)
         done = dec < tol
         conv[idx[done]] = True
         active[idx[done]] = False
-        idx = idx[~done]
+        keep = ~done
+        idx, th, gi, Hi, Hd = idx[keep], th[keep], gi[keep], Hi[keep], Hd[keep]
         if idx.numel() == 0:
             break
-        d = torch.diagonal(H[idx], dim1=-2, dim2=-1).abs().clamp_min(1e-12)
         while True:  # damping until the local model is convex
-            C, info = torch.linalg.cholesky_ex(H[idx] + (lam[idx, None] * d).unsqueeze(-1) * eye)
+            C, info = torch.linalg.cholesky_ex(Hi + (lam[idx, None] * Hd).unsqueeze(-1) * eye)
             if bool((info == 0).all()):
                 break
             lam[idx[info != 0]] *= 10.0
-        step = torch.cholesky_solve(-g[idx].unsqueeze(-1), C).squeeze(-1)
+        step = torch.cholesky_solve(-gi.unsqueeze(-1), C).squeeze(-1)
         step = step * (3.0 / step.abs().amax(-1, keepdim=True).clamp_min(3.0))
-        cand = theta[idx] + step
+        cand = torch.maximum(torch.minimum(th + step, hi), lo)
+        step = cand - th
         fc, gc, Hc = _derivatives(fun, cand, idx, hessian=not quasi)
         ok = torch.isfinite(fc) & (fc <= f[idx])
         gain = f[idx] - fc
@@ -180,16 +202,17 @@ def _minimise(fun, theta: torch.Tensor, max_iter: int, tol: float, H0: torch.Ten
             Hs = (H[acc] @ s.unsqueeze(-1)).squeeze(-1)
             sy, sHs = (s * yv).sum(-1), (s * Hs).sum(-1)
             upd = (sy > 1e-12 * sHs.abs()) & (sHs > 0)
-            Hn = H[acc] - Hs.unsqueeze(-1) * Hs.unsqueeze(-2) / sHs[:, None, None] \
-                + yv.unsqueeze(-1) * yv.unsqueeze(-2) / sy[:, None, None]
+            Hn = H[acc] - Hs.unsqueeze(-1) * Hs.unsqueeze(-2) / sHs.clamp_min(1e-300)[:, None, None] \
+                + yv.unsqueeze(-1) * yv.unsqueeze(-2) / sy.clamp_min(1e-300)[:, None, None]
             H[acc] = torch.where(upd[:, None, None], Hn, H[acc])
         elif ok.any():
             H[acc] = Hc[ok]
         theta[acc], f[acc], g[acc] = cand[ok], fc[ok], gc[ok]
         # a rejected step halves its length at the next try (the damping grows with 1 / lam)
         lam[idx] = torch.where(ok, lam[idx] / 5.0, (lam[idx] * 4.0).clamp_min(1.0)).clamp(1e-10, 1e12)
-        # an accepted step that no longer changes f, or damping at its limit, ends the problem
-        stall = (ok & (gain.abs() < 0.01 * tol)) | (lam[idx] >= 1e12)
+        # an accepted step that no longer changes f materially (a flat valley: weakly identified terms), or
+        # damping at its limit, ends the problem
+        stall = (ok & (gain.abs() < tol)) | (lam[idx] >= 1e12)
         conv[idx[stall & ok]] = True
         active[idx[stall]] = False
     return theta, f, H, conv
@@ -211,10 +234,13 @@ class MLEResult:
         stderr: per series, ``{name: standard error}`` of the natural parameters from the observed information
             (delta method from theta; DR omega from the GLS covariance).
         cov_theta: per series, `(p, p)` inverse Hessian of the NLL with respect to theta = [log amplitudes,
-            logit phi] of the noise terms, AR1 in increasing phi (names in `theta_names`); NaN where singular.
+            logit phi] of the noise terms, AR1 in increasing phi (names in `theta_names`); NaN for parameters
+            at a numerical bound (an amplitude below e^-35 of the series variance, phi at 1 - 1e-13: the term
+            is absent or a random walk) and where the information is singular.
         theta_names: per series, the entries of theta ("log WN[1].sigma2", ..., "logit AR1[1].phi").
         mean: `(...)` estimated constant mean (0 with `mean=False`); mean_stderr: `(...)` its GLS standard error.
-        converged: `(...)` bool: the best optimum met the Newton-decrement tolerance.
+        converged: `(...)` bool: the exact refinement of the best optimum met its tolerance (Newton decrement,
+            or the gain of a step, below `tol`).
         polished_loglik: `(..., n_exact)` exact log-likelihood of every optimum refined on it (best first;
             -inf where fewer distinct Whittle optima were found): close values with different parameters
             flag weak identifiability.
@@ -292,7 +318,8 @@ def _start_rows(full: Structure, noise: Structure, gres, r: int, n_starts: int, 
         with torch.no_grad():
             score = objective(full, th0, nu, L, tau)
         rows += [th0[i][keep] for i in _diverse(full, th0, score, n_polish - 1).tolist()]
-    return torch.stack(rows) - shift
+    lo, hi = _bounds(noise)
+    return torch.maximum(torch.minimum(torch.stack(rows) - shift, hi), lo)  # collapsed GMWM terms at the floor
 
 
 def _distinct(theta: torch.Tensor, f: torch.Tensor, k: int, sep: float = 0.05) -> list[int]:
@@ -376,25 +403,29 @@ def _fit(flat, models, mean, n_starts, n_polish, n_exact, seed, max_iter, tol, g
         owner = torch.cat([torch.full((len(s),), j) for j, s in enumerate(starts)])
         prob = _Problem(st, y[idx], periodogram(y[idx]), mean, drift, owner)
         # stage 2: Whittle polish of every start, all series at once
-        w_theta, w_f, w_H, _ = _minimise(prob.whittle, torch.cat(starts), max_iter, 1e-3)
+        box = _bounds(st)
+        w_theta, w_f, w_H, _ = _minimise(prob.whittle, torch.cat(starts), max_iter, 1e-3, box)
         # stage 3: exact refinement of the best distinct Whittle optima
         picks = [torch.nonzero(owner == j).flatten()[_distinct(w_theta[owner == j], w_f[owner == j], n_exact)]
                  for j in range(len(idx))]
         sel = torch.cat(picks)
         ex_owner = owner[sel]
         ex = _Problem(st, prob.y[ex_owner], None, mean, drift)
-        e_theta, e_f, _, _ = _minimise(ex.exact_nll, w_theta[sel], max_iter, tol, H0=_positive_definite(w_H[sel]))
+        e_theta, e_f, _, e_conv = _minimise(ex.exact_nll, w_theta[sel], max_iter, tol, box,
+                                            H0=_positive_definite(w_H[sel]))
         for j, r in enumerate(idx):
             mine = (ex_owner == j).nonzero().flatten()
             order = mine[torch.argsort(e_f[mine])]
             b = int(order[0])
             # the best one finished, and its standard errors taken, with the exact Hessian
             one = _Problem(st, prob.y[j : j + 1], None, mean, drift)
-            th, f, H, conv = _minimise(one.exact_nll, e_theta[b : b + 1], 10, tol)
+            # (at most two exact Hessians: each costs about P gradients)
+            th, f, H, conv = _minimise(one.exact_nll, e_theta[b : b + 1], 1, tol, box)
             polished = torch.full((n_exact,), -math.inf, dtype=torch.float64)
             lls = torch.sort(torch.cat([-e_f[order[1:]], -f]), descending=True).values
             polished[: len(lls)] = lls
-            out[r] = _describe(full, st, th[0], f[0], H[0], bool(conv[0]), one, float(scale[r]), T, mean, polished)
+            done = bool(conv[0]) or bool(e_conv[b])
+            out[r] = _describe(full, st, th[0], f[0], H[0], done, one, float(scale[r]), T, mean, polished)
     return out
 
 
@@ -403,11 +434,15 @@ def _describe(full: Structure, st: Structure, theta, f, H, conv: bool, one: _Pro
     """The fitted model, natural parameters and standard errors of one series from its scaled optimum."""
     s2 = scale * scale
     perm = _sorted_ar(st, theta)
-    theta = theta[perm]
-    try:
-        cov = torch.linalg.inv(H)[perm][:, perm]
-    except RuntimeError:  # singular information: a parameter the series does not identify
-        cov = torch.full_like(H, math.nan)
+    theta, H = theta[perm], H[perm][:, perm]
+    K = len(st.kinds)
+    # parameters at a numerical bound carry no information: standard errors of the others given them
+    free = torch.cat([theta[:K] > _LOG_AMP_MIN + 1e-6, theta[K:] < _LOGIT_MAX - 1e-6])
+    theta = torch.cat([theta[:K].clamp(min=_LOG_AMP_MIN), theta[K:].clamp(max=_LOGIT_MAX)])
+    cov = torch.full_like(H, math.nan)
+    inv, info = torch.linalg.inv_ex(H[free][:, free])
+    if int(info) == 0:  # else singular information: a parameter the series does not identify
+        cov[free.nonzero().flatten()[:, None], free.nonzero().flatten()[None, :]] = inv
     nat = theta.clone()
     nat[: len(st.kinds)] += math.log(s2)
     with torch.no_grad():
