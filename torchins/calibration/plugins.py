@@ -44,7 +44,10 @@ _EXPECTED = ("an ImuModel, a SensorModel or a list of one fully set Sum per chan
 @dataclass(frozen=True, eq=False)
 class Recording:
     """A static recording: `samples (N, k)` float64 (channel unit, e.g. rad/s, m/s^2; gravity and Earth rate
-    may be in them), `freq` Hz, `channels` k names (default the IMU's "gyro.x" .. "accel.z" for k = 6)."""
+    may be in them), `freq` Hz, `channels` k names (default the IMU's "gyro.x" .. "accel.z" for k = 6).
+
+    From a `torchins.data.StaticRecording`: `Recording.from_static(rec)`; from channel-major series `x (6, N)`
+    (as a study's calibration data holds them): `Recording(x.T, freq)`."""
 
     samples: np.ndarray
     freq: float
