@@ -144,8 +144,11 @@ def test_a_damaged_cached_library_is_rebuilt(fresh_kernels, damage):
     assert native.library() is not None
     lib = _built(fresh_kernels)
     size = lib.stat().st_size
-    with open(lib, "r+b") as f:
-        f.truncate(size // 3 if damage == "truncated" else 0)
+    # the damaged file replaces the library (a new file, as a disk fault or a killed copy leaves it): this process
+    # keeps the copy it has mapped, which an in-place truncation would turn into a bus error at its next page
+    damaged = lib.with_name(lib.name + ".damaged")
+    damaged.write_bytes(lib.read_bytes()[: size // 3 if damage == "truncated" else 0])
+    os.replace(damaged, lib)
     # a process that loaded the truncated library would die of a bus error: run it in a child
     r = child("import torchins.native as n; print(n.library() is not None, n.unavailable())")
     assert r.returncode == 0 and r.stdout.split()[0] == "True", (r.returncode, r.stdout, r.stderr)

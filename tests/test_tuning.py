@@ -119,9 +119,11 @@ def test_checkpointing_is_exact_and_windows_truncate(small):
         model.zero_grad()
         objs[name] = _objective(problem, model, backward=True, **kw).objective
         grads[name] = model.theta.grad.clone()
-    # memory controls never change the forward values: checkpointing and a single window are exact, several
-    # windows only sum the same terms in another order
-    assert objs["ckpt"] == objs["plain"] == objs["one window"]
+    # memory controls never change the forward values: checkpointing and a single window compute the same terms
+    # (equal to rounding: on some CPUs the recomputed segments take other vector kernels), several windows only
+    # sum the same terms in another order
+    assert objs["ckpt"] == pytest.approx(objs["plain"], rel=1e-13, abs=0)
+    assert objs["one window"] == pytest.approx(objs["plain"], rel=1e-13, abs=0)
     assert objs["windows"] == pytest.approx(objs["plain"], rel=1e-12)
     assert (grads["ckpt"] - grads["plain"]).abs().max() < 1e-12 * grads["plain"].abs().max()
     assert (grads["one window"] - grads["plain"]).abs().max() < 1e-12 * grads["plain"].abs().max()
