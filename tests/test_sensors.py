@@ -100,3 +100,26 @@ def test_adis16405_recording_reproduced(shared_data):
     wv = wavelet_variance(x, freq)
     check_shares(inside_shares(sensor_model("adis16405").channels(), wv))
     assert math.isclose(sensor_info("adis16405")["freq"], freq)
+
+
+def test_built_in_sensors_by_name_in_a_study_file(tmp_path):
+    import yaml
+
+    from torchins.errors import TorchinsError
+    from torchins.scenario import load_scenario
+    from torchins.sensors import sensor_part
+
+    d = {"trajectory": {"generator": "figure_eight", "duration": 20, "freq": 100},
+         "truth": {"gyro": "sensor:imar", "accel": "sensor:ln200"},
+         "filters": {"navchip": {"gyro": "sensor:navchip", "accel": "sensor:NavChip"}, "true": "truth"}}
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(d))
+    sc = load_scenario(p)
+    assert sc.truth_models[0].gyro == sensor_part("imar", "gyro", 100.0)
+    assert sc.truth_models[0].accel == sensor_part("ln200", "accel", 100.0)
+    assert sc.filters["navchip"].model.accel == sensor_part("navchip", "accel", 100.0)
+    for bad, match in ((dict(d, truth={"gyro": "sensor:navchp", "accel": "sensor:ln200"}), "did you mean 'navchip'"),
+                       (dict(d, truth={"gyro": "sensor:ln200", "accel": "sensor:imar"}), "truth.accel: .*no accel")):
+        p.write_text(yaml.safe_dump(bad))
+        with pytest.raises(TorchinsError, match=match):
+            load_scenario(p)

@@ -31,6 +31,7 @@ per sample at the IMU rate (`torchins.processes`), and may write a Gauss-Markov 
     truth:                                # true IMU errors: model strings ({name} = instance parameter) ...
       gyro: "WN(sigma2=1e-12) + GM(tau_c={tau_c}, variance=5e-8)"
       accel: "WN(sigma2=2.5e-9)"
+    # truth: {gyro: "sensor:navchip", accel: "sensor:navchip"}   # ... or built-in sensor models (torchins.sensors)
     # truth: {static: [adis16405_imu2, adis16405_imu3], remove_mean: true}   # ... or real recordings
     # truth: {gyro: {static: rec.npz}, accel: "WN(sigma2=1e-4)"}             # ... or one sensor of one
     # a recording: a data-set name, a path (.npz, .csv, .mat) or {file: rec.csv, units: {gyro: deg/s,
@@ -551,6 +552,8 @@ def _model(sec: Section, key: str, freq: float, params: dict | None = None, stru
     from .processes import SensorModel, parse_model
 
     v = sec.get(key)
+    if isinstance(v, str) and v.strip().lower().startswith("sensor:") and not structure:
+        return _builtin_sensor(sec, key, v.split(":", 1)[1].strip(), freq)
     texts = [v] if isinstance(v, str) else v
     if not (isinstance(texts, list) and len(texts) in (1, 3) and all(isinstance(x, str) for x in texts)):
         raise sec.error(key, f"got {describe(v)}: expected a model string such as 'WN(sigma2=1e-6) + "
@@ -570,6 +573,24 @@ def _model(sec: Section, key: str, freq: float, params: dict | None = None, stru
     if not structure and model_problem(model, freq):
         raise sec.error(key, model_problem(model, freq))
     return model
+
+
+def _builtin_sensor(sec: Section, key: str, name: str, freq: float):
+    """`sensor:NAME`: that sensor of a built-in model (`torchins.sensors`) at the IMU rate."""
+    from .sensors import sensor_models, sensor_part
+
+    sensor = key.split(".")[-1]
+    if sensor not in ("gyro", "accel"):
+        raise sec.error(key, f"sensor:{name}: a built-in sensor model is a gyro or accel model: expected it under "
+                             "a gyro or accel key")
+    if name.lower() not in sensor_models():
+        close = difflib.get_close_matches(name.lower(), sensor_models(), n=1)
+        raise sec.error(key, f"sensor:{name}: no such built-in sensor model{f' (did you mean {close[0]!r}?)' if close else ''}"
+                             f"; expected one of {', '.join(sensor_models())}")
+    try:
+        return sensor_part(name.lower(), sensor, freq)
+    except TorchinsError as e:
+        raise sec.error(key, str(e)) from None
 
 
 def _imu_model(sec: Section, freq: float, params: dict | None = None):

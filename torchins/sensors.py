@@ -88,6 +88,19 @@ def resample(model, freq_from: float, freq_to: float) -> Sum:
     return Sum(terms)
 
 
+def sensor_part(name: str, sensor: str, freq: float | None = None) -> SensorModel:
+    """One sensor ("gyro" or "accel") of the built-in model `name` at `freq` Hz (default: its own rate): what a
+    study file's model string `sensor:NAME` means for that sensor."""
+    if sensor not in ("gyro", "accel"):
+        raise bad_input("sensor_part", "sensor", sensor, "'gyro' or 'accel'")
+    entry = _entry(name)
+    if entry[sensor] is None:
+        raise TorchinsError(f"sensor model {name!r} has no {sensor} model (gyroscopes only): expected another "
+                            f"built-in for the {sensor}, e.g. 'sensor:ln200', or a model string")
+    native = float(entry["freq"])
+    return SensorModel([resample(m, native, native if freq is None else freq) for m in _axes(entry, sensor)])
+
+
 def sensor_model(name: str, freq: float | None = None, accel=None) -> ImuModel:
     """The built-in `ImuModel` named `name` (see `sensor_models()`), at `freq` Hz (default: its own rate).
 
