@@ -107,6 +107,10 @@ def test_long_rule_takes_white_noise_from_the_long_scale_line_of_a_gauss_markov_
     assert short.regions["wn"][1] <= TAUS[1]  # at the shortest scales (a tangent or the first levels)
     assert long.regions["wn"][0] > 4 * tau_c  # beyond the peak (1.9 tau_c), where the slope is near -1/2
     assert long.coefficients["N"] == pytest.approx(math.sqrt(2 * var * tau_c), rel=0.05)
+    assert short.regions["rw"][1] < 10 * tau_c  # the short rule's random walk is the AR1's rise
+    assert long.regions["rw"][0] >= long.regions["wn"][1]  # the long rule's comes after its white noise
+    # beyond the white-noise line there is no rise: the tangent from below, far smaller than the rise's
+    assert long.coefficients["K"] < 1e-2 * short.coefficients["K"]
     assert any("long-scale" in n for n in long.notes)
 
 

@@ -204,8 +204,9 @@ def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.2
          - "long": the last run of at least two levels anywhere whose slope lies within `slope_tol` of -1/2
            (a Gauss-Markov process also falls with slope -1/2 beyond its correlation time, so this line
            carries the long-term power of the correlated noise), else the "short" choice.
-         RW region: the last run within `slope_tol` of +1/2 after the minimum; a lone level when no run is
-         longer. The two rules agree whenever the ADEV has a single -1/2 line (white noise + random walk).
+         RW region: the last run within `slope_tol` of +1/2 after the minimum (with "long": after the white
+         noise region too, as processes show in order of increasing tau); a lone level when no run is longer.
+         The two rules agree whenever the ADEV has a single -1/2 line (white noise + random walk).
       3. a missing run is replaced by the tangent from below: N = min of ``adev sqrt(tau)`` over the levels up
          to the minimum, K = min of ``adev sqrt(3 / tau)`` over the levels from the minimum (the steepest line
          of that slope that stays under the curve); `notes` says when that happened.
@@ -226,13 +227,18 @@ def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.2
     slope = np.gradient(np.log10(a), np.log10(t))
     imin = int(np.argmin(a))
     coef, regions, notes = {}, {}, []
+    rw_from = imin
     for proc, lo, hi in (("wn", 0, imin + 1), ("rw", imin, t.size)):
+        if proc == "rw":
+            lo = rw_from
         ok = np.abs(slope - _SLOPE[proc]) <= slope_tol
         run = _pick_run(_runs(ok, lo, hi), last=proc == "rw")
         if proc == "wn" and rule == "long":
             long = [r for r in _runs(ok, 0, t.size) if r[1] - r[0] >= 2]
             if long:
                 run = long[-1]
+                # processes show in order of increasing tau (IEEE 952): the random walk lies beyond
+                rw_from = max(imin, run[1] - 1)
                 notes.append(f"WN from the long-scale -1/2 line, tau {t[run[0]]:g} .. {t[run[1] - 1]:g} s")
         if run is not None:
             regions[proc] = (float(t[run[0]]), float(t[run[1] - 1]))
