@@ -62,7 +62,7 @@ def fig9b(data, out):
     ax.set_ylabel("Haar wavelet variance [(rad/s)^2]")
     ax.set_title(f"{data.study['name']}: one instance against MEMS gyro data (paper Fig. 9b)")
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(fontsize=8, loc="upper right")
     lo = np.nanmin(a["wv_truth"][0]) / 10
     ax.set_ylim(bottom=max(lo, 1e-16))
     fig.tight_layout()
