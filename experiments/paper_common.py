@@ -283,19 +283,23 @@ def _largest(data) -> float:
 
 
 def _model1_rows(data, pos, att, mid):
-    def mean_med(tbl, win):
-        return _med([spread(tbl[i][win], 100)["median"] for i in mid if tbl[i].get(win)])
+    """The window claims, read at the three instances where AVLR degrades position most in the outage (where
+    there is a degradation to locate; the others are near 100% in every window)."""
+    def med(tbl, i, win):
+        return spread(tbl[i][win], 100)["median"] if tbl[i].get(win) else math.nan
 
-    b, o, a = (mean_med(pos, k) for k in ("before", "outage", "after"))
-    ab = mean_med(att, "before")
+    top = sorted(mid, key=lambda i: -med(pos, i, "outage"))[:3]
+    at = ", ".join(f"{data.param(i):.3g}" for i in top)
+    b, o, a = (_med([med(pos, i, k) for i in top]) for k in ("before", "outage", "after"))
+    ab = _med([med(att, i, "before") for i in top])
     return [
         ("The position degradation shows mostly during the outage (and, with a large AR1 variance, soon after "
          "GNSS returns).", "outage > before",
-         f"median over intermediate instances of the window-mean position ratio: before {pct(b)}, outage "
-         f"{pct(o)}, after {pct(a)}", "agrees" if max(o, a) > b else "differs"),
+         f"median over the 3 most degraded instances ({data.study['axis']} = {at}) of the window-mean position "
+         f"ratio: before {pct(b)}, outage {pct(o)}, after {pct(a)}", "agrees" if max(o, a) > b else "differs"),
         ("A wrong model hurts orientation more than position, also while GNSS is available.",
-         "orientation > position", f"median over intermediate instances, before the outage: orientation {pct(ab)} "
-         f"vs position {pct(b)}", "agrees" if ab > b else "differs"),
+         "orientation > position", f"the same instances, before the outage: orientation {pct(ab)} vs position "
+         f"{pct(b)}", "agrees" if ab > b else "differs"),
     ]
 
 
