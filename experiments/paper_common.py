@@ -264,7 +264,7 @@ def sweep_claims(data, extra, peak: tuple, small: bool = False, model1: bool = T
         rows += _model1_rows(data, pos, att, mid)
     rows += _coverage_rows(data, axis, model1)
     for name, other in (extra or {}).items():
-        if name in ("paper_model1_large", "paper_model1_small") and name != data.study["name"]:
+        if {data.study["name"], name} == {"paper_model1_large", "paper_model1_small"}:  # the two sets, as run
             this, that = _largest(data), _largest(other)
             rows.append(("The larger the AR1 variance, the larger the degradation (large vs small set).",
                          "large set worse", f"largest epoch-wise ratio (position or orientation): "
