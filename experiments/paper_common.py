@@ -258,7 +258,7 @@ def sweep_claims(data, extra, peak: tuple, small: bool = False, model1: bool = T
         else:
             verdicts.append(f"{q}: {sign_verdict([tbl[i].get('outage') or []])} (AVLR worse)")
     paper_txt = (f"up to +{peak[1] - 100:.0f}% position, +{peak[2] - 100:.0f}% orientation" if peak[1] else
-                 "AVLR worse (Fig. 10, no number given)")
+                 "AVLR worse (no number given)")
     rows.append((peak[0], paper_txt, "; ".join(text), "; ".join(verdicts)))
     if model1:
         rows += _model1_rows(data, pos, att, mid)
