@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import pathlib
 import sys
 
@@ -208,6 +209,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true", help="no progress output")
     t.set_defaults(func=_tune)
 
+    i = sub.add_parser("info", help="what this installation runs on: version, compiled kernels and why not, random "
+                                    "generator, threads, devices, data and cache folders")
+    i.set_defaults(func=_info)
+
     b = sub.add_parser("bench", help="benchmark suite: filter throughput (replicate-steps/s) against the NumPy "
                                      "reference, noise generation, calibration, a study cell",
                        description="Time the Monte-Carlo filter over batch sizes, state counts, dtypes and "
@@ -218,6 +223,46 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default=None, metavar="FILE.json", help="also save the rows and the machine as JSON")
     b.set_defaults(func=_bench)
     return p
+
+
+def info_lines() -> list[str]:
+    """`torchins info`: one "key: value" line per fact of this installation."""
+    import platform
+
+    import torch
+
+    from . import native
+    from .data import data_dir
+    from .native import cache
+    from .scenario import random_generator
+
+    def attempt(fn):
+        try:
+            return str(fn())
+        except TorchinsError as e:
+            return f"none ({e})"
+
+    why = native.unavailable()
+    cuda = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    mps = getattr(torch.backends, "mps", None)
+    devices = ["cpu"] + [f"cuda:{k} ({torch.cuda.get_device_name(k)})" for k in range(cuda)] + (
+        ["mps"] if mps is not None and mps.is_available() else [])
+    return [
+        f"torchins: {__version__} (torch {torch.__version__}, Python {platform.python_version()}, "
+        f"{platform.machine()})",
+        "CPU backend: " + ("compiled kernels (native)" if why is None else f"torch filter; compiled kernels "
+                                                                            f"unavailable: {why}"),
+        f"random generator on the CPU: {random_generator('cpu')}; off the CPU: {random_generator('meta')}",
+        f"threads: {torch.get_num_threads()} intra-op (torch), {os.cpu_count()} CPU cores",
+        f"devices: {', '.join(devices)}",
+        f"data folder: {attempt(data_dir)}",
+        f"kernel cache folder: {attempt(cache.cache_dir)}",
+    ]
+
+
+def _info(args) -> int:
+    print("\n".join(info_lines()))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

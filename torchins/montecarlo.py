@@ -266,8 +266,14 @@ def _native_filter(backend, ss, dt, g, gnss, rows, dtype, device):
         return None
     from .native.filter import NativeFilter, why_not
 
-    if backend == "auto" and why_not(ss, dtype, device, rows) is not None:
-        return None
+    if backend == "auto":
+        why = why_not(ss, dtype, device, rows)
+        if why is not None:
+            from . import native
+
+            if why == native.unavailable():  # the request suits the kernels, but they are missing here
+                native.note_fallback()
+            return None
     return NativeFilter(ss, dt, g, rows, gnss.sigmas(), dtype, device)  # raises, saying why, where it cannot run
 
 

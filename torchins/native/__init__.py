@@ -65,7 +65,7 @@ def library() -> ctypes.CDLL | None:
     with _lock:
         if "lib" not in _state:
             if os.environ.get("TORCHINS_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
-                _state.update(lib=None, why="disabled by TORCHINS_NATIVE")
+                _state.update(lib=None, why=DISABLED)
             elif sys.byteorder != "little":
                 _state.update(lib=None, why="native kernels assume a little-endian CPU")
             else:
@@ -80,6 +80,22 @@ def unavailable() -> str | None:
     """Why `library()` is None (None when the kernels are available)."""
     library()
     return _state["why"]
+
+
+DISABLED = "disabled by TORCHINS_NATIVE"
+
+
+def note_fallback(stream=None) -> None:
+    """Say once per process, on stderr, that the compiled kernels cannot be used here, why, and the fix: the
+    torch filter and numpy generator that take over are several times slower and draw other random numbers.
+    Silent when the kernels work or `TORCHINS_NATIVE=0` asked for the portable path."""
+    why = unavailable()
+    if why is None or why == DISABLED or _state.get("noted"):
+        return
+    _state["noted"] = True
+    (stream or sys.stderr).write(f"torchins: compiled CPU kernels unavailable ({why}); running the slower torch "
+                                 "filter: install a C compiler (or set CC), or set TORCHINS_NATIVE=0 to choose "
+                                 "this path and silence this line\n")
 
 
 _SPARE: list = []  # one float64, allocated on first use
