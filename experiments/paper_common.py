@@ -18,13 +18,15 @@ import shutil
 import sys
 import time
 
+import numpy as np
+
 HERE = pathlib.Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))  # runnable from a checkout without installing
 
 from torchins.cli import main as torchins_main  # noqa: E402
 from torchins.study.report import (  # noqa: E402
-    FIGURES, coverage_estimates, fmt_estimates, load_study, ratio_estimates, spread, windows)
+    FIGURES, coverage_estimates, fmt_estimates, load_study, paired_cells, ratio, ratio_estimates, spread, windows)
 from torchins.study.uncertainty import Estimate  # noqa: E402
 
 Estimate0 = Estimate(0.0, 0.0, 0.0)
@@ -160,25 +162,16 @@ def pts(x) -> str:
 
 def epoch_max(data, a: str, b: str, key: str, i: int, mask, axis: int | None = None) -> list:
     """Per calibration draw: the largest epoch-wise ratio (%) of mean errors a / b of instance i over `mask`."""
-    import numpy as np
-
     out = []
-    for d in sorted({m.get("draw") for m in data.cells.values() if m["instance"] == i and m["filter"] == a},
-                    key=lambda d: -1 if d is None else d):
-        ca, cb = data.cell(i, a, d), data.cell(i, b, d) or data.cell(i, b)
-        if ca is None or cb is None:
-            continue
+    for _, ca, cb in paired_cells(data, i, a, b):
         xa, xb = data.arrays(ca)[key], data.arrays(cb)[key]
         if axis is not None:
             xa, xb = xa[:, axis], xb[:, axis]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out.append(100 * float(np.nanmax((xa / xb)[mask])))
+        out.append(100 * float(np.nanmax(ratio(xa, xb)[mask])))
     return out
 
 
 def _med(values) -> float:
-    import numpy as np
-
     return float(np.median(values)) if len(values) else math.nan
 
 
@@ -227,8 +220,6 @@ def window_table(data, a="AVLR", b="GMWM") -> tuple[dict, dict]:
 def sweep_claims(data, extra, peak: tuple, small: bool = False, model1: bool = True):
     """Rows of the model-1 (`model1`) and model-2 sweeps. peak: (claim, paper position %, paper orientation %)
     (None where the paper gives no number); `extra`: other studies by name."""
-    import numpy as np
-
     w = windows(data)
     inst = data.instances
     pos, att = window_table(data)
@@ -275,8 +266,6 @@ def sweep_claims(data, extra, peak: tuple, small: bool = False, model1: bool = T
 
 def _largest(data) -> float:
     w = windows(data)
-    import numpy as np
-
     mask = np.ones_like(next(iter(w.values())), bool)
     return max(_med(epoch_max(data, "AVLR", "GMWM", k, i, mask)) for i in data.instances
                for k in ("position_mean", "orientation_mean"))
@@ -358,8 +347,6 @@ def _fmt_param(d, i) -> str:
 
 def single_claims(data, extra=None):
     """Rows of the real-sensor comparison (paper VI-B, Fig. 13): up to +15% position, +45% orientation, yaw +50%."""
-    import numpy as np
-
     i = data.instances[0]
     w = windows(data)
     every = np.ones_like(next(iter(w.values())), bool)
@@ -379,6 +366,7 @@ def single_claims(data, extra=None):
     av = coverage_estimates(data, "AVLR")[0]
     g, a = (spread(x.get("outage") or [Estimate0], 0)["median"] for x in (gm, av))
     rows.append(("GMWM's uncertainty is more trustworthy than AVLR's (coverage, Sec. VI-A).",
-                 "smaller coverage error", f"coverage error in the outage: GMWM {fmt_estimates(gm.get('outage'), 0, '+.1f')}"
-                 f", AVLR {fmt_estimates(av.get('outage'), 0, '+.1f')} pts", "agrees" if abs(g) < abs(a) else "differs"))
+                 "smaller coverage error",
+                 f"coverage error in the outage: GMWM {fmt_estimates(gm.get('outage'), 0, '+.1f')}, AVLR "
+                 f"{fmt_estimates(av.get('outage'), 0, '+.1f')} pts", "agrees" if abs(g) < abs(a) else "differs"))
     return rows

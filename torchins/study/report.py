@@ -166,27 +166,16 @@ def cell_stats(data: StudyData, cell: str) -> dict:
     return out
 
 
+def ratio(x, y) -> np.ndarray:
+    """x / y elementwise, NaN (without a warning) where both are 0: errors of filters that start exactly
+    (P0 = 0)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(x) / np.asarray(y)
+
+
 def relative(data: StudyData, a: str, b: str, key: str = "position_mean") -> np.ndarray:
     """Ratio (n_instances, E, ...) of filter a's `key` to filter b's (1.1 = a's error is 10% larger)."""
-    with np.errstate(invalid="ignore", divide="ignore"):  # 0 / 0 where both start exactly (P0 = 0)
-        return data.stack(a, key) / data.stack(b, key)
-
-
-def relative_stats(data: StudyData, a: str, b: str) -> list[dict]:
-    """Per instance: mean and max of the position and orientation error ratios a / b in each window (%)."""
-    w = windows(data)
-    rp, ro = relative(data, a, b, "position_mean"), relative(data, a, b, "orientation_mean")
-    rows = []
-    for k, i in enumerate(data.instances):
-        r = {"instance": i, "param": data.param(i)}
-        for name, mask in w.items():
-            for q, v in (("pos", rp[k]), ("att", ro[k])):
-                r[f"{q}_{name}_mean"] = 100 * _mean(v, mask)
-                r[f"{q}_{name}_max"] = 100 * float(np.nanmax(v[mask])) if mask.any() else math.nan
-        r["pos_max"] = 100 * float(np.nanmax(rp[k]))
-        r["att_max"] = 100 * float(np.nanmax(ro[k]))
-        rows.append(r)
-    return rows
+    return ratio(data.stack(a, key), data.stack(b, key))
 
 
 # ------------------------------------------------------------------------------------------------ intervals
@@ -202,7 +191,7 @@ def _window_arrays(data: StudyData, cell: str, key: str) -> dict:
     return {w: (v[j] if not axis else v[j][:, int(axis)]) for j, w in enumerate(names)}
 
 
-def _paired_cells(data: StudyData, i: int, a: str, b: str) -> list:
+def paired_cells(data: StudyData, i: int, a: str, b: str) -> list:
     """[(draw, cell of a, cell of b)] of instance i: a calibrated filter's draw against the same draw of the
     other, or against the other's only cell when that one is fixed."""
     da, db = data.draws(i, a), data.draws(i, b)
@@ -221,7 +210,7 @@ def ratio_estimates(data: StudyData, a: str, b: str, key: str = "win_position") 
     rows = []
     for i in data.instances:
         r = {"instance": i, "param": data.param(i)}
-        for _, ca, cb in _paired_cells(data, i, a, b):
+        for _, ca, cb in paired_cells(data, i, a, b):
             wa, wb = _window_arrays(data, ca, key), _window_arrays(data, cb, key)
             for w in wa:
                 if w in wb:
@@ -230,31 +219,24 @@ def ratio_estimates(data: StudyData, a: str, b: str, key: str = "win_position") 
     return rows
 
 
-def coverage_estimates(data: StudyData, f: str) -> list[dict]:
-    """Per instance: {"instance", "param", window: [Estimate of the coverage error per draw]} in percentage
-    points (window-mean coverage minus the level; negative = over-confident)."""
-    level = float(data.study["level"])
-    rows = []
-    for i in data.instances:
-        r = {"instance": i, "param": data.param(i)}
-        for d in data.draws(i, f):
-            c = data.cell(i, f, d)
-            for w, v in _window_arrays(data, c, "win_coverage").items():
-                r.setdefault(w, []).append(mean_interval(v).scaled(100, -100 * level))
-        rows.append(r)
-    return rows
-
-
-def error_estimates(data: StudyData, f: str, key: str = "win_position", scale: float = 1.0) -> list[dict]:
-    """Per instance: {"instance", "param", window: [Estimate of the window-mean error per draw]} (x scale)."""
+def error_estimates(data: StudyData, f: str, key: str = "win_position", scale: float = 1.0,
+                    shift: float = 0.0) -> list[dict]:
+    """Per instance: {"instance", "param", window: [Estimate of the window mean of `key` per draw]}, each
+    value scaled and shifted (x scale + shift) with its interval (`torchins.study.uncertainty.mean_interval`)."""
     rows = []
     for i in data.instances:
         r = {"instance": i, "param": data.param(i)}
         for d in data.draws(i, f):
             for w, v in _window_arrays(data, data.cell(i, f, d), key).items():
-                r.setdefault(w, []).append(mean_interval(v).scaled(scale))
+                r.setdefault(w, []).append(mean_interval(v).scaled(scale, shift))
         rows.append(r)
     return rows
+
+
+def coverage_estimates(data: StudyData, f: str) -> list[dict]:
+    """`error_estimates` of the coverage error, in percentage points (window-mean coverage minus the level;
+    negative = over-confident)."""
+    return error_estimates(data, f, "win_coverage", 100.0, -100.0 * float(data.study["level"]))
 
 
 def spread(es: list, ref: float) -> dict:
@@ -570,7 +552,8 @@ def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
                 continue
             s = cell_stats(data, c)
             body.append([_f(data.param(i)), f, f"{_f(s.get('pos_before'))} / {_f(s.get('pos_outage'))}",
-                         f"{_f(s.get('att_before'))} / {_f(s.get('att_outage'))}", f"{s['nees_inside']:.0%}", _axis_model(data.cells[c]["filter_model"]["gyro"])])
+                         f"{_f(s.get('att_before'))} / {_f(s.get('att_outage'))}", f"{s['nees_inside']:.0%}",
+                         _axis_model(data.cells[c]["filter_model"]["gyro"])])
     doc.table(header, body)
 
 
@@ -603,8 +586,7 @@ def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
     if comp and all(c in sums for c in comp):
         a, b = comp
         sa, sb = sums[a], sums[b]
-        with np.errstate(invalid="ignore", divide="ignore"):  # 0 / 0 where both start exactly (P0 = 0)
-            ratios = [sa[k] / sb[k] for k in ("position_mean", "orientation_mean", "orientation_axis")]
+        ratios = [ratio(sa[k], sb[k]) for k in ("position_mean", "orientation_mean", "orientation_axis")]
         plots.relative_error_figure(sa["t_rel"], *ratios, f"{a} / {b}",
                                     outage=data.outage, path=figdir / "relative_error.png",
                                     title=f"{st['name']}: error of {a} relative to {b}")
