@@ -23,8 +23,6 @@ import dataclasses
 import math
 from typing import Mapping
 
-import torch
-
 from .errors import TorchinsError
 from .statespace import StateSpace
 
@@ -102,7 +100,7 @@ def initial_sensor_covariance(ss: StateSpace, rule, where: str = "sensor_p0") ->
             p0[j] = 0.0
         elif not isinstance(r, str):
             p0[j] = r
-    return dataclasses.replace(ss, p0=torch.as_tensor(p0, dtype=ss.p0.dtype, device=ss.p0.device))
+    return dataclasses.replace(ss, p0=p0)
 
 
 def describe_sensor_rule(rule) -> str:

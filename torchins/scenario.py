@@ -253,10 +253,6 @@ class Scenario:
     def repeats(self) -> int:
         return self.calibration.repeats if self.calibration is not None else 1
 
-    def draws(self, filter_name: str) -> list[int | None]:
-        """Calibration draws of a filter: 0..repeats-1 for a calibrated one, [None] for a fixed one."""
-        return list(range(self.repeats)) if self.filters[filter_name].calibrated else [None]
-
     def cells(self) -> list[tuple[int, str, int | None]]:
         """(instance index, filter name, calibration draw or None) of every cell to run: instance-major, then
         draw by draw (the calibrated filters of one draw share its recording), the fixed filters last."""
@@ -264,7 +260,7 @@ class Scenario:
         fixed = [f for f in self.filters if not self.filters[f].calibrated]
         out = []
         for i in self.selected:
-            out += [(i, f, d) for d in (range(self.repeats) if fitted else ()) for f in fitted]
+            out += [(i, f, d) for d in range(self.repeats) for f in fitted]
             out += [(i, f, None) for f in fixed]
         return out
 
