@@ -155,7 +155,7 @@ def test_real_static_noise_source_and_its_rate(shared_data):
 def test_gnss_plan_and_noise_streams():
     t = np.arange(0, 1001) / 100.0
     g = GNSS(rate=2.0, outages=[Outage(2.0, 3.5), (8.0, 8.6)])
-    plan = g.plan(t, 100.0)
+    plan = g.plan_times(t, 100.0)
     want = [k for k in range(0, 1001, 50) if not (200 <= k < 350 or 800 <= k < 860)]
     assert plan.epochs.tolist() == want and plan.index.tolist() == [k // 50 for k in want]
     # a fix's noise depends only on (seed, replicate, fix number): not on outages, batch or other channels

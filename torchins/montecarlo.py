@@ -188,7 +188,7 @@ def monte_carlo(
     out_epochs = np.arange(0, K, m_out)
     if not len(out_epochs):
         raise TorchinsError("monte_carlo: no output epoch: expected output_rate to give at least one epoch")
-    plan = gnss.plan(t_ep, freq, span=(t_all[0], t_all[-1]))
+    plan = gnss.plan_times(t_ep, freq, span=(t_all[0], t_all[-1]))
     P0 = initial_covariance(p0)
 
     ekf = ErrorStateEKF(ss, dt, g)

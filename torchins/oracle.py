@@ -147,7 +147,7 @@ def oracle_monte_carlo(trajectory, truth, filter_model, gnss, n_runs, seed, outp
     t_all = np.asarray(torch.as_tensor(trajectory.t, dtype=torch.float64))
     t = t_all[:K]
     out_epochs = np.arange(0, K, integer_ratio("oracle", "output_rate", output_rate, freq))
-    plan = gnss.plan(t, freq, span=(t_all[0], t_all[-1]))
+    plan = gnss.plan_times(t, freq, span=(t_all[0], t_all[-1]))
     P0 = initial_covariance(p0)
     n = 9 + model.S
     H = np.zeros((len(plan.rows), n))

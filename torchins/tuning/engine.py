@@ -159,7 +159,7 @@ class TuningProblem:
         self.output_rate = float(output_rate)
         self.m_out = m_out
         self.out_epochs = np.arange(0, self.K, m_out)
-        self.plan = self.gnss.plan(self.t, self.freq, span=(t_all[0], t_all[-1]))
+        self.plan = self.gnss.plan_times(self.t, self.freq, span=(t_all[0], t_all[-1]))
         self.P0 = initial_covariance(p0)
         self.P0_t = torch.as_tensor(self.P0, **kw)
         sig = torch.tensor(self.gnss.sigmas(), **kw)

@@ -7,92 +7,28 @@ so it does not depend on batching, chunking, or the outage windows.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from .errors import bad_input, from_fields
-from .rng import NormalStream
+from ..errors import bad_input, from_fields
+from ..rng import NormalStream
+from .base import Measurement, MeasurementPlan, Reference, integer_ratio, positive, validated_outages
+
+# each row: (0 position / 1 velocity, axis, sign of h in that component)
+_ROWS = {"pn": (0, 0, 1.0), "pe": (0, 1, 1.0), "pd": (0, 2, 1.0), "vn": (1, 0, 1.0), "ve": (1, 1, 1.0),
+         "vd": (1, 2, 1.0), "alt": (0, 2, -1.0)}
 
 
 @dataclass(frozen=True)
-class Outage:
-    """No GNSS fix at times `start <= t < end` (s, on the trajectory's time axis)."""
-
-    start: float
-    end: float
-
-    def __post_init__(self):
-        for k in ("start", "end"):
-            v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise bad_input("Outage", k, v, "a finite time in s")
-        if not self.end > self.start:
-            raise bad_input("Outage", "end", self.end, f"a time after start = {self.start:g} s")
-
-
-def validated_outages(windows) -> tuple:
-    """The outage windows `windows` (`Outage`s or (t_start, t_end) pairs, s) as `Outage`s sorted by start, the
-    one list every use (fix plan, window statistics) reads; overlapping windows are refused (their union is
-    ambiguous as "the first outage"), touching ones kept."""
-    outs = []
-    for o in windows or ():
-        if isinstance(o, Outage):
-            outs.append(o)
-        elif isinstance(o, (tuple, list)) and len(o) == 2:
-            outs.append(Outage(*o))
-        else:
-            raise bad_input("GNSS", "outages", o, "a list of (t_start, t_end) pairs in s")
-    outs.sort(key=lambda o: (o.start, o.end))
-    for a, b in zip(outs, outs[1:]):
-        if b.start < a.end:
-            raise bad_input("GNSS", "outages", [[a.start, a.end], [b.start, b.end]],
-                            f"disjoint windows, but these overlap (one window [{a.start:g}, {max(a.end, b.end):g}] "
-                            "covers both)")
-    return tuple(outs)
-
-
-def _positive(where, name, v):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-        raise bad_input(where, name, v, "a finite number > 0")
-    return float(v)
-
-
-def integer_ratio(where: str, field: str, rate, freq: float) -> int:
-    """freq / rate as an integer m >= 1 (a rate `rate` Hz on the grid of the IMU rate `freq` Hz), or raise."""
-    _positive(where, field, rate)
-    if rate > freq * (1 + 1e-12):
-        raise bad_input(where, field, rate, f"at most the IMU rate {freq:g} Hz")
-    ratio = freq / rate
-    m = int(round(ratio))
-    if abs(ratio - m) > 1e-9 * ratio:
-        raise bad_input(where, field, rate,
-                        f"a rate dividing the IMU rate {freq:g} Hz (IMU rate / rate = {ratio:.6g} is not an integer)")
-    return m
-
-
-@dataclass(frozen=True)
-class MeasurementPlan:
-    """Where the fixes fall for one trajectory: `epochs` (J,) IMU epoch indices with a fix, increasing;
-    `index` (J,) the fix number k / m of each (key of its noise); `rows` the measured quantities in order."""
-
-    epochs: np.ndarray
-    index: np.ndarray
-    rows: tuple
-
-    def __len__(self):
-        return len(self.epochs)
-
-
-@dataclass(frozen=True)
-class GNSS:
+class GNSS(Measurement):
     """GNSS receiver model.
 
     rate: fixes per s (Hz); sigma_h, sigma_v: standard deviations (m) of the horizontal (north, east) and
     vertical (down) position noise; velocity: also measure NED velocity with standard deviation sigma_vel (m/s);
-    outages: windows `(t_start, t_end)` (s) without fixes, kept sorted by start (overlaps refused); baro: standard deviation (m) of a barometric altitude
+    outages: windows `(t_start, t_end)` (s) without fixes, kept sorted by start (overlaps refused);
+    baro: standard deviation (m) of a barometric altitude
     (-down) measured at every fix epoch, outages included, or None for no barometer.
     """
 
@@ -105,13 +41,13 @@ class GNSS:
     baro: float | None = None
 
     def __post_init__(self):
-        _positive("GNSS", "rate", self.rate)
+        positive("GNSS", "rate", self.rate)
         for k in ("sigma_h", "sigma_v", "sigma_vel"):
-            _positive("GNSS", k, getattr(self, k))
+            positive("GNSS", k, getattr(self, k))
         if not isinstance(self.velocity, bool):
             raise bad_input("GNSS", "velocity", self.velocity, "True or False")
         if self.baro is not None:
-            _positive("GNSS", "baro", self.baro)
+            positive("GNSS", "baro", self.baro)
         object.__setattr__(self, "outages", validated_outages(self.outages))
 
     # --- what is measured -------------------------------------------------------------------------------
@@ -138,7 +74,13 @@ class GNSS:
                     sigma_vel=self.sigma_vel, outages=[[o.start, o.end] for o in self.outages], baro=self.baro)
 
     # --- where the fixes fall -------------------------------------------------------------------------
-    def plan(self, t: np.ndarray, freq: float, span: tuple | None = None) -> MeasurementPlan:
+    name = "gnss"
+    constant_jacobian = True
+
+    def plan(self, reference: Reference) -> MeasurementPlan:
+        return self.plan_times(reference.t, reference.freq, reference.span)
+
+    def plan_times(self, t: np.ndarray, freq: float, span: tuple | None = None) -> MeasurementPlan:
         """Fix epochs among the IMU epochs with times `t` (K,) s at IMU rate `freq` (Hz); outages must lie in
         `span` = (t_start, t_end) s, the trajectory's time span (default: that of `t`)."""
         t = np.asarray(t, dtype=np.float64)
@@ -154,6 +96,30 @@ class GNSS:
             keep &= ~((t[k] >= o.start) & (t[k] < o.end))
         epochs = k[keep]
         return MeasurementPlan(epochs=epochs, index=epochs // m, rows=self.rows())
+
+    # --- what a fix reads -------------------------------------------------------------------------------
+    def truth(self, reference: Reference, epochs: np.ndarray) -> torch.Tensor:
+        ep = torch.as_tensor(np.asarray(epochs, dtype=np.int64), device=reference.p.device)
+        return self.h(reference.p[ep], reference.v[ep], reference.R[ep])
+
+    def h(self, p: torch.Tensor, v: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+        src = (p, v)
+        return torch.stack([s * src[q][:, a] for q, a, s in (_ROWS[r] for r in self.rows())], -1)
+
+    def jacobian(self, dtype=torch.float64, device="cpu") -> torch.Tensor:
+        """The constant H (m, 9) of the rows with respect to [dp, dv, dtheta]."""
+        H = torch.zeros(len(self.rows()), 9, dtype=dtype, device=device)
+        for i, r in enumerate(self.rows()):
+            q, a, s = _ROWS[r]
+            H[i, 3 * q + a] = s
+        return H
+
+    def predict(self, p: torch.Tensor, v: torch.Tensor, R: torch.Tensor) -> tuple:
+        H = self.jacobian(p.dtype, p.device)
+        return self.h(p, v, R), H.expand(p.shape[0], *H.shape)
+
+    def native_rows(self) -> tuple:
+        return self.rows()
 
     # --- noise ------------------------------------------------------------------------------------------
     def noise(self, seed: int, ids, index: np.ndarray, dtype=torch.float64, device="cpu") -> torch.Tensor:
