@@ -30,8 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from matplotlib.figure import Figure  # noqa: E402
 
-from torchins.calibration import (allan_variance, avlr_auto, gmwm, load_av_json, load_wv_json,  # noqa: E402
-                                  plot_wv, select_model, wavelet_variance)
+from torchins.calibration import allan_variance, avlr_auto, gmwm, load_av_json, load_wv_json, plot_wv, select_model, wavelet_variance  # noqa: E402
 
 OUT = ROOT / "experiments" / "real_sensors"
 ADIS_MAX = "QN + WN + RW + 3*AR1"

@@ -26,7 +26,16 @@ sys.path.insert(0, str(ROOT))  # runnable from a checkout without installing
 
 from torchins.cli import main as torchins_main  # noqa: E402
 from torchins.study.report import (  # noqa: E402
-    FIGURES, coverage_estimates, fmt_estimates, load_study, paired_cells, ratio, ratio_estimates, spread, windows)
+    FIGURES,
+    coverage_estimates,
+    fmt_estimates,
+    load_study,
+    paired_cells,
+    ratio,
+    ratio_estimates,
+    spread,
+    windows,
+)
 from torchins.study.uncertainty import Estimate  # noqa: E402
 
 Estimate0 = Estimate(0.0, 0.0, 0.0)
@@ -327,7 +336,7 @@ def side_by_side(studies: dict) -> list[str]:
             pos, att = window_table(d, a, b)
             cols.append(f"{name}: {a}/{b} pos. / att. outage (before)")
             for i in d.instances:
-                def m(t, w):
+                def m(t, w, i=i):
                     es = t[i].get(w)
                     return pct(spread(es, 100)["median"]) if es else "-"
                 rows.setdefault(_fmt_param(d, i), {})[cols[-1]] = (f"{m(pos, 'outage')} / {m(att, 'outage')} "

@@ -12,8 +12,8 @@ import time
 import numpy as np
 import pytest
 import torch
-
 from test_calibration_gmwm import simulate
+
 from torchins.calibration import allan_variance, gmwm, wavelet_variance
 from torchins.processes import parse_model
 

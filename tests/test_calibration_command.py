@@ -7,8 +7,8 @@ import re
 import numpy as np
 import pytest
 import yaml
-
 from test_calibration_gmwm import simulate
+
 from torchins.calibration import calibrate_command
 from torchins.calibration.command import load_recording
 from torchins.errors import TorchinsError

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 import torch
-
 from test_calibration_gmwm import simulate
+
 from torchins.calibration import wavelet_variance
 from torchins.calibration.diagnostics import BI_FACTOR, bound_tau_c, fit_warnings, ieee952, ieee952_summary
 from torchins.processes import AR1, RW, WN, Sum, parse_model

@@ -213,7 +213,7 @@ def test_the_store_finds_the_temporary_of_any_of_its_files_and_only_those(study,
     for name in ("study.json", "cells.csv", "report.md", "report.html", "navigation.png"):
         seen = []
         with pytest.raises(Boom):
-            files.atomic_write(study / name, lambda f: (seen.extend(store.temporaries()), _fail_after(b"")(f)))
+            files.atomic_write(study / name, lambda f, seen=seen: (seen.extend(store.temporaries()), _fail_after(b"")(f)))
         # what a kill at that moment would leave, the store recognises as a temporary
         assert len(seen) == 1 and seen[0].parent == study and _temp_pattern(name).fullmatch(seen[0].name), seen
     foreign = study / ".notes.txt.0123abcd.tmp"

@@ -10,8 +10,7 @@ import torch
 
 from torchins import generators, so3
 from torchins.errors import TorchinsError
-from torchins.imu import (GRAVITY, _compensated_cumsum, _exp_minus_identity, imu_from_trajectory, mechanize,
-                          mechanize_step, reference_states)
+from torchins.imu import GRAVITY, _compensated_cumsum, _exp_minus_identity, imu_from_trajectory, mechanize, mechanize_step, reference_states
 from torchins.trajectory import Trajectory
 
 G_N = torch.tensor([0.0, 0.0, GRAVITY], dtype=torch.float64)

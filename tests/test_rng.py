@@ -1,4 +1,5 @@
 """Random streams are reproducible and independent of batch composition and chunking."""
+import numpy as np
 import pytest
 import torch
 from scipy import stats

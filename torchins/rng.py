@@ -92,7 +92,7 @@ def _uniforms_for(device: torch.device):
             except Exception as e:  # noqa: BLE001 (any compiler failure: the eager path gives the same values)
                 import warnings
 
-                warnings.warn(f"torchins: counter-based normals not compiled on {device.type} ({e}); running eager")
+                warnings.warn(f"torchins: counter-based normals not compiled on {device.type} ({e}); running eager", stacklevel=2)
                 _FUSED[device.type] = _uniforms
                 return _uniforms(keys, step)
 
