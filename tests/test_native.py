@@ -126,9 +126,10 @@ def test_kernel_schedule_equals_torch_filter():
     out_step = np.array([-1, 0, 5, 200, 362, 363, 364, 369, 370, 399], dtype=np.int64)
     y = randn(B, len(fix_step), m)
     ytrue, ynoise = y.mean(0).contiguous(), (y - y.mean(0)).contiguous()
-    ref = _torch_reference(ErrorStateEKF(ss, dt, g), p, v, R, P0nav, imu, fix_step, y, out_step)
+    ekf = ErrorStateEKF(ss, dt, g)
+    ref = _torch_reference(ekf, p, v, R, P0nav, imu, fix_step, y, out_step)
 
-    nf = NativeFilter(ss, dt, g, ROWS, SIGMAS)
+    nf = NativeFilter(ss, dt, g, [(ekf.measurement_matrix(ROWS)[:, :9], SIGMAS)])
     P0, x0 = torch.block_diag(P0nav, torch.diag(ss.p0)), ss.x0.expand(B, S)
     z = int(np.flatnonzero(ss.phi.numpy() == 0.5)[0])
 

@@ -339,29 +339,46 @@ class ErrorStateEKF:
         return torch.stack(cols, -1)
 
     def update(self, st: FilterState, y: torch.Tensor, H: torch.Tensor, Rm: torch.Tensor, rows) -> FilterState:
-        """Measurement update with y (B, m), H (m, n), noise covariance Rm (m, m); feedback and reset."""
+        """Measurement update with y (B, m) of GNSS components `rows`, H (m, n), noise covariance Rm (m, m);
+        feedback and reset."""
         return self.update_with_gain(st, y, H, Rm, rows)[0]
 
     def update_with_gain(self, st: FilterState, y, H, Rm, rows) -> tuple[FilterState, torch.Tensor]:
         """`update`, and the gain K (B, n, m) it applied."""
-        K, P = self.gain(st, H, Rm)
-        st = self.correct(st, K, y, rows)
-        return make_state(st.p, st.v, st.R, st.x, P, symmetrise=True), K
+        st, K, _ = self.innovation_update(st, y - self.predict_measurement(st, rows), H, Rm)
+        return st, K
+
+    def innovation_update(self, st: FilterState, innov: torch.Tensor, H: torch.Tensor, Rm: torch.Tensor) -> tuple:
+        """Measurement update from the innovation innov (B, m) (measured minus predicted at the nominal state),
+        H (m, n) or (B, m, n) and noise covariance Rm (m, m): the updated state (covariance symmetrised), the
+        gain K (B, n, m) and the innovation covariance H P H^T + Rm (B, m, m)."""
+        K, P, Sm = self._gain(st, H, Rm)
+        st = self.feedback(st, K, innov)
+        return make_state(st.p, st.v, st.R, st.x, P, symmetrise=True), K, Sm
 
     def correct(self, st: FilterState, K: torch.Tensor, y: torch.Tensor, rows) -> FilterState:
-        """The nominal state corrected by gain K (B or 1, n, m) and measurement y (B, m): the error estimate
-        dx = K (y - h(x)) fed back (R <- R Exp(dtheta)); the covariance fields are kept."""
-        innov = y - self.predict_measurement(st, rows)
+        """The nominal state corrected by gain K (B or 1, n, m) and measurement y (B, m) of GNSS components
+        `rows` (see `feedback`)."""
+        return self.feedback(st, K, y - self.predict_measurement(st, rows))
+
+    def feedback(self, st: FilterState, K: torch.Tensor, innov: torch.Tensor) -> FilterState:
+        """The nominal state corrected by gain K (B or 1, n, m) and innovation innov (B, m): the error estimate
+        dx = K innov fed back (R <- R Exp(dtheta)); the covariance fields are kept."""
         dx = (K @ innov[:, :, None])[:, :, 0]
         R = st.R @ so3.exp(dx[:, 6:9])
         return st._replace(p=st.p + dx[:, 0:3], v=st.v + dx[:, 3:6], R=R, x=st.x + dx[:, NAV:])
 
     def gain(self, st: FilterState, H: torch.Tensor, Rm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Kalman gain K (B, n, m) and updated covariance (B, n, n), before symmetrisation, for H (m, n) and
-        noise covariance Rm (m, m)."""
+        """Kalman gain K (B, n, m) and updated covariance (B, n, n), before symmetrisation, for H (m, n) or
+        (B, m, n) and noise covariance Rm (m, m)."""
+        return self._gain(st, H, Rm)[:2]
+
+    def _gain(self, st: FilterState, H: torch.Tensor, Rm: torch.Tensor) -> tuple:
+        """`gain` and the innovation covariance Sm (B, m, m)."""
         P = st.covariance()
-        PH = P @ H.T  # (B, n, m), one GEMM over the batch; H P = PH^T since P is symmetric
-        Sm = PH.mT @ H.T + Rm
+        Ht = H.mT  # (n, m) or (B, n, m)
+        PH = P @ Ht  # (B, n, m), one GEMM over the batch; H P = PH^T since P is symmetric
+        Sm = PH.mT @ Ht + Rm
         L, info = torch.linalg.cholesky_ex(Sm)
         # a failed factorisation poisons that replicate only; it is reported once per chunk
         L = torch.where((info > 0)[:, None, None], torch.full_like(L, math.nan), L)
@@ -369,7 +386,7 @@ class ErrorStateEKF:
         K = Kt.mT.contiguous()
         # Joseph form (I - K H) P (I - K H)^T + K Rm K^T, with the products by H taken through PH:
         # A P = P - K H P;  (A P) H^T - K Rm = PH - K S;  result = A P - (PH - K S) K^T
-        return K, P - K @ PH.mT - (PH - K @ Sm) @ Kt
+        return K, P - K @ PH.mT - (PH - K @ Sm) @ Kt, Sm
 
 
 def output_covariance(P: torch.Tensor) -> torch.Tensor:

@@ -1,8 +1,12 @@
-"""The compiled error-state EKF (ekf.c) behind the interface the Monte-Carlo engine needs.
+"""The compiled error-state EKF (ekf.c) behind the interface the time loop needs.
 
-`NativeFilter(ss, dt, g, rows, sigmas)` holds the model constants; `start` packs the initial states of B
-replicates into groups of `LANES` (the last group padded with copies of the last replicate, whose results are
-discarded); `run` steps a time chunk and writes the outputs of its output epochs. All arrays are float64 numpy.
+`NativeFilter(ss, dt, g, measurements)` holds the model constants, one kernel model per measurement (its rows
+and noise); `start` packs the initial states of B replicates into groups of `LANES` (the last group padded with
+copies of the last replicate, whose results are discarded); `run` steps a time chunk with the fixes of one
+measurement and writes the outputs of its output epochs. All arrays are float64 numpy.
+
+The kernel measures components of position and velocity: row r of a measurement reads sign_r * x[idx_r] of the
+error state with idx_r < 6 and sign_r = +-1 (GNSS position/velocity, barometric altitude = -down).
 """
 from __future__ import annotations
 
@@ -11,7 +15,6 @@ import ctypes
 import numpy as np
 import torch
 
-from ..ekf import _MEAS_ROWS
 from ..errors import TorchinsError
 from . import LANES, library, pointer, unavailable
 
@@ -42,16 +45,49 @@ def _noise_view(x: torch.Tensor) -> tuple:
 MAX_ROWS = 8  # measurement rows per fix handled by the kernel
 
 
-def why_not(ss, dtype, device, rows) -> str | None:
-    """None when the native filter can run this request, else the reason."""
+SUPPORTED = "the compiled filter supports GNSS position/velocity and barometer rows"
+
+
+def kernel_rows(H) -> tuple | None:
+    """(idx (m,) int64, sign (m,) float64) of a constant Jacobian H (m, 9) whose every row reads one position or
+    velocity component with sign +-1, else None."""
+    H = np.asarray(torch.as_tensor(H).detach().cpu(), dtype=np.float64)
+    if H.ndim != 2 or H.shape[1] != 9:
+        return None
+    nz = H != 0
+    if not (nz.sum(1) == 1).all() or nz[:, 6:].any():
+        return None
+    idx = nz.argmax(1)
+    sign = H[np.arange(len(H)), idx]
+    return (idx.astype(np.int64), sign) if np.all(np.abs(sign) == 1.0) else None
+
+
+def measurement_why_not(m) -> str | None:
+    """None when the kernel can process measurement `m` (a `torchins.aiding.Measurement`), else why."""
+    if not m.constant_jacobian:
+        why = "its Jacobian depends on the state"
+    elif m.native_rows() is None:
+        why = "it has no rows the compiled filter knows"
+    elif len(m.rows()) > MAX_ROWS:
+        return f"{m.name}: more than {MAX_ROWS} measurement rows per fix"
+    else:
+        return None
+    return f"{m.name}: {why}; {SUPPORTED}"
+
+
+def why_not(ss, dtype, device, aiding=()) -> str | None:
+    """None when the native filter can run this request (state space `ss`, dtype, device, the measurements
+    `aiding`), else the reason."""
     if torch.device(device).type != "cpu":
         return f"the native filter runs on the CPU (device {device} requested)"
     if dtype != torch.float64:
         return f"the native filter computes in float64 ({dtype} requested)"
     if any(isinstance(t, torch.Tensor) and t.requires_grad for t in (ss.phi, ss.q, ss.white, ss.cross, ss.drift)):
         return "the filter model's parameters require gradients (only the torch filter is differentiable)"
-    if len(rows) > MAX_ROWS:
-        return f"more than {MAX_ROWS} measurement rows per fix"
+    for m in aiding:
+        why = measurement_why_not(m)
+        if why:
+            return why
     if ss.n > 1 and not bool((ss.channel[1:] >= ss.channel[:-1]).all()):
         return "the state space does not number its states channel by channel"
     return unavailable()
@@ -59,11 +95,17 @@ def why_not(ss, dtype, device, rows) -> str | None:
 
 class NativeFilter:
     """Constants of the compiled filter for one `StateSpace`, IMU period dt (s), gravity g (m/s^2) and the
-    measured components `rows` (`GNSS.rows`) with their standard deviations `sigmas`; dtype and device are
-    those of the request (an error says why the native filter cannot serve it)."""
+    measurements `measurements`: (H (m, 9) constant Jacobian of [dp, dv, dtheta], sigmas (m,) standard deviations
+    of the rows' white noise) pairs, one kernel model each; dtype and device are those of the request (an error
+    says why the native filter cannot serve it)."""
 
-    def __init__(self, ss, dt: float, g: float, rows, sigmas, dtype=torch.float64, device="cpu"):
-        why = why_not(ss, dtype, device, rows)
+    def __init__(self, ss, dt: float, g: float, measurements, dtype=torch.float64, device="cpu"):
+        why = why_not(ss, dtype, device)
+        rows = [kernel_rows(H) for H, _ in measurements]
+        if why is None and any(r is None for r in rows):
+            why = f"a measurement's rows are not position or velocity components; {SUPPORTED}"
+        if why is None and any(len(r[0]) > MAX_ROWS for r in rows):
+            why = f"more than {MAX_ROWS} measurement rows per fix"
         if why:
             raise TorchinsError(f"monte_carlo: backend 'native' is unavailable: {why}")
         self.lib = library()
@@ -74,18 +116,17 @@ class NativeFilter:
         f64 = lambda t: np.ascontiguousarray(np.asarray(torch.as_tensor(t).detach().cpu(), dtype=np.float64))  # noqa: E731
         self.S = ss.n
         self.n = 9 + self.S
-        self.m = len(rows)
         self._arrays = dict(
             phi=f64(ss.phi), q=f64(ss.q), c=f64(ss.c), drift=f64(ss.drift),
             xq=f64(ss.c.abs() * ss.cross), chan=np.ascontiguousarray(ss.channel.cpu().numpy(), dtype=np.int64),
             white=f64(ss.white),
-            hidx=np.array([_MEAS_ROWS[r][0] for r in rows], dtype=np.int64),
-            hsign=np.array([_MEAS_ROWS[r][1] for r in rows], dtype=np.float64),
-            rdiag=np.asarray(sigmas, dtype=np.float64) ** 2,
         )
-        self.model = _Model(self.S, self.n, self.m, int(ss.has_drift), int(ss.has_cross), float(dt), float(g),
-                            *[pointer(self._arrays[k]) for k in ("phi", "q", "c", "drift", "xq", "chan", "white",
-                                                                  "hidx", "hsign", "rdiag")])
+        process = [pointer(self._arrays[k]) for k in ("phi", "q", "c", "drift", "xq", "chan", "white")]
+        self._rows = [(idx, sign, np.asarray(sig, dtype=np.float64) ** 2)
+                      for (idx, sign), (_, sig) in zip(rows, measurements)]
+        self.models = [_Model(self.S, self.n, len(idx), int(ss.has_drift), int(ss.has_cross), float(dt), float(g),
+                              *process, pointer(idx), pointer(sign), pointer(rdiag))
+                       for idx, sign, rdiag in self._rows]
         self.stride = int(self.lib.tins_ekf_stride(_c_i64(self.S)))
 
     def start(self, p: torch.Tensor, v: torch.Tensor, R: torch.Tensor, x: torch.Tensor, P: torch.Tensor) -> np.ndarray:
@@ -108,15 +149,16 @@ class NativeFilter:
 
     def run(self, state: np.ndarray, B: int, noise, imu: np.ndarray, fix_step: np.ndarray,
             ytrue: np.ndarray, ynoise: np.ndarray, out_step: np.ndarray, e0: int, outs: dict,
-            shared_ref: np.ndarray | None = None) -> None:
+            shared_ref: np.ndarray | None = None, model: int = 0) -> None:
         """Steps 0..T-1 (see ekf.c `tins_ekf_run`): noise a (gyro, accel) pair of (B, T, 3) tensors (rad/s,
         m/s^2; read in place when their rows of 3 are contiguous) or None, imu (T, 6); fixes at steps fix_step (J,)
         with ytrue (J, m) and ynoise (B, J, m); outputs at steps out_step, written into `outs` (B, E, ...)
         from epoch index e0. Step -1 means before the first sample. With `shared_ref` (the group state of the
-        noise-free reference replicate, from `start`), the shared-gain mode (`tins_ekf_shared_run`)."""
+        noise-free reference replicate, from `start`), the shared-gain mode (`tins_ekf_shared_run`). The fixes
+        are those of measurement number `model`."""
         T = imu.shape[0]
         E = outs["p"].shape[1]
-        head = [ctypes.byref(self.model)] + ([] if shared_ref is None else [pointer(shared_ref)])
+        head = [ctypes.byref(self.models[model])] + ([] if shared_ref is None else [pointer(shared_ref)])
         fn = self.lib.tins_ekf_run if shared_ref is None else self.lib.tins_ekf_shared_run
         if noise is None:
             nz = None
