@@ -50,7 +50,7 @@ def backend(request) -> str:
 def random_path(request, monkeypatch) -> str:
     """The compiled normals and sampler where available, then the numpy/torch fallback (both patched off), then
     the torch sampler with the counter-based normals of the GPU path, on the CPU."""
-    import torchins.processes as processes
+    import torchins.processes.sampling as processes
     import torchins.rng as rng
 
     if request.param == "native":

@@ -10,6 +10,7 @@ import yaml
 from scipy import stats
 
 import torchins.processes as P
+import torchins.processes.sampling as PS
 from torchins.errors import TorchinsError
 from torchins.processes import AR1, DR, QN, RC, RW, WN, SensorModel, Sum, parse_model
 from torchins.rng import NormalStream
@@ -348,7 +349,7 @@ def test_chunked_sampling_equals_one_shot_bitwise(monkeypatch, random_path):
         assert torch.equal(_chunked(sm.sampler([0, 1, 2], 2, "x"), lengths), whole)
     assert torch.equal(_chunked(sm.sampler([0, 1, 2], 2, "x", horizon=T), [10, T - 10]), whole)
     # tiny work units: one block and one replicate at a time
-    monkeypatch.setattr(P, "_UNIT", 1)
+    monkeypatch.setattr(PS, "_UNIT", 1)
     assert torch.equal(_chunked(sm.sampler([0, 1, 2], 2, "x", horizon=T), [7000, T - 7000]), whole)
 
 
@@ -468,13 +469,13 @@ def test_numpy_and_torch_recursion_scans_agree_bitwise(Bg, n):
     rng = np.random.default_rng(0)
     z = torch.from_numpy(rng.standard_normal((Bg, n * P.BLOCK, C)))
     phi = torch.tensor([0.0, 0.3, 0.99, 0.99999, 1.0], dtype=torch.float64)
-    p1 = P._powers(phi, P._K1)
-    psub = P._powers(p1[P._K1], P._K2)
+    p1 = PS._powers(phi, PS._K1)
+    psub = PS._powers(p1[PS._K1], PS._K2)
     xi = torch.from_numpy(rng.standard_normal((Bg, R)))
     zt, zn = z.clone(), z.clone()
     scale = torch.tensor([1.0, 2.0, 0.5, 3.0, 1e-3], dtype=torch.float64)
-    st = P._ar_scan(zt, R, p1, psub, xi.clone(), scale)
-    sn = P._ar_scan(zn.numpy(), R, p1.numpy(), psub.numpy(), xi.numpy().copy(), scale.numpy())
+    st = PS._ar_scan(zt, R, p1, psub, xi.clone(), scale)
+    sn = PS._ar_scan(zn.numpy(), R, p1.numpy(), psub.numpy(), xi.numpy().copy(), scale.numpy())
     assert torch.equal(zt, zn) and torch.equal(st, torch.from_numpy(np.ascontiguousarray(sn)))
     assert torch.equal(zt[..., R:], z[..., R:])  # the other channels are left alone
     # independent check: the plain sequential recursion, to rounding
@@ -486,13 +487,13 @@ def test_torch_operations_give_the_same_samples_as_numpy_on_cpu(monkeypatch):
     # the same steps run with numpy or torch operations (by device and thread count): they must agree
     import torchins.rng as rng
 
-    monkeypatch.setattr(P, "native_library", lambda: None)
+    monkeypatch.setattr(PS, "native_library", lambda: None)
     monkeypatch.setattr(rng, "native_library", lambda: None)
     sm = SensorModel([FULL, Sum([RW(1e-8), WN(1.0), AR1(0.5, 1.0)]), FULL])
     T = 2 * P.BLOCK + 77
-    monkeypatch.setattr(P, "_ops_for", lambda device: P._NUMPY_OPS)
+    monkeypatch.setattr(PS, "_ops_for", lambda device: PS._NUMPY_OPS)
     ref = sm.sample([2, 0], T, seed=4, tag="ops")
-    monkeypatch.setattr(P, "_ops_for", lambda device: P._TORCH_OPS)
+    monkeypatch.setattr(PS, "_ops_for", lambda device: PS._TORCH_OPS)
     assert torch.equal(sm.sample([2, 0], T, seed=4, tag="ops"), ref)
 
 
@@ -538,5 +539,5 @@ def test_sampling_on_another_device_reads_no_value_back(monkeypatch):
         return count.kernels
 
     on_device = kernels()  # 2048 x 4096 x 15 normals: one unit of 2^27
-    monkeypatch.setattr(P, "_UNIT_DEVICE", P._UNIT)  # the CPU's cache-sized units: 30 of them
+    monkeypatch.setattr(PS, "_UNIT_DEVICE", PS._UNIT)  # the CPU's cache-sized units: 30 of them
     assert on_device < kernels() / 10

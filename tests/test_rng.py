@@ -330,7 +330,7 @@ def test_drawn_and_fused_sampler_kernels_agree():
     its own, from any offset."""
     import numpy as np
 
-    import torchins.processes as P
+    import torchins.processes.sampling as P
     from torchins.native.sampling import NativeSampler
     from torchins.processes import AR1, DR, QN, RC, RW, WN, Sum
 
