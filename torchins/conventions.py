@@ -24,16 +24,20 @@ import math
 from typing import Mapping
 
 from .errors import TorchinsError
-from .statespace import StateSpace
+from .processes import PROCESS_TYPES
+from .statespace import SENSORS, StateSpace
 
 __all__ = ["PRESETS", "TRUTH_STARTS", "SENSOR_RULES", "check_sensor_rule", "initial_sensor_covariance",
            "describe_sensor_rule"]
 
 TRUTH_STARTS = ("stationary", "zero")
 SENSOR_RULES = ("stationary", "zero")
-SENSOR_KINDS = ("AR1", "RW", "RC", "QN", "DR")
-# kinds whose truth state starts at a fixed 0 under `zero` (RC and QN are drawn whatever the start; DR is 0)
-_ZERO_KINDS = ("AR1", "RW", "DR")
+
+
+def sensor_kinds() -> tuple:
+    """The process names a per-kind rule accepts: those with filter states (AR1, RW, RC, QN, DR, ...)."""
+    return tuple(sorted(name for name, cls in PROCESS_TYPES.items() if cls.n_states > 0))
+
 
 # initial navigation sigmas (m, m/s, rad), truth start and filter sensor rule of each preset
 PRESETS = {
@@ -61,9 +65,9 @@ def check_sensor_rule(rule, where: str):
                 raise TorchinsError(f"{at}: got {r!r}: expected stationary, zero or {{AR1: ..., RW: ...}}")
             out[sensor] = r
             continue
-        if not isinstance(r, Mapping) or not r or set(r) - set(SENSOR_KINDS):
+        if not isinstance(r, Mapping) or not r or set(r) - set(sensor_kinds()):
             raise TorchinsError(f"{at}: got {r!r}: expected stationary, zero or a mapping with keys among "
-                                f"{', '.join(SENSOR_KINDS)}")
+                                f"{', '.join(sensor_kinds())}")
         kinds = {}
         for kind, v in r.items():
             ok = v in SENSOR_RULES or (isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -76,13 +80,14 @@ def check_sensor_rule(rule, where: str):
     return out
 
 
-def _rule_for(rule, sensor: str, kind: str):
+def _rule_for(rule, sensor: str, process):
     r = rule if isinstance(rule, str) else rule.get(sensor, "stationary")
     if isinstance(r, str):
-        if r == "zero" and kind not in _ZERO_KINDS:
+        # under `zero` only the states whose truth starts at 0 (AR1, RW, DR) start with no variance
+        if r == "zero" and not process.zero_start:
             return "stationary"
         return r
-    return r.get(kind, "stationary")
+    return r.get(process.name, "stationary")
 
 
 def initial_sensor_covariance(ss: StateSpace, rule, where: str = "sensor_p0") -> StateSpace:
@@ -92,10 +97,12 @@ def initial_sensor_covariance(ss: StateSpace, rule, where: str = "sensor_p0") ->
     rule = check_sensor_rule(rule, where)
     if rule == "stationary" or ss.n == 0:
         return ss
+    if len(ss.processes) != ss.n:
+        raise TorchinsError(f"{where}: the state space names no process for its states: expected one built by "
+                            "torchins.statespace.build_state_space")
     p0 = ss.p0.clone()
-    for j, label in enumerate(ss.labels):
-        sensor, kind = label.split(".")[0], label.rsplit(".", 1)[1].split("[")[0]
-        r = _rule_for(rule, sensor, kind)
+    for j, (process, ch) in enumerate(zip(ss.processes, ss.channel.tolist())):
+        r = _rule_for(rule, SENSORS[ch // 3], process)
         if r == "zero":
             p0[j] = 0.0
         elif not isinstance(r, str):

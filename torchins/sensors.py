@@ -20,7 +20,7 @@ from functools import lru_cache
 from importlib import resources
 
 from .errors import TorchinsError, bad_input, one_of
-from .processes import AR1, DR, QN, RC, RW, WN, Process, SensorModel, Sum
+from .processes import Process, SensorModel, Sum
 from .statespace import ImuModel
 
 _FILE = "sensor_models.json"
@@ -68,23 +68,7 @@ def resample(model, freq_from: float, freq_to: float) -> Sum:
     for t in as_sum(model):
         if not t.is_set:
             raise bad_input("resample", "model", t, "every parameter set")
-        if isinstance(t, WN):
-            terms.append(WN(sigma2=t.sigma2 * r))
-        elif isinstance(t, QN):
-            terms.append(QN(q2=t.q2 * r * r))
-        elif isinstance(t, RW):
-            terms.append(RW(gamma2=t.gamma2 / r))
-        elif isinstance(t, DR):
-            terms.append(DR(omega=t.omega / r))
-        elif isinstance(t, AR1):
-            phi = t.phi ** (1.0 / r)  # correlation time kept
-            # low-frequency PSD kept: sigma2 / (1 - phi)^2 per sample is the long-run variance rate
-            sigma2 = t.sigma2 * ((1.0 - phi) / (1.0 - t.phi)) ** 2 * r
-            terms.append(AR1(phi=phi, sigma2=sigma2))
-        elif isinstance(t, RC):
-            terms.append(t)
-        else:  # pragma: no cover - the process family is closed
-            raise bad_input("resample", "term", t, "WN, QN, RW, DR, AR1 or RC")
+        terms.append(t.resampled(r))
     return Sum(terms)
 
 

@@ -9,7 +9,7 @@ sensor-error states x_k *that corrupt sample k*, so for every channel c
                                                               Cov(eta_{j,k}, w_{c,k}) = `cross[j]`
 
 with eta and w independent of everything at epoch k. Each process of `torchins.processes` maps onto this form
-exactly (the truth generators use the same per-sample recursions):
+exactly through its `state_block` (the truth generators use the same per-sample recursions); the built-ins:
 
     WN(sigma2)        no state; sigma2 is added to white[c]
     AR1(phi, sigma2)  x_k = AR1 value at sample k:        phi, q = sigma2, x_0 ~ N(0, sigma2 / (1 - phi^2))
@@ -31,7 +31,7 @@ from dataclasses import dataclass, fields, replace
 import torch
 
 from .errors import TorchinsError, bad_input
-from .processes import AR1, DR, QN, RC, RW, WN, SensorModel, Sum
+from .processes import SensorModel, Sum, TensorParams
 
 SENSORS = ("gyro", "accel")
 AXES = ("x", "y", "z")
@@ -76,19 +76,14 @@ def as_imu_model(model, where: str, field: str) -> ImuModel:
     raise bad_input(where, field, model, "an ImuModel or a (gyro, accel) pair of sensor models")
 
 
-def _param(v, where: str, name: str, dtype, device) -> torch.Tensor:
-    if v is None:
-        raise TorchinsError(f"{where}: parameter {name} is unset: the filter needs every parameter's value")
-    return torch.as_tensor(v, dtype=dtype, device=device).reshape(())
-
-
 @dataclass(frozen=True)
 class StateSpace:
     """Sensor-error states of an `ImuModel` in the form of the module docstring.
 
     S = number of states. Tensors (dtype and device of construction):
     phi, q, cross, c, drift, x0, p0: (S,); white: (6,) per channel; channel: (S,) long, channel of each state;
-    `labels[j]` names state j, e.g. "gyro.x.AR1[1]" (second AR1 of the gyro x axis).
+    `labels[j]` names state j, e.g. "gyro.x.AR1[1]" (second AR1 of the gyro x axis); `processes[j]` is the
+    process that owns it (a state of a process with several is labelled "gyro.x.NAME[i].r").
     Units are those of the channel: rad/s (gyro) and m/s^2 (accel); variances in their squares.
     """
 
@@ -104,6 +99,7 @@ class StateSpace:
     labels: tuple
     has_cross: bool
     has_drift: bool
+    processes: tuple = ()
 
     @property
     def n(self) -> int:
@@ -126,45 +122,30 @@ def build_state_space(model, dtype=torch.float64, device="cpu") -> StateSpace:
     """`StateSpace` of an `ImuModel` (or `(gyro, accel)` pair); see the module docstring for the mapping."""
     model = as_imu_model(model, "build_state_space", "model")
     zero = torch.zeros((), dtype=dtype, device=device)
-    one = torch.ones((), dtype=dtype, device=device)
     cols = {k: [] for k in ("phi", "q", "cross", "c", "drift", "x0", "p0")}
-    white, channel, labels = [], [], []
+    white, channel, labels, kinds = [], [], [], []
     has_cross = has_drift = False
     for ch, name in enumerate(CHANNELS):
         w = zero
         count: dict[str, int] = {}
         for term in model.channels()[ch]:
-            where = f"filter model {name}"
-            P = lambda k: _param(getattr(term, k), f"{where} {term.name}", k, dtype, device)  # noqa: E731
-            if isinstance(term, WN):
-                w = w + P("sigma2")
-                continue
-            if isinstance(term, AR1):
-                phi, s2 = P("phi"), P("sigma2")
-                row = dict(phi=phi, q=s2, cross=zero, c=one, drift=zero, x0=zero, p0=s2 / (1 - phi * phi))
-            elif isinstance(term, RW):
-                g2 = P("gamma2")
-                row = dict(phi=one, q=g2, cross=zero, c=one, drift=zero, x0=zero, p0=g2)
-            elif isinstance(term, RC):
-                s2 = P("sigma2")
-                row = dict(phi=one, q=zero, cross=zero, c=one, drift=zero, x0=zero, p0=s2)
-            elif isinstance(term, DR):
-                om = P("omega")
-                row = dict(phi=one, q=zero, cross=zero, c=one, drift=om, x0=om, p0=zero)
-                has_drift = True
-            elif isinstance(term, QN):
-                q2 = P("q2")
-                w = w + q2
-                row = dict(phi=zero, q=q2, cross=q2, c=-one, drift=zero, x0=zero, p0=q2)
-                has_cross = True
-            else:  # pragma: no cover - the process family is closed
-                raise bad_input("build_state_space", "process", term, "one of WN, QN, RW, DR, AR1, RC")
-            for k, v in row.items():
-                cols[k].append(v)
+            block = term.state_block(TensorParams(term, f"filter model {name} {term.name}", dtype, device))
+            if block.white is not None:
+                w = w + block.white
+            if len(block.rows) != term.n_states:
+                raise bad_input(f"{term.name}.state_block", "rows", len(block.rows), f"n_states = {term.n_states}")
             i = count.get(term.name, 0)
             count[term.name] = i + 1
-            labels.append(f"{name}.{term.name}[{i}]")
-            channel.append(ch)
+            for r, row in enumerate(block.rows):
+                has_cross |= row.cross is not None
+                has_drift |= row.drift is not None
+                for k in cols:
+                    v = getattr(row, k)
+                    cols[k].append(zero if v is None else v)
+                # one label per state; a process with several states numbers them after its index
+                labels.append(f"{name}.{term.name}[{i}]" + (f".{r}" if term.n_states > 1 else ""))
+                channel.append(ch)
+                kinds.append(term)
         white.append(w)
 
     def stack(vs):
@@ -177,6 +158,7 @@ def build_state_space(model, dtype=torch.float64, device="cpu") -> StateSpace:
         labels=tuple(labels),
         has_cross=has_cross,
         has_drift=has_drift,
+        processes=tuple(kinds),
     )
 
 
