@@ -30,19 +30,43 @@ import numpy as np
 import torch
 
 from ..errors import TorchinsError, bad_input
-from ..processes import AR1, DR, QN, RW, WN, SensorModel, Sum, _ar1_haar_wv, as_sum
+from ..processes import PROCESS_TYPES, SensorModel, Sum, as_sum
 from .variance import WaveletVariance, wavelet_variance
 
 _WHERE = "gmwm"
-_FITTABLE = {"WN": "sigma2", "QN": "q2", "RW": "gamma2", "DR": "omega", "AR1": "sigma2"}
-_UNIT_TERM = {"WN": WN(sigma2=1.0), "QN": QN(q2=1.0), "RW": RW(gamma2=1.0), "DR": DR(omega=1.0)}
+def _fittable() -> list[str]:
+    """Names of the processes the WV identifies (those with a WV amplitude)."""
+    return [n for n, c in PROCESS_TYPES.items() if c.wv_amplitude is not None]
+
+
+def _to_natural(kind: str, u: torch.Tensor) -> torch.Tensor:
+    """Natural values of unconstrained `u` by transform `kind` (`Process.transforms`)."""
+    return torch.sigmoid(u) if kind == "logit" else torch.exp(u) if kind == "log" else u
+
+
+def _unconstrained(kind: str, x: torch.Tensor) -> torch.Tensor:
+    return torch.logit(x) if kind == "logit" else torch.log(x) if kind == "log" else x
+
+
+def _unconstrained_float(kind: str, v: float) -> float:
+    if kind == "logit":
+        p = min(max(v, 1e-12), 1 - 1e-15)
+        return math.log(p / (1 - p))
+    return math.log(max(v, 1e-300)) if kind == "log" else v
+
+
+def _d_natural(kind: str, x: torch.Tensor) -> torch.Tensor:
+    """d natural / d unconstrained at natural values `x`."""
+    return x * (1 - x) if kind == "logit" else x if kind == "log" else torch.ones_like(x)
 
 
 # --------------------------------------------------------------------------------------------- structure
 
 @dataclass(frozen=True)
 class Structure:
-    """Term kinds of a model, e.g. ("WN", "AR1", "AR1"); theta = [log amplitudes (K), logit phi (n_ar)]."""
+    """Term kinds of a model, e.g. ("WN", "AR1", "AR1"); theta = [log amplitudes (K), the unconstrained shape
+    parameters of the terms that have some (term order; for AR1 logit phi)]. Each term's WV comes from its
+    process's protocol (`Process.unit_wv`, ``wv_amplitude``, ``wv_shape``, ``transforms``)."""
 
     kinds: tuple
 
@@ -52,18 +76,40 @@ class Structure:
         if len(s) == 0:
             raise bad_input(_WHERE, "model", model, "at least one process, e.g. 'WN + AR1'")
         for t in s:
-            if t.name not in _FITTABLE:
-                raise bad_input(_WHERE, "model", t.name, f"processes the WV identifies: {', '.join(_FITTABLE)} "
+            if t.wv_amplitude is None or PROCESS_TYPES.get(t.name) is not type(t):
+                raise bad_input(_WHERE, "model", t.name, f"processes the WV identifies: {', '.join(_fittable())} "
                                 "(a random constant RC leaves no trace in the wavelet variance)")
         return cls(tuple(t.name for t in s))
 
     @property
+    def classes(self) -> tuple:
+        return tuple(PROCESS_TYPES[k] for k in self.kinds)
+
+    @property
     def ar(self) -> list[int]:
-        return [i for i, k in enumerate(self.kinds) if k == "AR1"]
+        """Indices of the terms with shape parameters (the AR1 terms among the built-ins)."""
+        return [i for i, c in enumerate(self.classes) if c.wv_shape]
+
+    @property
+    def columns(self) -> list[tuple[int, str]]:
+        """(term index, transform) of each shape column of theta, after the K amplitudes."""
+        return [(i, c.transforms[k]) for i, c in enumerate(self.classes) for k in c.wv_shape]
+
+    def _shaped_classes(self) -> list[tuple[type, list[int], list[int]]]:
+        """(class, its terms, their shape columns) of each class with shape parameters, in order of appearance."""
+        out: dict = {}
+        col = 0
+        for i, c in enumerate(self.classes):
+            if c.wv_shape:
+                terms, cols = out.setdefault(c, ([], []))
+                terms.append(i)
+                cols.extend(range(col, col + len(c.wv_shape)))
+                col += len(c.wv_shape)
+        return [(c, t, cl) for c, (t, cl) in out.items()]
 
     @property
     def n_params(self) -> int:
-        return len(self.kinds) + len(self.ar)
+        return len(self.kinds) + len(self.columns)
 
     def label(self) -> str:
         out, i = [], 0
@@ -75,21 +121,34 @@ class Structure:
             i = j
         return " + ".join(out)
 
-    def basis(self, phi: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        """Unit-amplitude WVs `(..., K, J)` of the terms for AR1 coefficients `phi (..., n_ar)`, scales `tau (J,)`."""
+    def basis(self, shape: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        """Unit-amplitude WVs `(..., K, J)` of the terms for natural shape values `shape (..., n_shape)` (AR1:
+        phi), scales `tau (J,)`."""
         rows, a = [], 0
-        for k in self.kinds:
-            if k == "AR1":
-                rows.append(_ar1_haar_wv(phi[..., a:a + 1], torch.ones((), dtype=tau.dtype), tau / 2.0))
-                a += 1
+        for c in self.classes:
+            n = len(c.wv_shape)
+            if n:
+                rows.append(c.unit_wv(tuple(shape[..., a + j:a + j + 1] for j in range(n)), tau))
+                a += n
             else:
-                rows.append(_UNIT_TERM[k].haar_wv(tau).expand(phi.shape[:-1] + tau.shape))
+                rows.append(c.unit_wv((), tau).expand(shape.shape[:-1] + tau.shape))
         return torch.stack(rows, -2)
 
     def split(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """theta `(..., P)` -> amplitudes `(..., K)`, phi `(..., n_ar)`."""
+        """theta `(..., P)` -> amplitudes `(..., K)`, natural shape values `(..., n_shape)`."""
         K = len(self.kinds)
-        return torch.exp(theta[..., :K]), torch.sigmoid(theta[..., K:])
+        u, kinds = theta[..., K:], [k for _, k in self.columns]
+        if len(set(kinds)) <= 1:
+            return torch.exp(theta[..., :K]), _to_natural(kinds[0] if kinds else "logit", u)
+        return torch.exp(theta[..., :K]), torch.stack([_to_natural(k, u[..., j]) for j, k in enumerate(kinds)], -1)
+
+    def coordinates(self, u: torch.Tensor) -> torch.Tensor:
+        """Coordinates `(..., n_shape)` in which starts with unconstrained shapes `u` are compared."""
+        groups = self._shaped_classes()
+        if len(groups) == 1:
+            return groups[0][0].shape_coordinate(u)
+        owner = [self.classes[i] for i, _ in self.columns]
+        return torch.stack([owner[j].shape_coordinate(u[..., j]) for j in range(u.shape[-1])], -1)
 
     def wv(self, theta: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         amp, phi = self.split(theta)
@@ -98,53 +157,63 @@ class Structure:
     def wv_jacobian(self, theta: torch.Tensor, tau: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """nu(theta) `(..., J)` and d nu / d theta `(..., J, P)`.
 
-        d/d log amp is the term's own WV; dWV/dphi comes from one reverse pass over a copy of phi per scale
-        (each WV value depends on one phi only, so the gradient of the sum is the elementwise derivative).
+        d/d log amp is the term's own WV; d WV / d shape comes from one reverse pass over a copy of the shape
+        values per scale (each WV value depends on its own term's shape at that scale only, so the gradient of
+        the sum is the elementwise derivative).
         """
-        amp, phi = self.split(theta)
+        amp, shp = self.split(theta)
+        term_wv = {}
         with torch.enable_grad():
-            pe = phi.detach().unsqueeze(-1).expand(phi.shape + tau.shape).clone().requires_grad_(True)
-            ar_wv = _ar1_haar_wv(pe, torch.ones((), dtype=tau.dtype), tau / 2.0)
-            (d_ar,) = torch.autograd.grad(ar_wv.sum(), pe)
-        rows, a = [], 0
-        for k in self.kinds:
-            if k == "AR1":
-                rows.append(ar_wv[..., a, :].detach())
-                a += 1
-            else:
-                rows.append(_UNIT_TERM[k].haar_wv(tau).expand(phi.shape[:-1] + tau.shape))
+            pe = shp.detach().unsqueeze(-1).expand(shp.shape + tau.shape).clone().requires_grad_(True)
+            total = 0.0
+            for c, terms, cols in self._shaped_classes():
+                n = len(c.wv_shape)
+                if cols == list(range(cols[0], cols[0] + len(cols))) and n == 1:
+                    args = (pe[..., cols[0]:cols[-1] + 1, :],)
+                else:
+                    args = tuple(pe[..., cols[j::n], :] for j in range(n))
+                w = c.unit_wv(args, tau)  # (..., terms of c, J)
+                total = total + w.sum()
+                term_wv.update({i: w[..., r, :] for r, i in enumerate(terms)})
+            d = torch.autograd.grad(total, pe)[0] if term_wv else None
+        rows = [term_wv[i].detach() if i in term_wv else c.unit_wv((), tau).expand(shp.shape[:-1] + tau.shape)
+                for i, c in enumerate(self.classes)]
         comp = amp.unsqueeze(-1) * torch.stack(rows, -2)  # (..., K, J): d nu / d log amp_k
-        dphi = amp[..., self.ar].unsqueeze(-1) * d_ar * (phi * (1 - phi)).unsqueeze(-1)
-        return comp.sum(-2), torch.cat([comp, dphi], -2).transpose(-1, -2)
+        if d is None:
+            return comp.sum(-2), comp.transpose(-1, -2)
+        owners, kinds = [i for i, _ in self.columns], [k for _, k in self.columns]
+        if len(set(kinds)) == 1:
+            dnat = _d_natural(kinds[0], shp)
+        else:
+            dnat = torch.stack([_d_natural(k, shp[..., j]) for j, k in enumerate(kinds)], -1)
+        dshape = amp[..., owners].unsqueeze(-1) * d * dnat.unsqueeze(-1)
+        return comp.sum(-2), torch.cat([comp, dshape], -2).transpose(-1, -2)
 
     def to_sum(self, theta: torch.Tensor, dr_sign: float = 1.0) -> Sum:
-        """Model with float parameters; AR1 terms in increasing phi."""
-        amp, phi = (v.detach().tolist() for v in self.split(theta))
-        terms, ars, a = [], [], 0
-        for k, A in zip(self.kinds, amp):
-            if k == "AR1":
-                ars.append(AR1(phi=min(phi[a], np.nextafter(1.0, 0.0)), sigma2=A))
-                a += 1
-            elif k == "DR":
-                terms.append(DR(omega=math.copysign(math.sqrt(A), dr_sign)))
-            else:
-                terms.append(type(_UNIT_TERM[k])(A))
-        ars.sort(key=lambda p: p.phi)
-        first_ar = next((i for i, k in enumerate(self.kinds) if k == "AR1"), len(terms))
-        return Sum(terms[:first_ar] + ars + terms[first_ar:])
+        """Model with float parameters; the terms of each class with shape parameters (AR1) sorted by their
+        first one (increasing phi), gathered where that class first appears."""
+        amp, shp = (v.detach().tolist() for v in self.split(theta))
+        terms, col = [], 0
+        for c, A in zip(self.classes, amp):
+            n = len(c.wv_shape)
+            terms.append(c.from_fit(A, tuple(shp[col:col + n]), dr_sign))
+            col += n
+        for c, _, _ in self._shaped_classes():
+            idx = [i for i, t in enumerate(terms) if type(t) is c]
+            group = sorted((terms[i] for i in idx), key=lambda p, k=c.wv_shape[0]: getattr(p, k))
+            rest = [t for i, t in enumerate(terms) if i not in idx]
+            terms = rest[:idx[0]] + group + rest[idx[0]:]
+        return Sum(terms)
 
     def theta_of(self, model: Sum) -> torch.Tensor | None:
         """Unconstrained parameters of a fully set model of this structure (None if some are unset)."""
         if not model.is_set:
             return None
-        amp, logit = [], []
+        amp, shape = [], []
         for t in model:
-            if t.name == "AR1":
-                p = min(max(float(t.phi), 1e-12), 1 - 1e-15)
-                logit.append(math.log(p / (1 - p)))
-            a = float(t.omega) ** 2 if t.name == "DR" else float(getattr(t, _FITTABLE[t.name]))
-            amp.append(math.log(max(a, 1e-300)))
-        return torch.tensor(amp + logit, dtype=torch.float64)
+            shape += [_unconstrained_float(t.transforms[k], float(getattr(t, k))) for k in t.wv_shape]
+            amp.append(math.log(max(t.amplitude(), 1e-300)))
+        return torch.tensor(amp + shape, dtype=torch.float64)
 
 
 def _parse_models(model, n_series: int) -> list[Sum]:
@@ -214,17 +283,28 @@ def _nnls(X: torch.Tensor, y: torch.Tensor, sweeps: int = 60) -> torch.Tensor:
 
 
 def _starts(st: Structure, nu_hat, L, tau, n_starts: int, gen: torch.Generator) -> torch.Tensor:
-    """Random AR1 shapes with NNLS amplitudes: theta `(B, S, P)`."""
+    """Random shapes (`Process.random_shapes`, AR1: correlation times) with NNLS amplitudes: theta `(B, S, P)`."""
     B, J = nu_hat.shape
-    n_ar = len(st.ar)
-    S = n_starts if n_ar else 1
-    lo, hi = math.log(0.25), math.log(4.0 * float(tau[-1]))
-    log_tc = lo + (hi - lo) * torch.rand(B, S, n_ar, generator=gen, dtype=torch.float64)
-    phi = torch.exp(-torch.exp(-log_tc)).sort(-1).values.clamp(1e-9, 1 - 1e-12)
+    cols = st.columns
+    S = n_starts if cols else 1
+    groups = st._shaped_classes()
+    if len(groups) == 1 and len(groups[0][0].wv_shape) == 1:
+        (phi,) = groups[0][0].random_shapes(gen, (B, S, len(cols)), float(tau[-1]))
+    else:
+        phi = torch.empty(B, S, len(cols), dtype=torch.float64)
+        for c, terms, cl in groups:
+            n = len(c.wv_shape)
+            for j, v in enumerate(c.random_shapes(gen, (B, S, len(terms)), float(tau[-1]))):
+                phi[..., cl[j::n]] = v
     Xs = st.basis(phi, tau) @ L.unsqueeze(1)  # (B, S, K, J) standardised basis
     ys = (nu_hat.unsqueeze(-2) @ L).squeeze(-2).unsqueeze(1)  # (B, 1, J)
     amp = _nnls(Xs, ys.expand(B, S, J))
-    return torch.cat([_floored(amp, Xs).log(), torch.logit(phi)], -1)
+    kinds = [k for _, k in cols]
+    if len(set(kinds)) <= 1:
+        u = _unconstrained(kinds[0] if kinds else "logit", phi)
+    else:
+        u = torch.stack([_unconstrained(k, phi[..., j]) for j, k in enumerate(kinds)], -1)
+    return torch.cat([_floored(amp, Xs).log(), u], -1)
 
 
 def _floored(amp: torch.Tensor, Xs: torch.Tensor, level: float = 0.05) -> torch.Tensor:
@@ -235,13 +315,14 @@ def _floored(amp: torch.Tensor, Xs: torch.Tensor, level: float = 0.05) -> torch.
 
 
 def _diverse(st: Structure, th: torch.Tensor, score: torch.Tensor, k: int, sep: float = 0.5) -> torch.Tensor:
-    """Indices of k good starts `th (S, P)` with distinct AR1 shapes: in increasing objective, a start is
-    kept when its log correlation times differ by more than `sep` from every kept one (else the best starts
-    often sit in one basin); the best remaining fill up when too few are distinct."""
+    """Indices of k good starts `th (S, P)` with distinct shapes: in increasing objective, a start is kept
+    when its shape coordinates (`Process.shape_coordinate`; AR1: log correlation times) differ by more than
+    `sep` from every kept one (else the best starts often sit in one basin); the best remaining fill up when
+    too few are distinct."""
     order = score.argsort().tolist()
     if not st.ar:
         return torch.tensor(order[:k])
-    log_tc = torch.log(-1.0 / torch.log(torch.sigmoid(th[:, len(st.kinds):])))
+    log_tc = st.coordinates(th[:, len(st.kinds):])
     kept = []
     for i in order:
         if all((log_tc[i] - log_tc[j]).abs().max() > sep for j in kept):
@@ -472,7 +553,7 @@ def _fit(wv, x, model, weights, n_starts, n_polish, seed, optimizer, max_iter, s
     L = weight_factor(wv, weights)
     tau = wv.tau.to(torch.float64)
     gen = torch.Generator().manual_seed(int(seed))
-    signs = _drift_signs(x, B, any("DR" in Structure.of(m).kinds for m in models))
+    signs = _drift_signs(x, B, any(c.wv_signed for m in models for c in Structure.of(m).classes))
 
     # series with the same structure share the batched start scoring
     groups: dict[Structure, list[int]] = {}
@@ -549,18 +630,25 @@ def _natural(st: Structure, model: Sum) -> tuple[list[str], torch.Tensor]:
     return names, torch.tensor(vals, dtype=torch.float64)
 
 
+def _is_logit(name: str) -> bool:
+    """Whether parameter `name` ("AR1[1].phi") is fitted on the logit scale (its process's transform)."""
+    kind, param = name.split("[", 1)[0], name.rsplit(".", 1)[1]
+    return PROCESS_TYPES[kind].transforms[param] == "logit"
+
+
 def _transform(names: list[str], v: torch.Tensor) -> torch.Tensor:
-    """Natural parameters -> the unconstrained scale of the fit (log amplitudes, logit phi, |omega| in log)."""
+    """Natural parameters -> the unconstrained scale of the fit (logit for values in (0, 1) such as phi, else
+    log of the absolute value: log amplitudes, |omega| in log)."""
     out = v.clone()
     for i, n in enumerate(names):
-        out[..., i] = torch.logit(v[..., i]) if n.endswith(".phi") else torch.log(v[..., i].abs().clamp_min(1e-300))
+        out[..., i] = torch.logit(v[..., i]) if _is_logit(n) else torch.log(v[..., i].abs().clamp_min(1e-300))
     return out
 
 
 def _untransform(names: list[str], u: torch.Tensor, sign: torch.Tensor) -> torch.Tensor:
     out = u.clone()
     for i, n in enumerate(names):
-        out[..., i] = torch.sigmoid(u[..., i]) if n.endswith(".phi") else torch.exp(u[..., i]) * sign[i]
+        out[..., i] = torch.sigmoid(u[..., i]) if _is_logit(n) else torch.exp(u[..., i]) * sign[i]
     return out
 
 

@@ -1,6 +1,7 @@
 """Learnable filter sensor models (experimental): bounded parameterisation of an `ImuModel`.
 
-Every parameter of the filter's sensor model is held as an unconstrained real `u`:
+Every parameter of the filter's sensor model is held as an unconstrained real `u`, by its process's
+``transforms`` (`torchins.processes.Process`); for the built-ins:
 
     variance-like amplitudes (WN sigma2, AR1 variance or sigma2, RW gamma2, QN q2, RC sigma2):  value = exp(u)
     AR1 phi in (0, 1):                                                                          value = sigmoid(u)
@@ -9,7 +10,8 @@ Every parameter of the filter's sensor model is held as an unconstrained real `u
 so any step of an optimiser gives a valid model. An AR1 is learned, by default (``ar1="variance"``), as phi
 and its stationary variance sigma2 / (1 - phi^2) (unit^2): the level of the flat region of its wavelet
 variance and its correlation time then move independently, whereas with (phi, sigma2) (``ar1="sigma2"``) a
-change of phi alone also rescales the variance by orders of magnitude near phi = 1, a badly conditioned search. Parameters are named after the filter's state labels,
+change of phi alone also rescales the variance by orders of magnitude near phi = 1, a badly conditioned search.
+Parameters are named after the filter's state labels,
 ``"<sensor>.<axis>.<TYPE>[<k>].<param>"``, e.g. ``"gyro.x.AR1[1].phi"`` (the second AR1 of the gyro x axis,
 ``"gyro.x.AR1[1].variance"`` its stationary variance);
 with ``tie_axes=True`` the three axes of a sensor share one value, named with axis ``xyz``
@@ -26,12 +28,9 @@ import numpy as np
 import torch
 
 from ..errors import TorchinsError, bad_input
-from ..processes import PROCESS_TYPES, RC, SensorModel, Sum
+from ..processes import AR1, SensorModel, Sum
 from ..statespace import AXES, SENSORS, ImuModel, as_imu_model
 
-_TRANSFORM = {("WN", "sigma2"): "log", ("AR1", "phi"): "logit", ("AR1", "sigma2"): "log", ("AR1", "variance"): "log",
-              ("RW", "gamma2"): "log",
-              ("QN", "q2"): "log", ("RC", "sigma2"): "log", ("DR", "omega"): "identity"}
 # logit range: phi in [sigmoid(-40), sigmoid(30)] = [4e-18, 1 - 9e-14]; beyond 30 sigmoid rounds to 1 in float64
 _U_MIN, _U_MAX = -40.0, 30.0
 AMPLITUDE_FLOOR = 1e-12
@@ -117,7 +116,7 @@ class LearnableModel(torch.nn.Module):
         for c, s in enumerate(chans):
             sensor, axis = SENSORS[c // 3], AXES[c % 3]
             floor = AMPLITUDE_FLOOR * max([float(getattr(t, p)) for t in s for p in t.param_names
-                                           if _TRANSFORM[(t.name, p)] == "log"] + [0.0])
+                                           if t.transforms[p] == "log"] + [0.0])
             count: dict[str, int] = {}
             terms = []
             for t in s:
@@ -125,11 +124,11 @@ class LearnableModel(torch.nn.Module):
                 count[t.name] = i + 1
                 slots = []
                 for p in t.param_names:
-                    kind = _TRANSFORM[(t.name, p)]
+                    kind = t.transforms[p]
                     v = float(getattr(t, p))
                     if kind == "log":
                         v = max(v, floor)
-                    if t.name == "AR1" and p == "sigma2" and ar1 == "variance":
+                    if isinstance(t, AR1) and p == "sigma2" and ar1 == "variance":  # the `ar1` option
                         u = to_unconstrained("logit", float(t.phi))  # phi as the model will hold it
                         one_minus = 1.0 / (1.0 + math.exp(u))
                         p, v = "variance", v / (one_minus * (2.0 - one_minus))
@@ -141,7 +140,7 @@ class LearnableModel(torch.nn.Module):
                     start.setdefault(name, []).append(to_unconstrained(kind, v))
                     slots.append((p, kind, name))
                     kinds[name] = kind
-                terms.append((t.name, slots))
+                terms.append((type(t), slots))
             self._layout.append(terms)
         all_names = list(start)
         learned = [n for n in all_names if matches(n, learn) and not matches(n, freeze)]
@@ -164,12 +163,12 @@ class LearnableModel(torch.nn.Module):
         sums = []
         for terms in self._layout:
             procs = []
-            for tname, slots in terms:
+            for cls, slots in terms:
                 vals = {p: to_natural(kind, self._u(name)) for p, kind, name in slots}
                 if "variance" in vals:  # AR1 by (phi, stationary variance): sigma2 = variance (1 - phi) (1 + phi)
                     u_phi = self._u(slots[0][2]).clamp(_U_MIN, _U_MAX)
                     vals["sigma2"] = vals.pop("variance") * torch.sigmoid(-u_phi) * (1.0 + vals["phi"])
-                procs.append(PROCESS_TYPES[tname](**({k: float(v) for k, v in vals.items()} if as_float else vals)))
+                procs.append(cls(**({k: float(v) for k, v in vals.items()} if as_float else vals)))
             sums.append(Sum(procs))
         return ImuModel(gyro=SensorModel(sums[:3]), accel=SensorModel(sums[3:]))
 
@@ -248,8 +247,9 @@ def project(model, structure, max_scale: int = 2**16, n_starts: int = 100, seed:
         if _signature(src) == _signature(dst):
             out.append(src)
             continue
-        rcs = [t for t in src if isinstance(t, RC)]
-        visible = Sum([t for t in dst if not isinstance(t, RC)])
+        # terms the WV does not see (random constants) are taken over, not fitted
+        rcs = [t for t in src if t.wv_amplitude is None]
+        visible = Sum([t for t in dst if t.wv_amplitude is not None])
         fitted = []
         if len(visible):
             nu = src.haar_wv(tau_f)
@@ -265,14 +265,16 @@ def project(model, structure, max_scale: int = 2**16, n_starts: int = 100, seed:
             fitted = _revive(fitted, nu, tau_f, min_share)
         terms = []
         for t in dst:
-            if isinstance(t, RC):
+            if t.wv_amplitude is None:
+                k = next((i for i, r in enumerate(rcs) if r.name == t.name), None)
                 if t.is_set:
                     terms.append(t)
-                elif rcs:
-                    terms.append(rcs.pop(0))
+                elif k is not None:
+                    terms.append(rcs.pop(k))
                 else:
-                    raise TorchinsError(f"{where}: RC in the structure has no value and {src!r} has no RC to take "
-                                        "it from: expected RC(sigma2=...) in the structure")
+                    raise TorchinsError(f"{where}: {t.name} in the structure has no value and {src!r} has no "
+                                        f"{t.name} to take it from: expected {t.name}(...) with values in the "
+                                        "structure")
             else:
                 k = next(i for i, f in enumerate(fitted) if f.name == t.name)
                 terms.append(fitted.pop(k))
