@@ -62,6 +62,20 @@ class MonteCarloResult:
         kw = {k: getattr(self, k)[runs] for k in ARRAYS if k != "times"}
         return MonteCarloResult(times=self.times, state_labels=self.state_labels, metadata=dict(self.metadata), **kw)
 
+    def summary_table(self, windows=None, attitude=None, level: float = 0.95, angle_unit: str = "deg",
+                      path=None, filter: str = "", instance="") -> list[dict]:
+        """Tidy summary (`torchins.navigation_errors.summary_rows`): one dict per window, quantity (NED,
+        horizontal, vertical position; velocity; attitude) and statistic (mean, RMS, p50 / p95, CEP50 / CEP95)
+        with value, lo, hi (its `level` Monte-Carlo interval), unit and definition. windows: {name: boolean
+        mask (E,) or (start, end) s} (None: all epochs); attitude: the reference attitude (E, 3, 3) for
+        roll / pitch / yaw errors (None: body-axis errors). With `path`, also written there as CSV."""
+        from .navigation_errors import summary_rows, write_csv
+
+        rows = summary_rows(self, windows, attitude, level, angle_unit, filter, instance)
+        if path is not None:
+            write_csv(rows, path)
+        return rows
+
     def save(self, path: str | os.PathLike) -> pathlib.Path:
         """Write the `.npz` file described in the module docstring (`.npz` appended to a `path` not ending in
         it) atomically (`torchins.files`: a reader sees the old file or the whole new one); return its path."""
