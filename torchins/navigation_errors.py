@@ -9,10 +9,11 @@ Quantities (`components`; each (N, E) over N runs and E output epochs, SI units,
     pos_mean_abs_axes               m      (|north| + |east| + |down|) / 3: the paper's "mean position error"
     vel_north, vel_east, vel_down   m/s    components of v_hat - v in NED (signed)
     vel_horizontal                  m/s    sqrt(north^2 + east^2)
-    att_roll, att_pitch, att_yaw    rad    with the reference attitude R: ZYX Euler angles of R_hat minus those
-                                           of R, wrapped to (-pi, pi] (R_hat = R Exp(d)^T, d the stored error)
-    att_x, att_y, att_z             rad    without it: the body-frame components of d = Log(R_hat^T R) as stored
-                                           (equal to minus the Euler-angle errors to first order when level)
+    att_x, att_y, att_z             rad    the body-frame components of d = Log(R_hat^T R) as stored (the axes
+                                           of the filter's covariance; minus the Euler-angle errors to first
+                                           order when level)
+    att_roll, att_pitch, att_yaw    rad    given the reference attitude R: ZYX Euler angles of R_hat minus those
+                                           of R, wrapped to (-pi, pi] (R_hat = R Exp(d)^T)
     att_3d                          rad    |d|, the rotation angle between R_hat and R
     att_mean_abs_axes               rad    mean over the 3 components of |d|: the paper's "mean orientation error"
 
@@ -49,11 +50,8 @@ __all__ = ["QUANTITIES", "STATISTICS", "COLUMNS", "components", "rms_interval", 
            "percentile_interval", "epoch_statistics", "window_statistics", "summary_rows", "write_csv",
            "reference_attitude", "study_arrays", "rows_from_study_arrays"]
 
-_POS = ("pos_north", "pos_east", "pos_down", "pos_horizontal", "pos_vertical", "pos_3d", "pos_mean_abs_axes")
-_VEL = ("vel_north", "vel_east", "vel_down", "vel_horizontal")
 _EULER = ("att_roll", "att_pitch", "att_yaw")
 _BODY = ("att_x", "att_y", "att_z")
-_ATT = ("att_3d", "att_mean_abs_axes")
 QUANTITIES = {
     "pos_north": "north position error p_hat - p", "pos_east": "east position error p_hat - p",
     "pos_down": "down position error p_hat - p", "pos_horizontal": "horizontal position error |NE|",
@@ -68,10 +66,11 @@ QUANTITIES = {
     "att_z": "body-z attitude error Log(R_hat^T R)_z", "att_3d": "attitude error angle |Log(R_hat^T R)|",
     "att_mean_abs_axes": "mean over body x, y, z of |Log(R_hat^T R)|",
 }
-STATISTICS = {"mean": "mean over runs", "rms": "root mean square over runs",
-              "p50": "median over runs of |value|", "p95": "95th percentile over runs of |value|",
-              "cep50": "circular error probable 50%", "cep95": "circular error probable 95%"}
-COLUMNS = ("filter", "instance", "window", "quantity", "statistic", "value", "lo", "hi", "unit", "definition")
+STATISTICS = {"mean": "mean over runs and window epochs", "rms": "RMS over runs and window epochs",
+              "p50": "median over runs of each run's window RMS", "p95": "95th percentile over runs of each run's "
+              "window RMS", "cep50": "CEP50 (median over runs of each run's window RMS)",
+              "cep95": "CEP95 (95th percentile over runs of each run's window RMS)"}
+COLUMNS = ("filter", "instance", "draw", "window", "quantity", "statistic", "value", "lo", "hi", "unit", "definition")
 
 
 def _stats_of(q: str) -> tuple:
@@ -85,17 +84,16 @@ def _np(x) -> np.ndarray:
 def components(result, attitude=None) -> dict:
     """{quantity: (N, E) float64 array} of a `MonteCarloResult` (module docstring; m, m/s, rad).
 
-    attitude: the reference body-to-NED attitude at the output epochs (E, 3, 3) (`reference_attitude`), or None
-    for body-axis attitude errors."""
+    attitude: the reference body-to-NED attitude at the output epochs (E, 3, 3) (`reference_attitude`) for the
+    roll / pitch / yaw errors too, or None."""
     p, v, d = (_np(getattr(result, k)) for k in ("position_error", "velocity_error", "orientation_error"))
     out = {"pos_north": p[..., 0], "pos_east": p[..., 1], "pos_down": p[..., 2],
            "pos_horizontal": np.hypot(p[..., 0], p[..., 1]), "pos_vertical": np.abs(p[..., 2]),
            "pos_3d": np.linalg.norm(p, axis=-1), "pos_mean_abs_axes": np.abs(p).mean(-1),
            "vel_north": v[..., 0], "vel_east": v[..., 1], "vel_down": v[..., 2],
            "vel_horizontal": np.hypot(v[..., 0], v[..., 1])}
-    if attitude is None:
-        out.update({k: d[..., j] for j, k in enumerate(_BODY)})
-    else:
+    out.update({k: d[..., j] for j, k in enumerate(_BODY)})
+    if attitude is not None:
         R = torch.as_tensor(_np(attitude))
         if R.shape != (d.shape[1], 3, 3):
             raise bad_input("components", "attitude", tuple(R.shape), f"({d.shape[1]}, 3, 3): one per output epoch")
@@ -237,21 +235,21 @@ def _unit(q: str, angle_unit: str) -> tuple[str, float]:
 
 
 def _rows(stats: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]], angle_unit: str, filter: str,
-          instance) -> list[dict]:
+          instance, draw) -> list[dict]:
     """Tidy rows from {quantity: {window: {statistic: (3,)}}}."""
     rows = []
     for q, by_window in stats.items():
         unit, k = _unit(q, angle_unit)
         for w, by_stat in by_window.items():
             for s, (v, lo, hi) in by_stat.items():
-                rows.append(dict(filter=filter, instance=instance, window=w, quantity=q, statistic=s,
+                rows.append(dict(filter=filter, instance=instance, draw=draw, window=w, quantity=q, statistic=s,
                                  value=float(v) * k, lo=float(lo) * k, hi=float(hi) * k, unit=unit,
                                  definition=f"{STATISTICS[s]} of the {QUANTITIES[q]}"))
     return rows
 
 
 def summary_rows(result, windows=None, attitude=None, level: float = 0.95, angle_unit: str = "deg",
-                 filter: str = "", instance="") -> list[dict]:
+                 filter: str = "", instance="", draw="") -> list[dict]:
     """Tidy summary of a `MonteCarloResult`: one dict per (window, quantity, statistic) with the `COLUMNS`.
 
     windows: {name: boolean mask (E,) or (start, end) s}, e.g. `torchins.study.uncertainty.window_masks`;
@@ -262,11 +260,11 @@ def summary_rows(result, windows=None, attitude=None, level: float = 0.95, angle
     masks = _window_masks(windows, _np(result.times))
     comps = components(result, attitude)
     stats = {q: window_statistics(v, masks, q, level) for q, v in comps.items()}
-    return _rows(stats, angle_unit, filter, instance)
+    return _rows(stats, angle_unit, filter, instance, draw)
 
 
 def _cell(x) -> str:
-    return f"{x:.6g}" if isinstance(x, float) else str(x)
+    return f"{x:.6g}" if isinstance(x, float) else ("" if x is None else str(x))
 
 
 def write_csv(rows: Sequence[Mapping], path=None) -> str:
@@ -309,7 +307,7 @@ def study_arrays(result, masks: Mapping[str, np.ndarray], attitude=None, diverge
 
 
 def rows_from_study_arrays(arrays: Mapping, windows: Sequence[str], level: float = 0.95, angle_unit: str = "deg",
-                           filter: str = "", instance="") -> list[dict]:
+                           filter: str = "", instance="", draw="") -> list[dict]:
     """Tidy rows (as `summary_rows`) from a cell's `study_arrays`, windows named in their order."""
     names = [str(q) for q in arrays["err_quantities"]]
     mean, ms = np.asarray(arrays["err_window_mean"]), np.asarray(arrays["err_window_ms"])
@@ -317,4 +315,4 @@ def rows_from_study_arrays(arrays: Mapping, windows: Sequence[str], level: float
         raise TorchinsError(f"err_window_mean: shape {mean.shape}: expected ({len(names)}, {len(windows)}, N)")
     stats = {q: {w: {s: _statistic(s, mean[i, j], ms[i, j], level) for s in _stats_of(q)}
                  for j, w in enumerate(windows)} for i, q in enumerate(names)}
-    return _rows(stats, angle_unit, filter, instance)
+    return _rows(stats, angle_unit, filter, instance, draw)

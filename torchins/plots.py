@@ -14,15 +14,21 @@ from typing import Mapping, Sequence
 import matplotlib
 
 matplotlib.use("Agg")  # figures are written to files; no display is needed or assumed
+import matplotlib.lines  # noqa: E402
+import matplotlib.patches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 import matplotlib.ticker  # noqa: E402
+import numpy as np  # noqa: E402
 from matplotlib import colors  # noqa: E402
 
 from .files import write_figure  # noqa: E402
 
 DEG = 180.0 / math.pi
 HIGHLIGHT = ("tab:purple", "tab:red", "tab:green", "tab:cyan")
+OUTAGE_COLOR = "#fbe6c8"  # GNSS outages: light orange, apart from the grey Monte-Carlo bands and grids
+BAND_COLOR = "tab:blue"  # Monte-Carlo bands (drawn translucent)
+POSITION_MEAN = "mean |position error| over runs and N, E, D axes"
+ORIENTATION_MEAN = "mean |orientation error| over runs and body axes"
 
 
 def _wv_axes(ax, unit: str, legend_size: float) -> None:
@@ -44,7 +50,7 @@ def _save(fig, path):
 
 def _shade(ax, outages: Sequence[tuple[float, float]], label=True):
     for i, (a, b) in enumerate(outages):
-        ax.axvspan(a, b, color="0.88", zorder=0, label="GNSS outage" if (i == 0 and label) else None)
+        ax.axvspan(a, b, color=OUTAGE_COLOR, zorder=0, label="GNSS outage" if (i == 0 and label) else None)
 
 
 def summary_of(result, level: float = 0.7, alpha: float = 0.05) -> dict:
@@ -56,8 +62,9 @@ def summary_of(result, level: float = 0.7, alpha: float = 0.05) -> dict:
 
 def navigation_figure(results: Mapping, outages: Sequence[tuple[float, float]] = (), path=None, level: float = 0.7,
                       alpha: float = 0.05, title: str | None = None, time_key: str = "times"):
-    """Four panels for labelled results sharing their epochs: mean position error (m, mean over axes and runs),
-    mean orientation error (deg), average NEES (log axis) with its two-sided (1 - alpha) chi-square bounds, and
+    """Four panels for labelled results sharing their epochs: mean position error (m, mean |error| over runs
+    and the N, E, D axes), mean orientation error (deg, likewise over the body axes), average NEES (log axis)
+    with its two-sided (1 - alpha) chi-square bounds, and
     coverage of the `level` ellipsoids with its binomial band.
 
     results: {label: MonteCarloResult or summary dict (see `torchins.study.store`)}. time_key: "times"
@@ -81,11 +88,14 @@ def navigation_figure(results: Mapping, outages: Sequence[tuple[float, float]] =
     ax_n.axhline(hi, color="k", ls="--", lw=0.8)
     ax_n.set_yscale("log")
     clo, chi = first["coverage_band"]
-    ax_c.axhspan(clo * 100, chi * 100, color="k", alpha=0.12, label=f"{level:.0%} +- MC band")
+    ax_c.axhspan(clo * 100, chi * 100, color=BAND_COLOR, alpha=0.15, lw=0,
+                 label=f"{level:.0%} +- Monte-Carlo band (N={n})")
     ax_c.axhline(level * 100, color="k", lw=0.8)
     ax_c.set_ylim(0, 100)
     ax_p.set_ylabel("mean position error [m]")
     ax_o.set_ylabel("mean orientation error [deg]")
+    ax_p.set_title(POSITION_MEAN, fontsize=10)
+    ax_o.set_title(ORIENTATION_MEAN, fontsize=10)
     ax_n.set_ylabel("average NEES (6 dof)")
     ax_c.set_ylabel(f"coverage of the {level:.0%} ellipsoid [%]")
     xl = "time from outage start [s]" if time_key == "t_rel" else "time [s]"
@@ -144,7 +154,7 @@ def heatmaps(t: np.ndarray, params: np.ndarray, panels: Mapping[str, np.ndarray]
     if title:
         fig.suptitle(title)
     if note:
-        fig.text(0.01, 0.01, note, fontsize=7, color="0.3")
+        fig.text(0.01, 0.015, note, fontsize=10, color="0.15")
     return _save(fig, path)
 
 
@@ -174,7 +184,8 @@ def nees_figure(t: np.ndarray, curves: Mapping[str, np.ndarray], params: np.ndar
     chi-square bounds. curves: {filter: (n, E)}."""
     p = np.asarray(params, dtype=float)
     log = bool((p > 0).all() and p.size > 1 and p.max() / p.min() > 10)
-    norm = colors.LogNorm(p.min(), p.max()) if log else colors.Normalize(p.min(), p.max() if p.max() > p.min() else p.min() + 1)
+    top = p.max() if p.max() > p.min() else p.min() + 1
+    norm = colors.LogNorm(p.min(), p.max()) if log else colors.Normalize(p.min(), top)
     cmap = plt.get_cmap("viridis")
     k = len(curves)
     fig, axes = plt.subplots(1, k, figsize=(5.6 * k + 0.8, 4.2), squeeze=False, sharey=True)
@@ -203,9 +214,10 @@ def nees_figure(t: np.ndarray, curves: Mapping[str, np.ndarray], params: np.ndar
 def relative_error_figure(t: np.ndarray, position: np.ndarray, orientation: np.ndarray,
                           orientation_axes: np.ndarray | None, label: str, outage: tuple[float, float] | None = None,
                           path=None, title: str | None = None):
-    """Relative errors over time (%) of one comparison (the paper's Fig. 13): position (E,), orientation (E,)
-    and optionally orientation per body axis (E, 3)."""
-    fig, (ax_p, ax_o) = plt.subplots(1, 2, figsize=(12, 4.2), sharex=True)
+    """Relative errors over time (%) of one comparison `label` ("A / B", the paper's Fig. 13): ratios of mean
+    |error| over runs, position (E,) (averaged over N, E, D), orientation (E,) (over the body axes) and
+    optionally orientation per body axis (E, 3)."""
+    fig, (ax_p, ax_o) = plt.subplots(1, 2, figsize=(12, 4.6), sharex=True)
     for ax in (ax_p, ax_o):
         if outage is not None:
             _shade(ax, [outage])
@@ -215,8 +227,10 @@ def relative_error_figure(t: np.ndarray, position: np.ndarray, orientation: np.n
     if orientation_axes is not None:
         for j, name in enumerate(("body x", "body y", "body z")):
             ax_o.plot(t, orientation_axes[:, j] * 100, lw=1, color=f"C{j + 1}", label=name)
-    ax_p.set_ylabel(f"relative position error {label} [%]")
-    ax_o.set_ylabel(f"relative orientation error {label} [%]")
+    ax_p.set_ylabel("position error ratio [%]")
+    ax_o.set_ylabel("orientation error ratio [%]")
+    ax_p.set_title(f"{POSITION_MEAN}, {label}", fontsize=9)
+    ax_o.set_title(f"{ORIENTATION_MEAN}, {label}", fontsize=9)
     for ax in (ax_p, ax_o):
         ax.set_xlabel("time from outage start [s]" if outage is not None else "time [s]")
         ax.grid(True, alpha=0.3)
@@ -253,7 +267,7 @@ def wv_instances_figure(tau: np.ndarray, truth: np.ndarray, params: np.ndarray, 
         styles = ["--", ":", "-."]
         for c, i in zip(HIGHLIGHT, highlight):
             ax2.loglog(tau, truth[i], color=c, lw=2)
-            for s, (m, v) in zip(styles, fitted.items()):
+            for s, v in zip(styles, fitted.values()):
                 ax2.loglog(tau, v[i], color=c, lw=1.3, ls=s)
         for s, m in zip(styles, fitted):
             ax2.plot([], [], color="k", ls=s, label=m)
@@ -288,5 +302,115 @@ def wv_channels_figure(tau: np.ndarray, empirical: np.ndarray, ci: tuple[np.ndar
         _wv_axes(ax, units[i], 7)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------------------------------------ engineers' views
+ENVELOPE_AXES = ("north [m]", "east [m]", "down [m]", "about body x [deg]", "about body y [deg]",
+                 "about body z [deg]")
+
+
+def sigma_envelope_figure(t: np.ndarray, curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                          outages: Sequence[tuple[float, float]] = (), path=None, title: str | None = None):
+    """The filter's predicted 1-sigma / 3-sigma envelope against the actual RMS error, per axis: position north,
+    east, down (m) and orientation about the body x, y, z axes (deg: the components of Log(R_hat^T R), the axes
+    of the filter's covariance). One row per label of `curves` {label: (rms (E, 6), sd (E, 6))}: rms the actual
+    RMS over runs of [position (m), orientation (rad)] per epoch, sd the square root of the filter's variances
+    averaged over runs (same units); t (E,) s. A consistent filter's RMS follows its 1-sigma line; an RMS above
+    it means the filter is over-confident."""
+    k = len(curves)
+    fig, axes = plt.subplots(k, 6, figsize=(20, 2.9 * k + 0.9), squeeze=False, sharex=True)
+    scale = np.array([1.0] * 3 + [DEG] * 3)
+    for r, (label, (rms, sd)) in enumerate(curves.items()):
+        rms, sd = np.asarray(rms) * scale, np.asarray(sd) * scale
+        for j, ax in enumerate(axes[r]):
+            _shade(ax, outages, label=(r == 0 and j == 0))
+            ax.fill_between(t, 0, 3 * sd[:, j], color=BAND_COLOR, alpha=0.12, lw=0, label="predicted 3-sigma")
+            ax.fill_between(t, 0, sd[:, j], color=BAND_COLOR, alpha=0.3, lw=0, label="predicted 1-sigma")
+            ax.plot(t, sd[:, j], color=BAND_COLOR, lw=0.8)
+            ax.plot(t, rms[:, j], color="k", lw=1.3, label="actual RMS over runs")
+            top = np.nanmax(np.concatenate([3 * sd[:, j], rms[:, j]])) if np.isfinite(rms[:, j]).any() else 1.0
+            ax.set_ylim(0, 1.05 * top if top > 0 else 1.0)
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=8)
+            if r == 0:
+                ax.set_title(("position " if j < 3 else "orientation ") + ENVELOPE_AXES[j], fontsize=10)
+            if r == k - 1:
+                ax.set_xlabel("time [s]")
+        axes[r][0].set_ylabel(label, fontsize=10)
+    axes[0][0].legend(fontsize=7, loc="upper left")
+    fig.suptitle((title + ": " if title else "") + "predicted sigma envelope vs actual RMS error "
+                 "(RMS inside the 1-sigma band: consistent; above: over-confident)", fontsize=11)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+ERROR_PANELS = (("pos_horizontal", "horizontal position error [m]", 1.0),
+                ("pos_vertical", "vertical position error |down| [m]", 1.0),
+                ("att_3d", "attitude error angle |Log(R_hat^T R)| [deg]", DEG))
+
+
+def errors_vs_time_figure(t: np.ndarray, rows: Mapping[str, Mapping[str, Mapping[str, tuple]]],
+                          outages: Sequence[tuple[float, float]] = (), path=None, title: str | None = None):
+    """Error versus time, one row per instance: horizontal and vertical position error (m) and the attitude
+    error angle (deg), RMS over runs (solid) and 95th percentile of |error| over runs (dashed), one colour per
+    filter. rows: {instance label: {filter: {quantity: (rms (E,), p95 (E,))}}} in SI units (m, rad) for the
+    quantities of `ERROR_PANELS`; t (E,) s."""
+    k = len(rows)
+    fig, axes = plt.subplots(k, 3, figsize=(15, 2.7 * k + 1.0), squeeze=False, sharex=True)
+    filters = list(dict.fromkeys(f for per in rows.values() for f in per))
+    for r, (label, per) in enumerate(rows.items()):
+        for j, (q, name, scale) in enumerate(ERROR_PANELS):
+            ax = axes[r][j]
+            _shade(ax, outages, label=False)
+            for f, curves in per.items():
+                rms, p95 = curves[q]
+                c = f"C{filters.index(f)}"
+                ax.plot(t, np.asarray(rms) * scale, color=c, lw=1.4)
+                ax.plot(t, np.asarray(p95) * scale, color=c, lw=1.0, ls="--")
+            ax.set_ylim(bottom=0)
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=8)
+            if r == 0:
+                ax.set_title(name, fontsize=10)
+            if r == k - 1:
+                ax.set_xlabel("time [s]")
+        axes[r][0].set_ylabel(label, fontsize=10)
+    handles = [matplotlib.lines.Line2D([], [], color=f"C{i}", lw=1.4, label=f) for i, f in enumerate(filters)]
+    handles += [matplotlib.lines.Line2D([], [], color="k", lw=1.4, label="RMS over runs"),
+                matplotlib.lines.Line2D([], [], color="k", lw=1.0, ls="--", label="95th percentile over runs")]
+    if outages:
+        handles.append(matplotlib.patches.Patch(color=OUTAGE_COLOR, label="GNSS outage"))
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=9, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=(0, 0.45 / (2.7 * k + 1.0), 1, 1))
+    return _save(fig, path)
+
+
+def plan_view_figure(t: np.ndarray, position: np.ndarray, outages: Sequence[tuple[float, float]] = (), path=None,
+                     title: str | None = None):
+    """Plan view of a reference trajectory: east (x) against north (y), m, equal scales, with the parts flown in
+    GNSS outages [start, end) s marked. t (T,) s; position (T, 3) m NED (a `Trajectory`'s t and p)."""
+    t, p = np.asarray(t, dtype=float), np.asarray(position, dtype=float)
+    fig, ax = plt.subplots(figsize=(7.5, 6.5))
+    ax.plot(p[:, 1], p[:, 0], color="0.35", lw=1.2, label="reference trajectory")
+    for i, (a, b) in enumerate(outages):
+        m = (t >= a) & (t < b)
+        ax.plot(p[m, 1], p[m, 0], color="tab:red", lw=3.5, alpha=0.8,
+                label="GNSS outage" + ("s" if len(outages) > 1 else "") if i == 0 else None)
+        if m.any():  # labelled at the middle of the segment, where no start or end marker sits
+            k = np.flatnonzero(m)[m.sum() // 2]
+            ax.annotate(f"outage {a:g}-{b:g} s", (p[k, 1], p[k, 0]), xytext=(8, 8), textcoords="offset points",
+                        fontsize=9, color="tab:red", bbox=dict(boxstyle="round", fc="white", ec="none", alpha=0.8))
+    ax.plot(p[0, 1], p[0, 0], "o", color="tab:green", ms=10, zorder=3, label=f"start (t = {t[0]:g} s)")
+    ax.plot(p[-1, 1], p[-1, 0], "x", color="k", ms=9, mew=2, zorder=4, label=f"end (t = {t[-1]:g} s)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=9, loc="best")
+    ax.set_title(title or "reference trajectory (plan view)")
     fig.tight_layout()
     return _save(fig, path)

@@ -68,7 +68,7 @@ class MonteCarloResult:
         horizontal, vertical position; velocity; attitude) and statistic (mean, RMS, p50 / p95, CEP50 / CEP95)
         with value, lo, hi (its `level` Monte-Carlo interval), unit and definition. windows: {name: boolean
         mask (E,) or (start, end) s} (None: all epochs); attitude: the reference attitude (E, 3, 3) for
-        roll / pitch / yaw errors (None: body-axis errors). With `path`, also written there as CSV."""
+        roll / pitch / yaw errors besides the body-axis ones. With `path`, also written there as CSV."""
         from .navigation_errors import summary_rows, write_csv
 
         rows = summary_rows(self, windows, attitude, level, angle_unit, filter, instance)

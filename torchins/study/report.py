@@ -1,8 +1,14 @@
 """Study report: figures and summary tables from a study folder, as Markdown and a self-contained HTML page.
 
 `report(out)` reads only the store (`torchins.study.store`), so it can be rerun at any time, also while or
-after a study runs elsewhere; it writes the figures `out/*.png` (names in `FIGURES`), `out/report.md` and
-`out/report.html` (the same content, figures embedded as PNG data) and returns the Markdown text.
+after a study runs elsewhere; it writes the figures `out/*.png` and the tidy table `out/summary.csv` (names in
+`FIGURES`), `out/report.md` and `out/report.html` (the same content, figures embedded as PNG data) and returns
+the Markdown text. The plan view and the roll / pitch / yaw errors need the reference trajectory, rebuilt from
+the study's validated configuration; where that fails (its data moved) the report says so and goes on.
+
+Navigation errors (`torchins.navigation_errors`: NED, horizontal, vertical, velocity, attitude; RMS, mean,
+percentiles, CEP with Monte-Carlo intervals) come from a cell's stored `err_*` arrays, or, for cells written
+without them, from its full result (`outputs.runs: true`); cells with neither get no such rows or figures.
 
 Windows used by the tables (`torchins.study.uncertainty`): "before" from `outputs.windows.converge` s after the
 start to the first outage, "outage", and "after" (`outputs.windows.after` s after each outage). Every ratio and
@@ -21,18 +27,20 @@ import re
 
 import numpy as np
 
-from .. import divergence
+from .. import divergence, navigation_errors
 from ..errors import TorchinsError
 from ..files import write_text
 from .integrity import usable_cell
 from .store import Store
-from .uncertainty import mean_interval, ratio_interval, window_masks
+from .uncertainty import WINDOWS as WINDOW_ORDER
+from .uncertainty import Estimate, mean_interval, ratio_interval, window_masks
 
 DEG = 180.0 / math.pi
 CHANNELS = ("gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z")
 UNITS = ("rad/s",) * 3 + ("m/s^2",) * 3
 FIGURES = ("navigation.png", "relative_error.png", "calibration_wv.png", "wv_instances.png", "coverage_error.png",
-           "nees.png")
+           "nees.png", "sigma_envelope.png", "errors_vs_time.png", "plan_view.png", "summary.csv")
+MAX_ROWS = 12  # instances shown in the per-instance figures (evenly spread over a larger sweep)
 
 
 # ------------------------------------------------------------------------------------------------ loading
@@ -113,6 +121,54 @@ class StudyData:
 
     def times(self) -> np.ndarray:
         return self.arrays(next(iter(self.cells)))["times"]
+
+    def trajectory(self):
+        """(Trajectory or None, why not): the reference trajectory, rebuilt from the validated configuration."""
+        if "trajectory" not in self._cache:
+            self._cache["trajectory"] = _rebuild_trajectory(self.study)
+        return self._cache["trajectory"]
+
+    def error_arrays(self, cell: str) -> dict | None:
+        """The cell's `torchins.navigation_errors.study_arrays` (stored, or from its full result; None
+        without either), windows as in the cell's metadata."""
+        key = ("errors", cell)
+        if key not in self._cache:
+            a = self.arrays(cell)
+            if "err_quantities" in a:
+                self._cache[key] = a
+            else:
+                self._cache[key] = self._errors_from_result(cell, a)
+        return self._cache[key]
+
+    def error_windows(self, cell: str) -> list[str]:
+        """The window names of the cell's error arrays, in their order."""
+        return list(self.cells[cell].get("windows") or [])
+
+    def _errors_from_result(self, cell: str, a: dict) -> dict | None:
+        from ..results import MonteCarloResult
+
+        path = self.root / "cells" / f"{cell}.result.npz"
+        if f"{cell}.result.npz" not in (self.cells[cell].get("files") or {}) or not path.is_file():
+            return None
+        res = MonteCarloResult.load(path)
+        every = windows(self)
+        masks = {w: every[w] for w in self.error_windows(cell) if w in every}
+        traj, _ = self.trajectory()
+        attitude = None if traj is None else navigation_errors.reference_attitude(traj, res.times)
+        diverged = np.isfinite(a["diverged_at"]) if "diverged_at" in a else None
+        return navigation_errors.study_arrays(res, masks, attitude=attitude, diverged=diverged)
+
+
+def _rebuild_trajectory(study: dict):
+    from ..scenario import build_scenario
+
+    try:
+        sc = build_scenario(study["config"], study["source"])
+    except (TorchinsError, OSError, KeyError) as e:
+        return None, f"the reference trajectory could not be rebuilt ({e})"
+    if sc.digest != study.get("digest"):
+        return None, "the study's data files changed since it ran, so its reference trajectory is not rebuilt"
+    return sc.trajectory, ""
 
 
 def load_study(out) -> StudyData:
@@ -325,13 +381,14 @@ def headline(data: StudyData) -> list[str]:
     lines = []
     for a, b in data.pairs:
         parts = []
-        for q, key in (("position", "win_position"), ("orientation", "win_orientation")):
+        for q, key in (("position error (mean abs. over runs and N, E, D)", "win_position"),
+                       ("orientation error (mean abs. over runs and body axes)", "win_orientation")):
             rows = [r for r in ratio_estimates(data, a, b, key) if r.get(w)]
             if not rows:
                 continue
             r = max(rows, key=lambda r: spread(r[w], 100.0)["median"])
             at = f" (worst at {data.study['axis']} = {_f(r['param'])})" if data.is_sweep and len(rows) > 1 else ""
-            parts.append(f"{q} error {_pct_text(r[w])}{at}: {_verdict(r[w], a, b)}")
+            parts.append(f"{q} {_pct_text(r[w])}{at}: {_verdict(r[w], a, b)}")
         if parts:
             lines.append(f"{a} / {b}: " + "; ".join(parts) + f" ({w} window).")
     return lines
@@ -344,13 +401,15 @@ def _conclusion_tables(doc: "Doc", data: StudyData):
     wins = [w for w in ("before", "outage", "after") if w in windows(data)]
     for a, b in data.pairs:
         pos, att = ratio_estimates(data, a, b), ratio_estimates(data, a, b, "win_orientation")
-        header = [label] + [f"pos. {w}" for w in wins] + [f"att. {w}" for w in wins]
+        header = [label] + [f"mean abs. pos. err. ratio, {w} [%]" for w in wins] + [
+            f"mean abs. att. err. ratio, {w} [%]" for w in wins]
         body = [[_f(rp["param"])] + [fmt_estimates(rp.get(w), 100) for w in wins]
                 + [fmt_estimates(ra.get(w), 100) for w in wins] for rp, ra in zip(pos, att)]
         doc.p(f"Mean error of {a} relative to {b} in % (100 = equal, above = {a} worse; position and orientation "
               "errors are mean absolute errors over the runs and the 3 axes, averaged over the window):")
         doc.table(header, body)
-    header = [label, "filter"] + [f"coverage err. {w} [pts]" for w in wins] + [f"pos. err. {w} [m]" for w in wins]
+    header = [label, "filter"] + [f"coverage err. {w} [pts]" for w in wins] + [
+        f"mean abs. pos. err. (N, E, D avg.) {w} [m]" for w in wins]
     body = []
     for f in data.filters:
         cov, err = coverage_estimates(data, f), error_estimates(data, f)
@@ -360,9 +419,155 @@ def _conclusion_tables(doc: "Doc", data: StudyData):
                             + [fmt_estimates(re_.get(w), None, ".3g") for w in wins])
     body.sort(key=lambda r: (float(r[0]) if r[0] not in ("-", "") else 0.0))
     doc.p(f"Coverage error of the {st['level']:.0%} ellipsoid (window-mean coverage minus {st['level']:.0%}; "
-          "negative = over-confident) and mean position error per filter:")
+          "negative = over-confident) and mean absolute position error (over runs, the N, E, D axes and the "
+          "window) per filter:")
     doc.table(header, body)
     doc.p(_interval_note(data))
+
+
+# ------------------------------------------------------------------------------------------------ navigation errors
+def summary_rows(data: StudyData) -> list[dict]:
+    """Tidy rows (`torchins.navigation_errors.COLUMNS`) of every finished cell with error arrays: one per
+    filter, instance, draw, window, quantity and statistic (angles in deg)."""
+    order = {f: k for k, f in enumerate(data.filters)}
+    rows = []
+    for c, m in sorted(data.cells.items(), key=lambda kv: (kv[1]["instance"], order.get(kv[1]["filter"], 0),
+                                                           kv[1].get("draw") or 0)):
+        e = data.error_arrays(c)
+        if e is not None:
+            rows += navigation_errors.rows_from_study_arrays(e, data.error_windows(c), filter=m["filter"],
+                                                             instance=m["instance"], draw=m.get("draw"))
+    return rows
+
+
+ERROR_COLUMNS = (("pos_horizontal", "rms", "horizontal RMS [m]"), ("pos_horizontal", "cep50", "CEP50 [m]"),
+                 ("pos_horizontal", "cep95", "CEP95 [m]"), ("pos_vertical", "rms", "vertical RMS [m]"),
+                 ("pos_vertical", "p95", "vertical 95% [m]"), ("vel_horizontal", "rms", "horiz. velocity RMS [m/s]"),
+                 ("att_roll", "rms", "roll RMS [deg]"), ("att_pitch", "rms", "pitch RMS [deg]"),
+                 ("att_yaw", "rms", "yaw RMS [deg]"), ("att_3d", "rms", "attitude angle RMS [deg]"))
+
+
+def _headline_window(data: StudyData) -> str | None:
+    wins = list(windows(data))
+    return None if not wins else ("outage" if "outage" in wins else wins[0])
+
+
+def _error_table(doc: Doc, data: StudyData, rows: list[dict]):
+    """The errors engineers read, first calibration draw: per filter (and instance) and window (the headline
+    window only in a sweep), with 95% Monte-Carlo intervals."""
+    first = [r for r in rows if (r["draw"] or 0) == 0]
+    if not first:
+        return
+    wins = [w for w in WINDOW_ORDER if any(r["window"] == w for r in first)]
+    if data.is_sweep:
+        wins = [w for w in wins if w == _headline_window(data)] or wins[:1]
+    index = {(r["instance"], r["filter"], r["window"], r["quantity"], r["statistic"]): r for r in first}
+    cols = [c for c in ERROR_COLUMNS if any(k[3:] == c[:2] for k in index)]
+    label = [_axis_label(data.study)] if data.is_sweep else []
+    header = label + ["filter", "window"] + [c[2] for c in cols]
+    body = []
+    for i in data.instances:
+        for f in data.filters:
+            for w in wins:
+                got = [index.get((i, f, w, q, s)) for q, s, _ in cols]
+                if any(got):
+                    body.append(([_f(data.param(i))] if data.is_sweep else []) + [f, w] + [
+                        "-" if r is None else fmt_estimates([Estimate(r["value"], r["lo"], r["hi"])], None, ".3g")
+                        for r in got])
+    doc.p("Navigation errors (estimate minus truth; positions in NED): RMS over the runs and the window's epochs; "
+          "CEP50 / CEP95 and the vertical 95% are percentiles over the runs of each run's RMS over the window; "
+          "roll, pitch, yaw: ZYX Euler angles of the estimated attitude minus the reference's; attitude angle: "
+          "|Log(R_hat^T R)|. 95% Monte-Carlo intervals in brackets (delta method for RMS, order statistics for "
+          "percentiles; 'inf': too few runs to bound a percentile). summary.csv holds every window, draw, "
+          "quantity (N, E, D, velocity, body axes) and statistic (mean, RMS, p50, p95).")
+    doc.table(header, body)
+
+
+def _shown_instances(data: StudyData) -> list[int]:
+    inst = data.instances
+    if len(inst) <= MAX_ROWS:
+        return inst
+    return [inst[int(round(k))] for k in np.linspace(0, len(inst) - 1, MAX_ROWS)]
+
+
+def _instance_label(data: StudyData, i: int) -> str:
+    return f"{data.study['axis']} = {_f(data.param(i))}" if data.is_sweep else f"instance {i}"
+
+
+def _error_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
+    """Plan view, predicted sigma envelope vs actual RMS, and error versus time per instance."""
+    st = data.study
+    outages = [tuple(o) for o in st.get("outages") or []]
+    traj, why = data.trajectory()
+    if traj is not None:
+        plots.plan_view_figure(traj.t.numpy(), traj.p.numpy(), outages, path=figdir / "plan_view.png",
+                               title=f"{st['name']}: reference trajectory {traj.name} (plan view)")
+        doc.fig(figdir / "plan_view.png", "Plan view of the reference trajectory (east against north, equal "
+                "scales), the parts flown in GNSS outages in red.")
+    else:
+        doc.p(f"No plan view: {why}.")
+    shown = _shown_instances(data)
+    rows, envelope = {}, {}
+    ends = {shown[0], shown[-1]}
+    for i in shown:
+        per = {}
+        for f in data.filters:
+            c = data.cell(i, f)
+            e = None if c is None else data.error_arrays(c)
+            if e is None:
+                continue
+            names = [str(q) for q in e["err_quantities"]]
+            per[f] = {q: (e["err_epoch_rms"][names.index(q)], e["err_epoch_p95"][names.index(q)])
+                      for q, _, _ in plots.ERROR_PANELS}
+            if i in ends:
+                k = [names.index(q) for q in ("pos_north", "pos_east", "pos_down", "att_x", "att_y", "att_z")]
+                label = f if not data.is_sweep else f"{_instance_label(data, i)}\n{f}"
+                envelope[label] = (e["err_epoch_rms"][k].T, np.sqrt(np.clip(e["predicted_var"], 0, None)))
+        if per:
+            rows[_instance_label(data, i)] = per
+    if not rows:
+        doc.p("No navigation-error figures: the cells hold neither error arrays nor full results "
+              "(outputs.runs: true keeps them).")
+        return
+    t = data.times()
+    plots.sigma_envelope_figure(t, envelope, outages, path=figdir / "sigma_envelope.png", title=st["name"])
+    doc.fig(figdir / "sigma_envelope.png", "The filter's predicted 1-sigma and 3-sigma envelope (square root of "
+            "its variance averaged over the runs) against the actual RMS error over the runs, per axis: position "
+            "north, east, down and orientation about the body x, y, z axes (the components of Log(R_hat^T R)). "
+            "An RMS above the 1-sigma line means the filter is over-confident on that axis"
+            + ("; first and last instance of the sweep." if data.is_sweep else "."))
+    n = len(data.instances)
+    more = f" ({len(shown)} of {n} instances, evenly spread)" if len(shown) < n else ""
+    plots.errors_vs_time_figure(t, rows, outages, path=figdir / "errors_vs_time.png",
+                                title=f"{st['name']}: navigation error versus time, {st['n_runs']} runs")
+    doc.fig(figdir / "errors_vs_time.png", "Horizontal and vertical position error and attitude error angle "
+            "versus time per instance" + more + ": RMS over the runs (solid) and 95th percentile (dashed), one "
+            "colour per filter (first calibration draw).")
+
+
+def conclusion(data: StudyData, rows: list[dict]) -> str | None:
+    """The report's one-line conclusion: the compared pairs' error ratios (`headline`), else each filter's
+    horizontal RMS error and CEP95 in the headline window, else its mean position error there."""
+    lines = headline(data)
+    if lines:
+        return " ".join(lines)
+    w = _headline_window(data)
+    if w is None:
+        return None
+    i = data.instances[0]
+    parts = []
+    for f in data.filters:
+        got = {r["statistic"]: r for r in rows if (r["instance"], r["filter"], r["window"], r["quantity"]) ==
+               (i, f, w, "pos_horizontal") and (r["draw"] or 0) == 0}
+        if "rms" in got:
+            rms, cep = got["rms"], got["cep95"]
+            parts.append(f"{f}: horizontal RMS error {rms['value']:.3g} m ({rms['lo']:.3g} to {rms['hi']:.3g}), "
+                         f"CEP95 {cep['value']:.3g} m")
+        elif data.cell(i, f):
+            parts.append(f"{f}: mean |position error| over N, E, D "
+                         f"{_f(cell_stats(data, data.cell(i, f)).get(f'pos_{w}'))} m")
+    where = f" of {_instance_label(data, i)}" if len(data.instances) > 1 else ""
+    return "; ".join(parts) + f" ({w} window{where}, 95% Monte-Carlo intervals)." if parts else None
 
 
 # ------------------------------------------------------------------------------------------------ document
@@ -436,6 +641,10 @@ def report(out) -> str:
     st = data.study
     doc = Doc()
     doc.h(1, f"{st['name']}: study report")
+    rows = summary_rows(data) if data.cells else []
+    line = conclusion(data, rows) if data.cells else None
+    if line:
+        doc.p(f"**Conclusion.** {line}")
     traj = st["trajectory"]
     n_cells = len(st.get("cells", {}))
     outs = ", ".join(f"[{a:g}, {b:g})" for a, b in st.get("outages") or []) or "none"
@@ -452,9 +661,7 @@ def report(out) -> str:
         doc.p("No finished cell yet.")
         if data.failed:
             doc.table(["cell", "error"], [[c, e] for c, e in data.failed.items()])
-        return _write(doc, root, st["name"])
-    for line in headline(data):
-        doc.p(f"**Conclusion.** {line}")
+        return _write(doc, root, st["name"], rows)
     walls = [m["wall_s"]["total"] for m in data.cells.values()]
     rates = [m.get("replicate_steps_per_s", math.nan) for m in data.cells.values()]
     doc.p(f"Cell wall time: {sum(walls):.1f} s in total ({np.mean(walls):.1f} s per cell), Monte-Carlo throughput "
@@ -463,6 +670,9 @@ def report(out) -> str:
         _sweep(doc, data, figdir, plots)
     else:
         _single(doc, data, figdir, plots)
+    doc.h(2, "Navigation errors")
+    _error_table(doc, data, rows)
+    _error_figures(doc, data, figdir, plots)
     warn = [[c, w] for c, m in data.cells.items() for w in ((m.get("calibration") or {}).get("warnings") or [])]
     if warn:
         doc.h(2, "Calibration warnings")
@@ -474,10 +684,11 @@ def report(out) -> str:
     if data.failed:
         doc.h(2, "Failed cells")
         doc.table(["cell", "error"], [[c, e] for c, e in data.failed.items()])
-    return _write(doc, root, st["name"])
+    return _write(doc, root, st["name"], rows)
 
 
-def _write(doc: Doc, root: pathlib.Path, name: str) -> str:
+def _write(doc: Doc, root: pathlib.Path, name: str, rows: list[dict]) -> str:
+    navigation_errors.write_csv(rows, root / "summary.csv")
     text = doc.markdown(root)
     write_text(root / "report.md", text)
     write_text(root / "report.html", doc.html(f"{name}: study report"))
@@ -514,11 +725,12 @@ def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
         rp = relative(data, a, b, "position_mean") * 100
         ro = relative(data, a, b, "orientation_mean") * 100
         norm = plots.ratio_norm([rp, ro])
-        plots.heatmaps(t, params, {"mean position error": rp, "mean orientation error": ro},
+        plots.heatmaps(t, params, {plots.POSITION_MEAN: rp, plots.ORIENTATION_MEAN: ro},
                        f"error of {a} relative to {b} [%]", norm, _axis_label(st), outage=outage,
                        path=figdir / "relative_error.png",
                        title=f"{st['name']}: {a} / {b} mean error ({st['n_runs']} runs)")
-        doc.fig(figdir / "relative_error.png", f"Mean position and orientation error of {a} relative to {b} "
+        doc.fig(figdir / "relative_error.png", f"Mean absolute position error (over the runs and the N, E, D "
+                f"axes) and orientation error (over the body axes) of {a} relative to {b} "
                 "(100% = equal; above = worse), over time from the outage start (dashed lines: outage) and the "
                 "instance parameter, as in the paper's Figs. 5, 6 and 10"
                 + (" (first calibration draw; the tables give every draw)." if st.get("repeats", 1) > 1 else "."))
@@ -542,7 +754,8 @@ def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
 
     doc.h(2, "Tables")
     _conclusion_tables(doc, data)
-    header = [_axis_label(st), "filter", "pos. err. before / outage [m]", "att. err. before / outage [deg]",
+    header = [_axis_label(st), "filter", "mean abs. pos. err. (N, E, D avg.) before / outage [m]",
+              "mean abs. att. err. (body axes avg.) before / outage [deg]",
               "NEES in bounds", "filter gyro model (x axis)"]
     body = []
     for i in inst:
@@ -580,7 +793,8 @@ def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
     doc.h(2, "Figures")
     plots.navigation_figure(sums, outages=[tuple(o) for o in st.get("outages") or []], path=figdir / "navigation.png",
                             level=level, alpha=alpha, title=f"{st['name']}: {st['n_runs']} runs")
-    doc.fig(figdir / "navigation.png", "Mean position and orientation error, average NEES with its "
+    doc.fig(figdir / "navigation.png", "Mean absolute position error (over the runs and the N, E, D axes) and "
+            "orientation error (over the body axes), average NEES with its "
             f"{100 * (1 - alpha):.0f}% bounds, and coverage of the {level:.0%} ellipsoid with its Monte-Carlo band.")
     comp = st.get("compare")
     if comp and all(c in sums for c in comp):
@@ -590,7 +804,7 @@ def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
         plots.relative_error_figure(sa["t_rel"], *ratios, f"{a} / {b}",
                                     outage=data.outage, path=figdir / "relative_error.png",
                                     title=f"{st['name']}: error of {a} relative to {b}")
-        doc.fig(figdir / "relative_error.png", f"Position and orientation error of {a} relative to {b} "
+        doc.fig(figdir / "relative_error.png", f"Mean absolute position and orientation error of {a} relative to {b} "
                 "(100% = equal), orientation also per body axis, as in the paper's Fig. 13.")
     fitted = [f for f in filters if st["filters"][f] in ("gmwm", "avlr")]
     if fitted:
@@ -604,7 +818,8 @@ def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
         doc.fig(figdir / "calibration_wv.png", "Haar wavelet variance of the calibration recording (red, "
                 "95% interval shaded) and of the fitted models, per channel, as in the paper's Fig. 12.")
     doc.h(2, "Summary")
-    header = ["filter", "pos. err. before / outage [m]", "att. err. before / outage [deg]", "NEES in bounds (above)",
+    header = ["filter", "mean abs. pos. err. (N, E, D avg.) before / outage [m]",
+              "mean abs. att. err. (body axes avg.) before / outage [deg]", "NEES in bounds (above)",
               f"{level:.0%} coverage in band"]
     body = []
     for f, s in ((f, cell_stats(data, data.cell(i, f))) for f in sums):
