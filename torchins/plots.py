@@ -141,9 +141,10 @@ def heatmaps(t: np.ndarray, params: np.ndarray, panels: Mapping[str, np.ndarray]
         if outage is not None:
             for x in outage:
                 ax.axvline(x, color="k", ls="--", lw=0.8)
-        ax.set_title(label)
+        ax.set_title(label, fontsize=10)
         ax.set_xlabel("time from outage start [s]" if outage is not None else "time [s]")
     axes[0][0].set_ylabel(ylabel)
+    fig.subplots_adjust(top=0.84 if title else 0.92, bottom=0.22 if note else 0.13, left=0.06, right=0.99)
     cb = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.95, pad=0.02)
     cb.set_label(cbar_label)
     if isinstance(norm, colors.LogNorm):
@@ -154,7 +155,7 @@ def heatmaps(t: np.ndarray, params: np.ndarray, panels: Mapping[str, np.ndarray]
     if title:
         fig.suptitle(title)
     if note:
-        fig.text(0.01, 0.015, note, fontsize=10, color="0.15")
+        fig.text(0.01, 0.02, note, fontsize=10, color="0.15")
     return _save(fig, path)
 
 
@@ -342,7 +343,7 @@ def sigma_envelope_figure(t: np.ndarray, curves: Mapping[str, tuple[np.ndarray, 
     axes[0][0].legend(fontsize=7, loc="upper left")
     fig.suptitle((title + ": " if title else "") + "predicted sigma envelope vs actual RMS error "
                  "(RMS inside the 1-sigma band: consistent; above: over-confident)", fontsize=11)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / (2.9 * k + 0.9)))
     return _save(fig, path)
 
 
@@ -385,7 +386,8 @@ def errors_vs_time_figure(t: np.ndarray, rows: Mapping[str, Mapping[str, Mapping
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=9, frameon=False)
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.tight_layout(rect=(0, 0.45 / (2.7 * k + 1.0), 1, 1))
+    h = 2.7 * k + 1.0
+    fig.tight_layout(rect=(0, 0.45 / h, 1, 1 - (0.4 / h if title else 0)))
     return _save(fig, path)
 
 

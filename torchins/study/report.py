@@ -33,7 +33,7 @@ from ..files import write_text
 from .integrity import usable_cell
 from .store import Store
 from .uncertainty import WINDOWS as WINDOW_ORDER
-from .uncertainty import Estimate, mean_interval, ratio_interval, window_masks
+from .uncertainty import mean_interval, ratio_interval, window_masks
 
 DEG = 180.0 / math.pi
 CHANNELS = ("gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z")
@@ -472,8 +472,7 @@ def _error_table(doc: Doc, data: StudyData, rows: list[dict]):
                 got = [index.get((i, f, w, q, s)) for q, s, _ in cols]
                 if any(got):
                     body.append(([_f(data.param(i))] if data.is_sweep else []) + [f, w] + [
-                        "-" if r is None else fmt_estimates([Estimate(r["value"], r["lo"], r["hi"])], None, ".3g")
-                        for r in got])
+                        "-" if r is None else f"{r['value']:.3g} ({r['lo']:.3g} to {r['hi']:.3g})" for r in got])
     doc.p("Navigation errors (estimate minus truth; positions in NED): RMS over the runs and the window's epochs; "
           "CEP50 / CEP95 and the vertical 95% are percentiles over the runs of each run's RMS over the window; "
           "roll, pitch, yaw: ZYX Euler angles of the estimated attitude minus the reference's; attitude angle: "
@@ -508,7 +507,7 @@ def _error_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
         doc.p(f"No plan view: {why}.")
     shown = _shown_instances(data)
     rows, envelope = {}, {}
-    ends = {shown[0], shown[-1]}
+    envelope_of = shown[-1]  # in a sweep, the last instance: one row per filter stays readable
     for i in shown:
         per = {}
         for f in data.filters:
@@ -519,9 +518,9 @@ def _error_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
             names = [str(q) for q in e["err_quantities"]]
             per[f] = {q: (e["err_epoch_rms"][names.index(q)], e["err_epoch_p95"][names.index(q)])
                       for q, _, _ in plots.ERROR_PANELS}
-            if i in ends:
+            if i == envelope_of:
                 k = [names.index(q) for q in ("pos_north", "pos_east", "pos_down", "att_x", "att_y", "att_z")]
-                label = f if not data.is_sweep else f"{_instance_label(data, i)}\n{f}"
+                label = f if not data.is_sweep else f"{f}\n{_instance_label(data, i)}"
                 envelope[label] = (e["err_epoch_rms"][k].T, np.sqrt(np.clip(e["predicted_var"], 0, None)))
         if per:
             rows[_instance_label(data, i)] = per
@@ -535,7 +534,7 @@ def _error_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
             "its variance averaged over the runs) against the actual RMS error over the runs, per axis: position "
             "north, east, down and orientation about the body x, y, z axes (the components of Log(R_hat^T R)). "
             "An RMS above the 1-sigma line means the filter is over-confident on that axis"
-            + ("; first and last instance of the sweep." if data.is_sweep else "."))
+            + (f"; {_instance_label(data, envelope_of)}, the sweep's last instance." if data.is_sweep else "."))
     n = len(data.instances)
     more = f" ({len(shown)} of {n} instances, evenly spread)" if len(shown) < n else ""
     plots.errors_vs_time_figure(t, rows, outages, path=figdir / "errors_vs_time.png",
