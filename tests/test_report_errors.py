@@ -105,3 +105,41 @@ def test_one_filter_concludes_with_its_horizontal_errors(tmp_path):
     assert line == (f"**Conclusion.** true: horizontal RMS error {float(rms['value']):.3g} m ({float(rms['lo']):.3g} "
                     f"to {float(rms['hi']):.3g}), CEP95 {float(cep['value']):.3g} m (outage window, 95% Monte-Carlo "
                     "intervals).")
+
+
+def test_stored_error_arrays_give_the_report_of_full_results(study, tmp_path, monkeypatch):
+    """A cell storing `navigation_errors.study_arrays` (as the cell runner can) reports as one keeping its full
+    result."""
+    import yaml
+
+    from torchins.study import pipeline
+    from torchins.study.uncertainty import window_masks
+
+    real = pipeline.run_cell
+
+    def with_errors(sc, instance, name, progress=None, draw=None):
+        arrays, meta, res = real(sc, instance, name, progress, draw)
+        masks = window_masks(res.times.numpy(), [(o.start, o.end) for o in sc.gnss.outages], **sc.outputs["windows"])
+        diverged = np.isfinite(arrays["diverged_at"])
+        arrays.update(ne.study_arrays(res, masks, attitude=ne.reference_attitude(sc.trajectory, res.times),
+                                      diverged=diverged))
+        return arrays, meta, res
+
+    monkeypatch.setattr(pipeline, "run_cell", with_errors)
+    cfg = tmp_path / "errs.yaml"
+    cfg.write_text(yaml.safe_dump(dict(SINGLE, outputs=dict(SINGLE["outputs"], runs=False))))
+    out = tmp_path / "out"
+    run_study(load_scenario(cfg), out, progress=False)
+    report(out)
+    assert (out / "summary.csv").read_text() == (study[0] / "summary.csv").read_text()
+
+
+def test_write_figures_of_results_with_a_plan_view(study, tmp_path):
+    from torchins import generators, plots
+
+    out, _ = study
+    res = {f: MonteCarloResult.load(out / "cells" / f"{f}.result.npz") for f in ("true", "white")}
+    traj = generators.figure_eight(duration=12, freq=100)
+    paths = plots.write_figures(res, tmp_path / "figs", trajectory=traj, outages=[(5, 8)], title="errs")
+    assert [p.name for p in paths] == ["sigma_envelope.png", "errors_vs_time.png", "plan_view.png"]
+    assert all(p.stat().st_size > 20_000 for p in paths)

@@ -341,9 +341,10 @@ def sigma_envelope_figure(t: np.ndarray, curves: Mapping[str, tuple[np.ndarray, 
                 ax.set_xlabel("time [s]")
         axes[r][0].set_ylabel(label, fontsize=10)
     axes[0][0].legend(fontsize=7, loc="upper left")
+    h = 2.9 * k + 0.9
     fig.suptitle((title + ": " if title else "") + "predicted sigma envelope vs actual RMS error "
-                 "(RMS inside the 1-sigma band: consistent; above: over-confident)", fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / (2.9 * k + 0.9)))
+                 "(RMS inside the 1-sigma band: consistent; above: over-confident)", fontsize=11, y=1 - 0.1 / h)
+    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -384,10 +385,10 @@ def errors_vs_time_figure(t: np.ndarray, rows: Mapping[str, Mapping[str, Mapping
     if outages:
         handles.append(matplotlib.patches.Patch(color=OUTAGE_COLOR, label="GNSS outage"))
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=9, frameon=False)
-    if title:
-        fig.suptitle(title, fontsize=11)
     h = 2.7 * k + 1.0
-    fig.tight_layout(rect=(0, 0.45 / h, 1, 1 - (0.4 / h if title else 0)))
+    if title:
+        fig.suptitle(title, fontsize=11, y=1 - 0.1 / h)
+    fig.tight_layout(rect=(0, 0.35 / h, 1, 1))
     return _save(fig, path)
 
 
@@ -416,3 +417,34 @@ def plan_view_figure(t: np.ndarray, position: np.ndarray, outages: Sequence[tupl
     ax.set_title(title or "reference trajectory (plan view)")
     fig.tight_layout()
     return _save(fig, path)
+
+
+def write_figures(results, folder, trajectory=None, outages: Sequence[tuple[float, float]] = (),
+                  title: str | None = None) -> list[pathlib.Path]:
+    """Write the navigation-error figures of Monte-Carlo results into `folder` and return their paths:
+    sigma_envelope.png (`sigma_envelope_figure`, one row per result), errors_vs_time.png
+    (`errors_vs_time_figure`, the results as colours) and, given the reference `trajectory`, plan_view.png.
+
+    results: a `MonteCarloResult` or {label: MonteCarloResult} sharing their output epochs; outages:
+    [(start, end)] s."""
+    from .navigation_errors import study_arrays
+
+    results = results if isinstance(results, Mapping) else {"filter": results}
+    folder = pathlib.Path(folder)
+    env, per = {}, {}
+    for label, res in results.items():
+        a = study_arrays(res, {})
+        names = [str(q) for q in a["err_quantities"]]
+        k = [names.index(q) for q in ("pos_north", "pos_east", "pos_down", "att_x", "att_y", "att_z")]
+        env[label] = (a["err_epoch_rms"][k].T, np.sqrt(np.clip(a["predicted_var"], 0, None)))
+        per[label] = {q: (a["err_epoch_rms"][names.index(q)], a["err_epoch_p95"][names.index(q)])
+                      for q, _, _ in ERROR_PANELS}
+    t = next(iter(results.values())).times.numpy()
+    paths = [folder / "sigma_envelope.png", folder / "errors_vs_time.png"]
+    sigma_envelope_figure(t, env, outages, path=paths[0], title=title)
+    errors_vs_time_figure(t, {title or "": per}, outages, path=paths[1],
+                          title=(title + ": " if title else "") + "navigation error versus time")
+    if trajectory is not None:
+        paths.append(folder / "plan_view.png")
+        plan_view_figure(trajectory.t.numpy(), trajectory.p.numpy(), outages, path=paths[-1], title=title)
+    return paths
