@@ -93,13 +93,13 @@ def covariance_sqrt(P: np.ndarray) -> np.ndarray:
     return V * np.sqrt(np.clip(lam, 0.0, None))
 
 
-def _mul3(A: tuple, Y: tuple, acc: torch.Tensor | None = None) -> torch.Tensor:
+def _mul3(A: tuple, Y: tuple, acc: torch.Tensor | None = None, out: torch.Tensor | None = None) -> torch.Tensor:
     """acc + A Y for batch-last 3x3 matrices A and (3, m) blocks Y, given as columns `A = _cols(A)` (3 x (3, 1, B))
     and rows `Y = Y.unbind(0)` (3 x (m, B)); acc (3, m, B) or None. Three fused multiply-adds, each vectorised
-    along the batch."""
-    out = A[0] * Y[0] if acc is None else torch.addcmul(acc, A[0], Y[0])
-    out = torch.addcmul(out, A[1], Y[1])
-    return torch.addcmul(out, A[2], Y[2])
+    along the batch, written into `out` (3, m, B) when given (which may be acc itself)."""
+    r = torch.mul(A[0], Y[0], out=out) if acc is None else torch.addcmul(acc, A[0], Y[0], out=out)
+    r = torch.addcmul(r, A[1], Y[1], out=out)
+    return torch.addcmul(r, A[2], Y[2], out=out)
 
 
 def _cols(A: torch.Tensor) -> tuple:
@@ -201,7 +201,7 @@ class ErrorStateEKF:
         # being differentiated: its per-axis gradients do depend on R)
         self.isotropic_accel = bool((ss.white[3:] == ss.white[3]).all()) and not self.wa.requires_grad
         zeros3 = torch.zeros(3, dtype=dtype, device=device)
-        self.Qnn = torch.diag(torch.cat([zeros3, self.wa if self.isotropic_accel else zeros3, self.qg]))[:, :, None]
+        self.Qnn_diag = torch.cat([zeros3, self.wa if self.isotropic_accel else zeros3, self.qg])  # (9,)
         Fnn = torch.eye(NAV, dtype=dtype, device=device)
         Fnn[0:3, 3:6] = dt * torch.eye(3, dtype=dtype, device=device)
         self.Fnn_const = Fnn
@@ -247,17 +247,20 @@ class ErrorStateEKF:
         E = self.Cdt.expand(R.shape[0], 6, self.S)
         return torch.cat([torch.zeros_like(E[:, :3]), R @ E[:, 3:], E[:, :3]], 1)
 
-    def _rows(self, X: torch.Tensor, E: torch.Tensor | None, M, R, dRt) -> torch.Tensor:
+    def _rows(self, X: torch.Tensor, E: torch.Tensor | None, M, R, dRt, out: torch.Tensor | None = None):
         """Navigation rows of F applied to a batch-last block: Fnn X + Fns X_s (9, m, B) from X = its nav rows
         (9, m, B) and E = (-dt C) X_s (6, m, B) (None without sensor states); M = -dt R [f]x, R, dRt: the
-        columns (`_cols`) of those batch-last 3x3 matrices."""
+        columns (`_cols`) of those batch-last 3x3 matrices. Written into `out` (9, m, B) when given (not
+        aliasing X or E), else into a new tensor."""
         Xp, Xv = X[0:3], X[3:6]
         Xt = X[6:9].unbind(0)
-        rows_v = _mul3(M, Xt, Xv)
+        o = (None,) * 3 if out is None else (out[0:3], out[3:6], out[6:9])
+        rows_p = torch.add(Xp, Xv, alpha=self.dt, out=o[0])
+        rows_v = _mul3(M, Xt, Xv, out=o[1])
         if E is not None:
-            rows_v = _mul3(R, E[3:].unbind(0), rows_v)
-        rows_t = _mul3(dRt, Xt, None if E is None else E[:3])
-        return torch.cat([torch.add(Xp, Xv, alpha=self.dt), rows_v, rows_t], 0)
+            rows_v = _mul3(R, E[3:].unbind(0), rows_v, out=o[1])
+        rows_t = _mul3(dRt, Xt, None if E is None else E[:3], out=o[2])
+        return torch.cat([rows_p, rows_v, rows_t], 0) if out is None else out
 
     def _sens(self, X: torch.Tensor) -> torch.Tensor:
         """(-dt C) X^T (6, m, B) for a batch-last X (m, S, B): one batched GEMM."""
@@ -269,32 +272,35 @@ class ErrorStateEKF:
         return x + self.ss.drift if self.ss.has_drift else x
 
     def _mechanize(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> tuple:
-        """Corrected specific force f (B, 3) m/s^2 and the nominal p, v, R one IMU sample later."""
-        from .imu import mechanize_step
-
+        """Corrected specific force f (B, 3) m/s^2, the attitude increment Exp(w dt) (B, 3, 3) and the nominal
+        p, v, R one IMU sample later (the operations of `torchins.imu.mechanize_step`)."""
         w, f = self.corrected(st, gyro, accel)
-        return (f, *mechanize_step(st.p, st.v, st.R, w, f, self.dt, self.g))
+        E = so3.exp(w * self.dt)
+        a = (st.R @ f[:, :, None])[:, :, 0]
+        a = torch.cat((a[:, :2], a[:, 2:] + self.g), 1)
+        return f, E, st.p + st.v * self.dt, st.v + a * self.dt, st.R @ E
 
     def propagate_nominal(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
         """The nominal state of `propagate` (p, v, R, x) one IMU sample later; the covariance fields are kept."""
-        _, p1, v1, R1 = self._mechanize(st, gyro, accel)
+        _, _, p1, v1, R1 = self._mechanize(st, gyro, accel)
         return st._replace(p=p1, v=v1, R=R1, x=self._sensor_step(st.x))
 
     def propagate(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
         """One IMU sample: measured gyro (B, 3) rad/s and accel (B, 3) m/s^2 take epoch k to k + 1."""
-        f, p1, v1, R1 = self._mechanize(st, gyro, accel)
-        Rl, R1l = _batch_last(st.R), _batch_last(R1)  # (3, 3, B)
-        dRt = _cols(_mul3(_cols(R1l.permute(1, 0, 2)), Rl.unbind(0)))  # R1^T R = Exp(w dt)^T, the increment applied
+        f, E, p1, v1, R1 = self._mechanize(st, gyro, accel)
+        Rl, El = _batch_last(st.R), _batch_last(E)  # (3, 3, B)
+        dRt = El[:, :, None].unbind(0)  # columns of Exp(w dt)^T: the rows of Exp(w dt)
         # -dt R [f]x, row by row: r_i^T [f]x = (r_i x f)^T
         M = _cols(torch.linalg.cross(Rl, _batch_last(f)[None].expand_as(Rl), dim=1).mul_(-self.dt))
         Rc = _cols(Rl)
-        Q = self.Qnn
-        if not self.isotropic_accel:
-            Qvv = _mul3(Rc, (self.wa[:, None, None] * Rl.permute(1, 0, 2)).unbind(0))
-            Q = Q + torch.nn.functional.pad(Qvv, (0, 0, 3, 3, 3, 3))
-        if not self.S:
+        B, S = Rl.shape[-1], self.S
+        # without gradients every block is written in place into the new covariance (no concatenation)
+        fill = not (torch.is_grad_enabled() and any(t.requires_grad for t in (*st, gyro, accel, self.phi, self.Cdt,
+                                                                               self.wa, self.qg, self.ss.q)))
+        if not S:
             G = self._rows(st.Pn, None, M, Rc, dRt)
-            return st._replace(p=p1, v=v1, R=R1, Pn=self._rows(G.permute(1, 0, 2), None, M, Rc, dRt) + Q)
+            Pn1 = self._rows(G.permute(1, 0, 2), None, M, Rc, dRt, out=torch.empty_like(G) if fill else None)
+            return st._replace(p=p1, v=v1, R=R1, Pn=self._add_noise(Pn1, Rl, B))
         # F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
         #   G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
         #   Pnn' = G1 Fnn^T + G2 Fns^T + Qnn = (Fnn G1^T + Fns G2^T)^T,  Pns' = G2 Phi + Qns,
@@ -303,22 +309,38 @@ class ErrorStateEKF:
         # and the rotation of the accelerometer part. Pnn' is taken untransposed (it is symmetric; rounding
         # asymmetry is removed at updates and outputs).
         d = st.decay
-        S = self.S
         E_sn = self._sens(st.Pn[:, NAV:])  # (-dt C) Psn
         # (-dt C) Pss with Pss = D Pss_ref D + diag(qacc)
         E_ss = torch.matmul(self.Cdt * d, st.Pss_ref.reshape(S, -1)).reshape(6, S, -1)
-        E_ss = torch.addcmul((self.Cdt * st.qacc)[:, :, None], E_ss, d[:, None])
-        G = self._rows(st.Pn, torch.cat([E_sn, E_ss], 1), M, Rc, dRt)  # (9, n, B)
+        E_ss = torch.addcmul((self.Cdt * st.qacc)[:, :, None], E_ss, d[:, None], out=E_ss if fill else None)
+        if fill:
+            G = torch.empty_like(st.Pn)
+            self._rows(st.Pn[:, :NAV], E_sn, M, Rc, dRt, out=G[:, :NAV])
+            self._rows(st.Pn[:, NAV:], E_ss, M, Rc, dRt, out=G[:, NAV:])
+        else:
+            G = self._rows(st.Pn, torch.cat([E_sn, E_ss], 1), M, Rc, dRt)  # (9, n, B)
         G2 = G[:, NAV:]
-        Pn1 = torch.cat([self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt) + Q,
-                         G2 * self.phi[:, None]], 1)
-        if self.Qns_g is not None:
-            B = Rl.shape[-1]
-            Qns = torch.cat([torch.zeros_like(self.Qns_g).expand(3, S, B),
-                             _mul3(Rc, self.Qns_a.expand(3, S, B).unbind(0)), self.Qns_g.expand(3, S, B)], 0)
-            Pn1 = Pn1 + torch.nn.functional.pad(Qns, (0, 0, NAV, 0))
+        if fill:
+            Pn1 = torch.empty_like(G)
+            self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt, out=Pn1[:, :NAV])
+            torch.mul(G2, self.phi[:, None], out=Pn1[:, NAV:])
+        else:
+            Pn1 = torch.cat([self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt),
+                             G2 * self.phi[:, None]], 1)
+        Pn1 = self._add_noise(Pn1, Rl, B)
         return FilterState(p1, v1, R1, self._sensor_step(st.x), Pn1, st.Pss_ref, d * self.phi,
                            st.qacc * self.phi2 + self.ss.q)
+
+    def _add_noise(self, Pn: torch.Tensor, Rl: torch.Tensor, B: int) -> torch.Tensor:
+        """The process noise of the navigation rows added in place to the new Pn (9, n, B) (a fresh tensor):
+        dt^2 R diag(white_a) R^T on dv, dt^2 white_g on dtheta, and the cross-covariances of QN states."""
+        Pn.diagonal(0, 0, 1).add_(self.Qnn_diag)  # (B, 9) view of the diagonal
+        if not self.isotropic_accel:
+            Pn[3:6, 3:6] += _mul3(_cols(Rl), (self.wa[:, None, None] * Rl.permute(1, 0, 2)).unbind(0))
+        if self.Qns_g is not None:
+            Pn[3:6, NAV:] += _mul3(_cols(Rl), self.Qns_a.expand(3, self.S, B).unbind(0))
+            Pn[6:9, NAV:] += self.Qns_g
+        return Pn
 
     # ---------------------------------------------------------------------------------------------------
     def measurement_matrix(self, rows: Sequence[str]) -> torch.Tensor:
