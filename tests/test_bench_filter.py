@@ -179,7 +179,8 @@ def _filter_problem(states: int, B: int, duration: float):
 
 
 def _run_filter(kind: str, ss, gyro, accel, fix_epochs, fixes, start):
-    """The loop: every IMU sample propagates, every fix updates; returns (final state, full covariance)."""
+    """The loop: the IMU samples up to each fix propagate (`ErrorStateEKF.propagate_many`: batched over time for
+    small batches), every fix updates; returns (final state, full covariance)."""
     ekf = (ErrorStateEKF if kind == "torch" else DenseEKF)(ss, 0.01, GRAVITY)
     B = gyro.shape[1]
     P0 = torch.block_diag(torch.from_numpy(InitialError().covariance()), torch.diag(ss.p0))
@@ -190,12 +191,16 @@ def _run_filter(kind: str, ss, gyro, accel, fix_epochs, fixes, start):
         st = make_state(*start, ss.x0.expand(B, ss.n), P0.expand(B, -1, -1))
     else:
         st = ekf.start(*start, P0.expand(B, -1, -1))
-    fix_at = {k: j for j, k in enumerate(fix_epochs)}
-    for k in range(gyro.shape[0]):
-        st = ekf.propagate(st, gyro[k], accel[k])
-        j = fix_at.get(k + 1)
-        if j is not None:
+    k0 = 0
+    for j, k in enumerate([*fix_epochs, gyro.shape[0]]):  # IMU samples k0 .. k - 1 take epoch k0 to epoch k
+        if kind == "torch":
+            st = ekf.propagate_many(st, gyro[k0:k], accel[k0:k])
+        else:
+            for i in range(k0, k):
+                st = ekf.propagate(st, gyro[i], accel[i])
+        if j < len(fix_epochs):
             st = ekf.update(st, fixes[j], H, Rm, ROWS) if kind == "torch" else ekf.update(st, fixes[j], H, Rm)
+        k0 = k
     return st, st.covariance() if kind == "torch" else st[4]
 
 

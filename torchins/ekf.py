@@ -37,6 +37,10 @@ from .errors import bad_input, from_fields
 from .statespace import StateSpace
 
 NAV = 9  # dp, dv, dtheta
+SPAN_MAX_BATCH = 16
+"""`ErrorStateEKF.propagate_many` batches samples over time (`propagate_span`) up to this many replicates."""
+SPAN_ELEMENTS = 1 << 21
+"""Elements of one dense (T, B, n, n) tensor of `propagate_span` in `propagate_many` (16 MiB in float64)."""
 # rows of the error state measured by each GNSS/baro component, and the sign of h(x) in that state
 _MEAS_ROWS = {"pn": (0, 1.0), "pe": (1, 1.0), "pd": (2, 1.0), "vn": (3, 1.0), "ve": (4, 1.0), "vd": (5, 1.0),
               "alt": (2, -1.0)}
@@ -205,6 +209,13 @@ class ErrorStateEKF:
         Fnn = torch.eye(NAV, dtype=dtype, device=device)
         Fnn[0:3, 3:6] = dt * torch.eye(3, dtype=dtype, device=device)
         self.Fnn_const = Fnn
+        # dense F and Q (n, n) without their attitude-dependent blocks, for `propagate_span`
+        self.F0 = torch.block_diag(Fnn, torch.diag(self.phi))
+        self.F0[6:9, NAV:] = self.Cdt[:3]
+        self.Q0 = torch.diag(torch.cat([self.Qnn_diag, ss.q]))
+        if ss.has_cross:
+            self.Q0[6:9, NAV:] = self.Qns_g[:, :, 0]
+            self.Q0[NAV:, 6:9] = self.Qns_g[:, :, 0].T
 
     def to(self, device) -> "ErrorStateEKF":
         """The same filter with its constants on `device`, copied without reading any value (so also onto the
@@ -341,6 +352,81 @@ class ErrorStateEKF:
             Pn[3:6, NAV:] += _mul3(_cols(Rl), self.Qns_a.expand(3, self.S, B).unbind(0))
             Pn[6:9, NAV:] += self.Qns_g
         return Pn
+
+    def propagate_many(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """T IMU samples, gyro (T, B, 3) rad/s and accel (T, B, 3) m/s^2, take epoch k to k + T: the filter of
+        T calls of `propagate`, by `propagate_span` in pieces of bounded memory for small batches (where the
+        cost of a step is the number of its operations), else sample by sample."""
+        T, B = gyro.shape[:2]
+        if B > SPAN_MAX_BATCH:
+            for k in range(T):
+                st = self.propagate(st, gyro[k], accel[k])
+            return st
+        step = max(1, SPAN_ELEMENTS // (B * self.n * self.n))
+        for k in range(0, T, step):
+            st = self.propagate_span(st, gyro[k : k + step], accel[k : k + step])
+        return st
+
+    def propagate_span(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """`propagate_many` in one piece, every operation batched over the T samples; the working memory is a few
+        dense (T, B, n, n) tensors.
+
+        Between two updates the nominal state depends only on the IMU samples: the sensor estimates decay in
+        closed form (x_k = phi^k x_0 + drift terms), the attitudes are prefix products of the increments
+        Exp(w_k dt) (a scan, log2 T batched products), velocity and position are cumulative sums. The
+        covariance follows from the composed transition: pairs (F, Q) of consecutive samples combine as
+        (F_b F_a, F_b Q_a F_b^T + Q_b) in a tree of log2 T levels, and P_T = F P_0 F^T + Q.
+        """
+        T = gyro.shape[0]
+        if T == 0:
+            return st
+        dt, S, n = self.dt, self.S, self.n
+        one = torch.ones(1, S, dtype=st.x.dtype, device=st.x.device)
+        pw = torch.cat([one, torch.cumprod(self.phi.expand(T, S), 0)])  # (T + 1, S): phi^0 .. phi^T
+        xs = st.x[None] * pw[:, None]  # (T + 1, B, S): sensor estimates at epochs 0 .. T
+        if self.ss.has_drift:
+            xs = xs + (torch.cat([0 * one, torch.cumsum(pw[:-1], 0)]) * self.ss.drift)[:, None]
+        if S:
+            e = xs[:T] @ self.CT  # (T, B, 6)
+            gyro, accel = gyro - e[..., :3], accel - e[..., 3:]
+        E = so3.exp(gyro * dt)  # (T, B, 3, 3)
+        X, d = E, 1
+        while d < T:  # inclusive prefix products X_k = E_0 .. E_k (Hillis-Steele scan)
+            X = torch.cat([X[:d], X[:-d] @ X[d:]])
+            d *= 2
+        R = st.R @ X  # (T, B, 3, 3): attitudes at epochs 1 .. T
+        Rk = torch.cat([st.R[None], R[:-1]])  # attitudes at epochs 0 .. T - 1
+        a = (Rk @ accel[..., None])[..., 0]
+        a = torch.cat((a[..., :2], a[..., 2:] + self.g), -1)
+        v = torch.cumsum(torch.cat([st.v[None], a * dt]), 0)  # (T + 1, B, 3)
+        p = torch.cumsum(torch.cat([st.p[None], v[:-1] * dt]), 0)
+        # dense transitions and process noise of the T samples, composed
+        F = self.F0.expand(*E.shape[:2], n, n).clone()  # (T, B, n, n)
+        F[..., 3:6, 6:9] = -dt * (Rk @ so3.hat(accel))
+        F[..., 6:9, 6:9] = E.mT
+        if S:
+            F[..., 3:6, NAV:] = Rk @ self.Cdt[3:]
+        if self.isotropic_accel and self.Qns_a is None:
+            Q = self.Q0.expand(T, 1, n, n)
+        else:
+            Q = self.Q0.expand(*E.shape[:2], n, n).clone()
+            if not self.isotropic_accel:
+                Q[..., 3:6, 3:6] = (Rk * self.wa) @ Rk.mT
+            if self.Qns_a is not None:
+                Q[..., 3:6, NAV:] = Rk @ self.Qns_a[:, :, 0]
+                Q[..., NAV:, 3:6] = Q[..., 3:6, NAV:].mT
+        while F.shape[0] > 1:
+            h = F.shape[0] // 2
+            Fb = F[1 : 2 * h : 2]
+            F1, Q1 = Fb @ F[0 : 2 * h : 2], Fb @ Q[0 : 2 * h : 2] @ Fb.mT + Q[1 : 2 * h : 2]
+            if F.shape[0] > 2 * h:  # the last sample waits for the next level
+                F1, Q1 = torch.cat([F1, F[-1:]]), torch.cat([Q1, Q[-1:].expand(1, *Q1.shape[1:])])
+            F, Q = F1, Q1
+        F, Q = F[0], Q[0]
+        Pn = F[:, :NAV] @ st.covariance() @ F.mT + Q[:, :NAV]  # (B, 9, n)
+        pw2 = pw * pw
+        return FilterState(p[-1], v[-1], R[-1], xs[-1], _batch_last(Pn), st.Pss_ref, st.decay * pw[-1],
+                           st.qacc * pw2[-1] + self.ss.q * pw2[:-1].sum(0))
 
     # ---------------------------------------------------------------------------------------------------
     def measurement_matrix(self, rows: Sequence[str]) -> torch.Tensor:
