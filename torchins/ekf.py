@@ -312,35 +312,39 @@ class ErrorStateEKF:
             G = self._rows(st.Pn, None, M, Rc, dRt)
             Pn1 = self._rows(G.permute(1, 0, 2), None, M, Rc, dRt, out=torch.empty_like(G) if fill else None)
             return st._replace(p=p1, v=v1, R=R1, Pn=self._add_noise(Pn1, Rl, B))
-        # F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
-        #   G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
-        #   Pnn' = G1 Fnn^T + G2 Fns^T + Qnn = (Fnn G1^T + Fns G2^T)^T,  Pns' = G2 Phi + Qns,
-        #   Pss' = Phi Pss Phi + diag(q).
-        # Fns is sparse (each sensor state drives one axis): its products go through E = -dt C X (a GEMM)
-        # and the rotation of the accelerometer part. Pnn' is taken untransposed (it is symmetric; rounding
-        # asymmetry is removed at updates and outputs).
         d = st.decay
-        E_sn = self._sens(st.Pn[:, NAV:])  # (-dt C) Psn
-        # (-dt C) Pss with Pss = D Pss_ref D + diag(qacc)
-        E_ss = torch.matmul(self.Cdt * d, st.Pss_ref.reshape(S, -1)).reshape(6, S, -1)
-        E_ss = torch.addcmul((self.Cdt * st.qacc)[:, :, None], E_ss, d[:, None], out=E_ss if fill else None)
-        if fill:
-            G = torch.empty_like(st.Pn)
-            self._rows(st.Pn[:, :NAV], E_sn, M, Rc, dRt, out=G[:, :NAV])
-            self._rows(st.Pn[:, NAV:], E_ss, M, Rc, dRt, out=G[:, NAV:])
-        else:
-            G = self._rows(st.Pn, torch.cat([E_sn, E_ss], 1), M, Rc, dRt)  # (9, n, B)
-        G2 = G[:, NAV:]
-        if fill:
-            Pn1 = torch.empty_like(G)
-            self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt, out=Pn1[:, :NAV])
-            torch.mul(G2, self.phi[:, None], out=Pn1[:, NAV:])
-        else:
-            Pn1 = torch.cat([self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt),
-                             G2 * self.phi[:, None]], 1)
+        Pn1 = self._cov_rows(st.Pn, st.Pss_ref, d, st.qacc, M, Rc, dRt, torch.empty_like(st.Pn) if fill else None)
         Pn1 = self._add_noise(Pn1, Rl, B)
         return FilterState(p1, v1, R1, self._sensor_step(st.x), Pn1, st.Pss_ref, d * self.phi,
                            st.qacc * self.phi2 + self.ss.q)
+
+    def _cov_rows(self, Pn, Pss_ref, d, qacc, M, Rc, dRt, out=None) -> torch.Tensor:
+        """Nav rows of F P F^T (9, n, B), into `out` when given, from the nav rows Pn (9, n, B) of P and its
+        sensor block D Pss_ref D + diag(qacc), with the columns of the Jacobian blocks (see `_rows`).
+
+        F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
+          G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
+          Pnn' = G1 Fnn^T + G2 Fns^T = (Fnn G1^T + Fns G2^T)^T,  Pns' = G2 Phi.
+        Fns is sparse (each sensor state drives one axis): its products go through E = -dt C X (a GEMM)
+        and the rotation of the accelerometer part. Pnn' is taken untransposed (it is symmetric; rounding
+        asymmetry is removed at updates and outputs)."""
+        E_sn = self._sens(Pn[:, NAV:])  # (-dt C) Psn
+        # (-dt C) Pss = ((-dt C) D Pss_ref) D + (-dt C) diag(qacc)
+        S = self.S
+        E_ss = torch.matmul(self.Cdt * d, Pss_ref.reshape(S, -1)).reshape(6, S, -1)
+        E_ss = torch.addcmul((self.Cdt * qacc)[:, :, None], E_ss, d[:, None])
+        if out is None:
+            G = self._rows(Pn, torch.cat([E_sn, E_ss], 1), M, Rc, dRt)  # (9, n, B)
+            G2 = G[:, NAV:]
+            return torch.cat([self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt),
+                              G2 * self.phi[:, None]], 1)
+        G = torch.empty_like(out)
+        self._rows(Pn[:, :NAV], E_sn, M, Rc, dRt, out=G[:, :NAV])
+        self._rows(Pn[:, NAV:], E_ss, M, Rc, dRt, out=G[:, NAV:])
+        G2 = G[:, NAV:]
+        self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt, out=out[:, :NAV])
+        torch.mul(G2, self.phi[:, None], out=out[:, NAV:])
+        return out
 
     def _add_noise(self, Pn: torch.Tensor, Rl: torch.Tensor, B: int) -> torch.Tensor:
         """The process noise of the navigation rows added in place to the new Pn (9, n, B) (a fresh tensor):
