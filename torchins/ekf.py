@@ -37,6 +37,10 @@ from .errors import bad_input, from_fields
 from .statespace import StateSpace
 
 NAV = 9  # dp, dv, dtheta
+SPAN_MAX_BATCH = 16
+"""`ErrorStateEKF.propagate_many` batches samples over time (`propagate_span`) up to this many replicates."""
+SPAN_ELEMENTS = 1 << 21
+"""Elements of one dense (T, B, n, n) tensor of `propagate_span` in `propagate_many` (16 MiB in float64)."""
 # rows of the error state measured by each GNSS/baro component, and the sign of h(x) in that state
 _MEAS_ROWS = {"pn": (0, 1.0), "pe": (1, 1.0), "pd": (2, 1.0), "vn": (3, 1.0), "ve": (4, 1.0), "vd": (5, 1.0),
               "alt": (2, -1.0)}
@@ -93,13 +97,13 @@ def covariance_sqrt(P: np.ndarray) -> np.ndarray:
     return V * np.sqrt(np.clip(lam, 0.0, None))
 
 
-def _mul3(A: tuple, Y: tuple, acc: torch.Tensor | None = None) -> torch.Tensor:
+def _mul3(A: tuple, Y: tuple, acc: torch.Tensor | None = None, out: torch.Tensor | None = None) -> torch.Tensor:
     """acc + A Y for batch-last 3x3 matrices A and (3, m) blocks Y, given as columns `A = _cols(A)` (3 x (3, 1, B))
     and rows `Y = Y.unbind(0)` (3 x (m, B)); acc (3, m, B) or None. Three fused multiply-adds, each vectorised
-    along the batch."""
-    out = A[0] * Y[0] if acc is None else torch.addcmul(acc, A[0], Y[0])
-    out = torch.addcmul(out, A[1], Y[1])
-    return torch.addcmul(out, A[2], Y[2])
+    along the batch, written into `out` (3, m, B) when given (which may be acc itself)."""
+    r = torch.mul(A[0], Y[0], out=out) if acc is None else torch.addcmul(acc, A[0], Y[0], out=out)
+    r = torch.addcmul(r, A[1], Y[1], out=out)
+    return torch.addcmul(r, A[2], Y[2], out=out)
 
 
 def _cols(A: torch.Tensor) -> tuple:
@@ -201,10 +205,17 @@ class ErrorStateEKF:
         # being differentiated: its per-axis gradients do depend on R)
         self.isotropic_accel = bool((ss.white[3:] == ss.white[3]).all()) and not self.wa.requires_grad
         zeros3 = torch.zeros(3, dtype=dtype, device=device)
-        self.Qnn = torch.diag(torch.cat([zeros3, self.wa if self.isotropic_accel else zeros3, self.qg]))[:, :, None]
+        self.Qnn_diag = torch.cat([zeros3, self.wa if self.isotropic_accel else zeros3, self.qg])  # (9,)
         Fnn = torch.eye(NAV, dtype=dtype, device=device)
         Fnn[0:3, 3:6] = dt * torch.eye(3, dtype=dtype, device=device)
         self.Fnn_const = Fnn
+        # dense F and Q (n, n) without their attitude-dependent blocks, for `propagate_span`
+        self.F0 = torch.block_diag(Fnn, torch.diag(self.phi))
+        self.F0[6:9, NAV:] = self.Cdt[:3]
+        self.Q0 = torch.diag(torch.cat([self.Qnn_diag, ss.q]))
+        if ss.has_cross:
+            self.Q0[6:9, NAV:] = self.Qns_g[:, :, 0]
+            self.Q0[NAV:, 6:9] = self.Qns_g[:, :, 0].T
 
     def to(self, device) -> "ErrorStateEKF":
         """The same filter with its constants on `device`, copied without reading any value (so also onto the
@@ -247,17 +258,20 @@ class ErrorStateEKF:
         E = self.Cdt.expand(R.shape[0], 6, self.S)
         return torch.cat([torch.zeros_like(E[:, :3]), R @ E[:, 3:], E[:, :3]], 1)
 
-    def _rows(self, X: torch.Tensor, E: torch.Tensor | None, M, R, dRt) -> torch.Tensor:
+    def _rows(self, X: torch.Tensor, E: torch.Tensor | None, M, R, dRt, out: torch.Tensor | None = None):
         """Navigation rows of F applied to a batch-last block: Fnn X + Fns X_s (9, m, B) from X = its nav rows
         (9, m, B) and E = (-dt C) X_s (6, m, B) (None without sensor states); M = -dt R [f]x, R, dRt: the
-        columns (`_cols`) of those batch-last 3x3 matrices."""
+        columns (`_cols`) of those batch-last 3x3 matrices. Written into `out` (9, m, B) when given (not
+        aliasing X or E), else into a new tensor."""
         Xp, Xv = X[0:3], X[3:6]
         Xt = X[6:9].unbind(0)
-        rows_v = _mul3(M, Xt, Xv)
+        o = (None,) * 3 if out is None else (out[0:3], out[3:6], out[6:9])
+        rows_p = torch.add(Xp, Xv, alpha=self.dt, out=o[0])
+        rows_v = _mul3(M, Xt, Xv, out=o[1])
         if E is not None:
-            rows_v = _mul3(R, E[3:].unbind(0), rows_v)
-        rows_t = _mul3(dRt, Xt, None if E is None else E[:3])
-        return torch.cat([torch.add(Xp, Xv, alpha=self.dt), rows_v, rows_t], 0)
+            rows_v = _mul3(R, E[3:].unbind(0), rows_v, out=o[1])
+        rows_t = _mul3(dRt, Xt, None if E is None else E[:3], out=o[2])
+        return torch.cat([rows_p, rows_v, rows_t], 0) if out is None else out
 
     def _sens(self, X: torch.Tensor) -> torch.Tensor:
         """(-dt C) X^T (6, m, B) for a batch-last X (m, S, B): one batched GEMM."""
@@ -269,56 +283,154 @@ class ErrorStateEKF:
         return x + self.ss.drift if self.ss.has_drift else x
 
     def _mechanize(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> tuple:
-        """Corrected specific force f (B, 3) m/s^2 and the nominal p, v, R one IMU sample later."""
-        from .imu import mechanize_step
-
+        """Corrected specific force f (B, 3) m/s^2, the attitude increment Exp(w dt) (B, 3, 3) and the nominal
+        p, v, R one IMU sample later (the operations of `torchins.imu.mechanize_step`)."""
         w, f = self.corrected(st, gyro, accel)
-        return (f, *mechanize_step(st.p, st.v, st.R, w, f, self.dt, self.g))
+        E = so3.exp(w * self.dt)
+        a = (st.R @ f[:, :, None])[:, :, 0]
+        a = torch.cat((a[:, :2], a[:, 2:] + self.g), 1)
+        return f, E, st.p + st.v * self.dt, st.v + a * self.dt, st.R @ E
 
     def propagate_nominal(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
         """The nominal state of `propagate` (p, v, R, x) one IMU sample later; the covariance fields are kept."""
-        _, p1, v1, R1 = self._mechanize(st, gyro, accel)
+        _, _, p1, v1, R1 = self._mechanize(st, gyro, accel)
         return st._replace(p=p1, v=v1, R=R1, x=self._sensor_step(st.x))
 
     def propagate(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
         """One IMU sample: measured gyro (B, 3) rad/s and accel (B, 3) m/s^2 take epoch k to k + 1."""
-        f, p1, v1, R1 = self._mechanize(st, gyro, accel)
-        Rl, R1l = _batch_last(st.R), _batch_last(R1)  # (3, 3, B)
-        dRt = _cols(_mul3(_cols(R1l.permute(1, 0, 2)), Rl.unbind(0)))  # R1^T R = Exp(w dt)^T, the increment applied
+        f, E, p1, v1, R1 = self._mechanize(st, gyro, accel)
+        Rl, El = _batch_last(st.R), _batch_last(E)  # (3, 3, B)
+        dRt = El[:, :, None].unbind(0)  # columns of Exp(w dt)^T: the rows of Exp(w dt)
         # -dt R [f]x, row by row: r_i^T [f]x = (r_i x f)^T
         M = _cols(torch.linalg.cross(Rl, _batch_last(f)[None].expand_as(Rl), dim=1).mul_(-self.dt))
         Rc = _cols(Rl)
-        Q = self.Qnn
-        if not self.isotropic_accel:
-            Qvv = _mul3(Rc, (self.wa[:, None, None] * Rl.permute(1, 0, 2)).unbind(0))
-            Q = Q + torch.nn.functional.pad(Qvv, (0, 0, 3, 3, 3, 3))
-        if not self.S:
+        B, S = Rl.shape[-1], self.S
+        # without gradients every block is written in place into the new covariance (no concatenation)
+        fill = not (torch.is_grad_enabled() and any(t.requires_grad for t in (*st, gyro, accel, self.phi, self.Cdt,
+                                                                               self.wa, self.qg, self.ss.q)))
+        if not S:
             G = self._rows(st.Pn, None, M, Rc, dRt)
-            return st._replace(p=p1, v=v1, R=R1, Pn=self._rows(G.permute(1, 0, 2), None, M, Rc, dRt) + Q)
-        # F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
-        #   G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
-        #   Pnn' = G1 Fnn^T + G2 Fns^T + Qnn = (Fnn G1^T + Fns G2^T)^T,  Pns' = G2 Phi + Qns,
-        #   Pss' = Phi Pss Phi + diag(q).
-        # Fns is sparse (each sensor state drives one axis): its products go through E = -dt C X (a GEMM)
-        # and the rotation of the accelerometer part. Pnn' is taken untransposed (it is symmetric; rounding
-        # asymmetry is removed at updates and outputs).
+            Pn1 = self._rows(G.permute(1, 0, 2), None, M, Rc, dRt, out=torch.empty_like(G) if fill else None)
+            return st._replace(p=p1, v=v1, R=R1, Pn=self._add_noise(Pn1, Rl, B))
         d = st.decay
-        S = self.S
-        E_sn = self._sens(st.Pn[:, NAV:])  # (-dt C) Psn
-        # (-dt C) Pss with Pss = D Pss_ref D + diag(qacc)
-        E_ss = torch.matmul(self.Cdt * d, st.Pss_ref.reshape(S, -1)).reshape(6, S, -1)
-        E_ss = torch.addcmul((self.Cdt * st.qacc)[:, :, None], E_ss, d[:, None])
-        G = self._rows(st.Pn, torch.cat([E_sn, E_ss], 1), M, Rc, dRt)  # (9, n, B)
-        G2 = G[:, NAV:]
-        Pn1 = torch.cat([self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt) + Q,
-                         G2 * self.phi[:, None]], 1)
-        if self.Qns_g is not None:
-            B = Rl.shape[-1]
-            Qns = torch.cat([torch.zeros_like(self.Qns_g).expand(3, S, B),
-                             _mul3(Rc, self.Qns_a.expand(3, S, B).unbind(0)), self.Qns_g.expand(3, S, B)], 0)
-            Pn1 = Pn1 + torch.nn.functional.pad(Qns, (0, 0, NAV, 0))
+        Pn1 = self._cov_rows(st.Pn, st.Pss_ref, d, st.qacc, M, Rc, dRt, torch.empty_like(st.Pn) if fill else None)
+        Pn1 = self._add_noise(Pn1, Rl, B)
         return FilterState(p1, v1, R1, self._sensor_step(st.x), Pn1, st.Pss_ref, d * self.phi,
                            st.qacc * self.phi2 + self.ss.q)
+
+    def _cov_rows(self, Pn, Pss_ref, d, qacc, M, Rc, dRt, out=None) -> torch.Tensor:
+        """Nav rows of F P F^T (9, n, B), into `out` when given, from the nav rows Pn (9, n, B) of P and its
+        sensor block D Pss_ref D + diag(qacc), with the columns of the Jacobian blocks (see `_rows`).
+
+        F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
+          G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
+          Pnn' = G1 Fnn^T + G2 Fns^T = (Fnn G1^T + Fns G2^T)^T,  Pns' = G2 Phi.
+        Fns is sparse (each sensor state drives one axis): its products go through E = -dt C X (a GEMM)
+        and the rotation of the accelerometer part. Pnn' is taken untransposed (it is symmetric; rounding
+        asymmetry is removed at updates and outputs)."""
+        E_sn = self._sens(Pn[:, NAV:])  # (-dt C) Psn
+        # (-dt C) Pss = ((-dt C) D Pss_ref) D + (-dt C) diag(qacc)
+        S = self.S
+        E_ss = torch.matmul(self.Cdt * d, Pss_ref.reshape(S, -1)).reshape(6, S, -1)
+        E_ss = torch.addcmul((self.Cdt * qacc)[:, :, None], E_ss, d[:, None])
+        if out is None:
+            G = self._rows(Pn, torch.cat([E_sn, E_ss], 1), M, Rc, dRt)  # (9, n, B)
+            G2 = G[:, NAV:]
+            return torch.cat([self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt),
+                              G2 * self.phi[:, None]], 1)
+        G = torch.empty_like(out)
+        self._rows(Pn[:, :NAV], E_sn, M, Rc, dRt, out=G[:, :NAV])
+        self._rows(Pn[:, NAV:], E_ss, M, Rc, dRt, out=G[:, NAV:])
+        G2 = G[:, NAV:]
+        self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt, out=out[:, :NAV])
+        torch.mul(G2, self.phi[:, None], out=out[:, NAV:])
+        return out
+
+    def _add_noise(self, Pn: torch.Tensor, Rl: torch.Tensor, B: int) -> torch.Tensor:
+        """The process noise of the navigation rows added in place to the new Pn (9, n, B) (a fresh tensor):
+        dt^2 R diag(white_a) R^T on dv, dt^2 white_g on dtheta, and the cross-covariances of QN states."""
+        Pn.diagonal(0, 0, 1).add_(self.Qnn_diag)  # (B, 9) view of the diagonal
+        if not self.isotropic_accel:
+            Pn[3:6, 3:6] += _mul3(_cols(Rl), (self.wa[:, None, None] * Rl.permute(1, 0, 2)).unbind(0))
+        if self.Qns_g is not None:
+            Pn[3:6, NAV:] += _mul3(_cols(Rl), self.Qns_a.expand(3, self.S, B).unbind(0))
+            Pn[6:9, NAV:] += self.Qns_g
+        return Pn
+
+    def propagate_many(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """T IMU samples, gyro (T, B, 3) rad/s and accel (T, B, 3) m/s^2, take epoch k to k + T: the filter of
+        T calls of `propagate`, by `propagate_span` in pieces of bounded memory for small batches (where the
+        cost of a step is the number of its operations), else sample by sample."""
+        T, B = gyro.shape[:2]
+        if B > SPAN_MAX_BATCH:
+            for k in range(T):
+                st = self.propagate(st, gyro[k], accel[k])
+            return st
+        step = max(1, SPAN_ELEMENTS // (B * self.n * self.n))
+        for k in range(0, T, step):
+            st = self.propagate_span(st, gyro[k : k + step], accel[k : k + step])
+        return st
+
+    def propagate_span(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """`propagate_many` in one piece, every operation batched over the T samples; the working memory is a few
+        dense (T, B, n, n) tensors.
+
+        Between two updates the nominal state depends only on the IMU samples: the sensor estimates decay in
+        closed form (x_k = phi^k x_0 + drift terms), the attitudes are prefix products of the increments
+        Exp(w_k dt) (a scan, log2 T batched products), velocity and position are cumulative sums. The
+        covariance follows from the composed transition: pairs (F, Q) of consecutive samples combine as
+        (F_b F_a, F_b Q_a F_b^T + Q_b) in a tree of log2 T levels, and P_T = F P_0 F^T + Q.
+        """
+        T = gyro.shape[0]
+        if T == 0:
+            return st
+        dt, S, n = self.dt, self.S, self.n
+        one = torch.ones(1, S, dtype=st.x.dtype, device=st.x.device)
+        pw = torch.cat([one, torch.cumprod(self.phi.expand(T, S), 0)])  # (T + 1, S): phi^0 .. phi^T
+        xs = st.x[None] * pw[:, None]  # (T + 1, B, S): sensor estimates at epochs 0 .. T
+        if self.ss.has_drift:
+            xs = xs + (torch.cat([0 * one, torch.cumsum(pw[:-1], 0)]) * self.ss.drift)[:, None]
+        if S:
+            e = xs[:T] @ self.CT  # (T, B, 6)
+            gyro, accel = gyro - e[..., :3], accel - e[..., 3:]
+        E = so3.exp(gyro * dt)  # (T, B, 3, 3)
+        X, d = E, 1
+        while d < T:  # inclusive prefix products X_k = E_0 .. E_k (Hillis-Steele scan)
+            X = torch.cat([X[:d], X[:-d] @ X[d:]])
+            d *= 2
+        R = st.R @ X  # (T, B, 3, 3): attitudes at epochs 1 .. T
+        Rk = torch.cat([st.R[None], R[:-1]])  # attitudes at epochs 0 .. T - 1
+        a = (Rk @ accel[..., None])[..., 0]
+        a = torch.cat((a[..., :2], a[..., 2:] + self.g), -1)
+        v = torch.cumsum(torch.cat([st.v[None], a * dt]), 0)  # (T + 1, B, 3)
+        p = torch.cumsum(torch.cat([st.p[None], v[:-1] * dt]), 0)
+        # dense transitions and process noise of the T samples, composed
+        F = self.F0.expand(*E.shape[:2], n, n).clone()  # (T, B, n, n)
+        F[..., 3:6, 6:9] = -dt * (Rk @ so3.hat(accel))
+        F[..., 6:9, 6:9] = E.mT
+        if S:
+            F[..., 3:6, NAV:] = Rk @ self.Cdt[3:]
+        if self.isotropic_accel and self.Qns_a is None:
+            Q = self.Q0.expand(T, 1, n, n)
+        else:
+            Q = self.Q0.expand(*E.shape[:2], n, n).clone()
+            if not self.isotropic_accel:
+                Q[..., 3:6, 3:6] = (Rk * self.wa) @ Rk.mT
+            if self.Qns_a is not None:
+                Q[..., 3:6, NAV:] = Rk @ self.Qns_a[:, :, 0]
+                Q[..., NAV:, 3:6] = Q[..., 3:6, NAV:].mT
+        while F.shape[0] > 1:
+            h = F.shape[0] // 2
+            Fb = F[1 : 2 * h : 2]
+            F1, Q1 = Fb @ F[0 : 2 * h : 2], Fb @ Q[0 : 2 * h : 2] @ Fb.mT + Q[1 : 2 * h : 2]
+            if F.shape[0] > 2 * h:  # the last sample waits for the next level
+                F1, Q1 = torch.cat([F1, F[-1:]]), torch.cat([Q1, Q[-1:].expand(1, *Q1.shape[1:])])
+            F, Q = F1, Q1
+        F, Q = F[0], Q[0]
+        Pn = F[:, :NAV] @ st.covariance() @ F.mT + Q[:, :NAV]  # (B, 9, n)
+        pw2 = pw * pw
+        return FilterState(p[-1], v[-1], R[-1], xs[-1], _batch_last(Pn), st.Pss_ref, st.decay * pw[-1],
+                           st.qacc * pw2[-1] + self.ss.q * pw2[:-1].sum(0))
 
     # ---------------------------------------------------------------------------------------------------
     def measurement_matrix(self, rows: Sequence[str]) -> torch.Tensor:
