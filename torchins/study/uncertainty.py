@@ -77,14 +77,11 @@ def _z(level: float) -> float:
 
 
 def mean_interval(x, level: float = 0.95) -> Estimate:
-    """Mean of independent per-run values x (N,) with its normal-approximation interval."""
-    x = np.asarray(x, dtype=np.float64)
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return Estimate(math.nan, math.nan, math.nan)
-    m = x.mean()
-    se = x.std(ddof=1) / math.sqrt(x.size) if x.size > 1 else math.nan
-    return Estimate(m, m - _z(level) * se, m + _z(level) * se)
+    """Mean of independent per-run values x (N,) (non-finite ones left out) with its normal-approximation
+    interval (`torchins.navigation_errors.mean_interval`)."""
+    from ..navigation_errors import mean_interval as vectorised
+
+    return Estimate(*vectorised(np.asarray(x, dtype=np.float64).reshape(-1), level))
 
 
 def ratio_interval(a, b, level: float = 0.95) -> Estimate:
