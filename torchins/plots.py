@@ -1,5 +1,8 @@
 """Figures of Monte-Carlo results and studies (the paper's Figs. 4-13): errors, NEES with its bounds, coverage
-with its band, heatmaps over time and an instance parameter, wavelet variances.
+with its band, heatmaps over time and an instance parameter, wavelet variances; and the views navigation
+engineers expect: the predicted sigma envelope against the actual RMS error, error versus time per instance, a
+plan view of the trajectory with its GNSS outages (`write_figures` draws all three for results).
+GNSS outages are shaded light orange everywhere, apart from the translucent blue Monte-Carlo bands.
 
 Every function takes plain numpy arrays (the summaries of `torchins.study.store`) or results, returns the
 matplotlib Figure, and writes it to `path` when given (format from the suffix). Times are in s, errors in m
