@@ -402,17 +402,22 @@ def plan_view_figure(t: np.ndarray, position: np.ndarray, outages: Sequence[tupl
     t, p = np.asarray(t, dtype=float), np.asarray(position, dtype=float)
     fig, ax = plt.subplots(figsize=(7.5, 6.5))
     ax.plot(p[:, 1], p[:, 0], color="0.35", lw=1.2, label="reference trajectory")
+    centre = p.mean(0)
     for i, (a, b) in enumerate(outages):
         m = (t >= a) & (t < b)
         ax.plot(p[m, 1], p[m, 0], color="tab:red", lw=3.5, alpha=0.8,
                 label="GNSS outage" + ("s" if len(outages) > 1 else "") if i == 0 else None)
-        if m.any():  # labelled at the middle of the segment, where no start or end marker sits
+        if m.any():  # labelled at the middle of the segment, towards the inside of the track, off the markers
             k = np.flatnonzero(m)[m.sum() // 2]
-            ax.annotate(f"outage {a:g}-{b:g} s", (p[k, 1], p[k, 0]), xytext=(8, 8), textcoords="offset points",
-                        fontsize=9, color="tab:red", bbox=dict(boxstyle="round", fc="white", ec="none", alpha=0.8))
+            u = np.array([centre[1] - p[k, 1], centre[0] - p[k, 0]])
+            u = u / np.linalg.norm(u) if np.linalg.norm(u) > 0 else np.array([1.0, 0.0])
+            ax.annotate(f"outage {a:g}-{b:g} s", (p[k, 1], p[k, 0]), xytext=tuple(28 * u), textcoords="offset points",
+                        ha="center", va="center", fontsize=9, color="tab:red",
+                        bbox=dict(boxstyle="round", fc="white", ec="none", alpha=0.8))
     ax.plot(p[0, 1], p[0, 0], "o", color="tab:green", ms=10, zorder=3, label=f"start (t = {t[0]:g} s)")
     ax.plot(p[-1, 1], p[-1, 0], "x", color="k", ms=9, mew=2, zorder=4, label=f"end (t = {t[-1]:g} s)")
     ax.set_aspect("equal", adjustable="datalim")
+    ax.margins(0.08)
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
     ax.grid(True, alpha=0.3)
