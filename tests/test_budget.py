@@ -222,3 +222,36 @@ def test_sources_agree_with_monte_carlo_one_at_a_time_mismatched_model():
                ("accel.z.WN", OneAxis("accel", 2, "WN(sigma2=1e-2)")),
                ("gnss + initial", None)]
     assert _assert_within_chi2(_source_checks(traj, truth, filt, gnss, sources)) == {n for n, _ in sources}
+
+
+def test_budget_command_writes_figures_table_and_arrays(tmp_path):
+    from torchins.budget_command import budget_command
+
+    b, paths = budget_command("quickstart", tmp_path, overrides=("trajectory.duration=30", "gnss.outages=[[10, 20]]"),
+                              filter_name="white noise only")
+    assert {p.name for p in paths} == {"budget_position.png", "budget_velocity.png", "budget_attitude.png",
+                                       "budget.md", "budget.npz"}
+    assert all(p.stat().st_size > 1000 for p in paths if p.suffix == ".png")
+    md = (tmp_path / "budget.md").read_text()
+    assert "| gyro.z.AR1[0] |" in md and "| before (%) | in (%) | after (%) |" in md
+    z = np.load(tmp_path / "budget.npz")
+    assert z["variances"].shape == (len(b.sources), 30, 9) and list(z["sources"]) == list(b.sources)
+    # the white-noise filter ignores the AR1 biases: its claim is below the actual error in the outage
+    sh = b.shares()
+    assert sh.rms[1, 0] ** 2 > b.filter_covariance[10:20, 0, 0].mean() + b.filter_covariance[10:20, 1, 1].mean()
+
+
+def test_budget_refuses_what_it_cannot_analyse():
+    from torchins import TorchinsError
+    from torchins.budget_command import scenario_inputs
+
+    with pytest.raises(TorchinsError, match="calibrated"):
+        scenario_inputs("configs/paper_model1_small.yaml", overrides=("instances.select=[0]",), filter_name="GMWM")
+    traj = generators.figure_eight(duration=5.0, freq=50.0)
+    with pytest.raises(TorchinsError, match="truth"):
+        error_budget(traj, truth=ImuNoise(), filter_model=RICH, gnss=GNSS())
+    with pytest.raises(TorchinsError, match="output_rate"):
+        error_budget(traj, truth=RICH, filter_model=RICH, gnss=GNSS(), output_rate=0.3)
+    b = error_budget(traj, truth=RICH, filter_model=RICH, gnss=GNSS())
+    with pytest.raises(TorchinsError, match="no GNSS outage"):
+        b.shares()
