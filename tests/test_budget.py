@@ -138,8 +138,8 @@ class OneAxis:
 
     freq = None
 
-    def __init__(self, sensor: str, axis: int, model):
-        self.inner, self.sensor, self.axis = ImuNoise(**{sensor: model}), sensor, axis
+    def __init__(self, sensor: str, axis: int, model, start: str = "stationary"):
+        self.inner, self.sensor, self.axis = ImuNoise(**{sensor: model}, start=start), sensor, axis
 
     def __repr__(self):
         return f"OneAxis({self.sensor}, {self.axis}, {self.inner!r})"
@@ -166,13 +166,15 @@ def _errors(result, at):
     return e[:, at]
 
 
-def _source_checks(traj, truth, filter_model, gnss, sources):
+def _source_checks(traj, truth, filter_model, gnss, sources, p0=P0, start="stationary", sensor_p0="stationary"):
     """(source, epoch, component, Monte-Carlo variance, budget variance) for every source (name, noise source or
     None) and every material component: the errors of a run with only that source on, minus those of the run
     with no IMU noise (same seed: the same GNSS noise and initial errors), are that source's contribution."""
-    b = error_budget(traj, truth=truth, filter_model=filter_model, gnss=gnss, p0=P0)
+    b = error_budget(traj, truth=truth, filter_model=filter_model, gnss=gnss, p0=p0, truth_start=start,
+                     sensor_p0=sensor_p0)
     at = [int(np.argmin(np.abs(b.times.numpy() - t))) for t in EPOCHS]
-    kw = dict(filter_model=filter_model, gnss=gnss, n_runs=N_RUNS, seed=SEED, p0=P0, shared_gain=True)
+    kw = dict(filter_model=filter_model, gnss=gnss, n_runs=N_RUNS, seed=SEED, p0=p0, shared_gain=True,
+              sensor_p0=sensor_p0)
     base = _errors(monte_carlo(traj, truth=ImuNoise(), **kw), at)
     total = b.variances.sum(0)[at]  # (4, 9)
     out = []
@@ -209,6 +211,19 @@ def test_sources_agree_with_monte_carlo_one_at_a_time_true_model():
                ("gyro.x.WN", OneAxis("gyro", 0, "WN(sigma2=1e-6)")),
                ("gnss + initial", None)]
     assert _assert_within_chi2(_source_checks(traj, model, model, gnss, sources)) == {n for n, _ in sources}
+
+
+def test_sources_agree_with_monte_carlo_under_the_paper_conventions():
+    # zero-start truth (the first AR1 value is one innovation) and a filter told P0 = 0 for everything
+    traj = generators.figure_eight(duration=40.0, freq=100.0)
+    model = ImuModel("WN(sigma2=1e-6) + AR1(phi=0.9995, sigma2=1e-9)", "WN(sigma2=1e-4) + AR1(phi=0.9998, sigma2=4e-8)")
+    gnss = GNSS(rate=1, sigma_h=1.0, sigma_v=2.0, outages=[(20, 30)])
+    sources = [("gyro.z.AR1[0]", OneAxis("gyro", 2, "AR1(phi=0.9995, sigma2=1e-9)", start="zero")),
+               ("accel.y.AR1[0]", OneAxis("accel", 1, "AR1(phi=0.9998, sigma2=4e-8)", start="zero")),
+               ("gnss", None)]
+    checked = _source_checks(traj, model, model, gnss, sources, p0=InitialError(0.0, 0.0, 0.0), start="zero",
+                             sensor_p0="zero")
+    assert _assert_within_chi2(checked) == {n for n, _ in sources}
 
 
 def test_sources_agree_with_monte_carlo_one_at_a_time_mismatched_model():

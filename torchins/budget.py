@@ -58,7 +58,8 @@ __all__ = ["QUANTITIES", "Budget", "Shares", "error_budget", "outage_windows"]
 NAV = 9
 #: reported errors [p_hat - p, v_hat - v, Log(R_hat^T R)] = [-dp, -dv, dtheta]
 _SIGN = torch.tensor([-1.0] * 6 + [1.0] * 3, dtype=torch.float64)
-#: quantities of `Budget.shares`: name -> components of the reported error summed (m^2, m^2/s^2, rad^2)
+#: quantities of `Budget.shares`: name -> components of the reported error whose variances are summed (m^2,
+#: m^2/s^2, rad^2); position and velocity in NED, attitude in the body frame (x, y: roll/pitch; z: yaw)
 QUANTITIES = {"position horizontal": (0, 1), "position vertical": (2,), "velocity horizontal": (3, 4),
               "velocity vertical": (5,), "attitude roll/pitch": (6, 7), "attitude yaw": (8,)}
 _GNSS_GROUPS = {"pn": "gnss.position", "pe": "gnss.position", "pd": "gnss.position", "vn": "gnss.velocity",
