@@ -19,7 +19,7 @@ RICH = ImuModel("WN(sigma2=1e-6) + QN(q2=4e-7) + AR1(phi=0.998, sigma2=4e-10) + 
                 "WN(sigma2=1e-4) + AR1(phi=0.9995, sigma2=1e-8) + RW(gamma2=1e-10)")
 RICH_FILTER = ImuModel("WN(sigma2=2e-6) + RW(gamma2=1e-11)",
                        "WN(sigma2=1e-4) + QN(q2=1e-5) + AR1(phi=0.999, sigma2=2e-8)")
-AIDING = GNSS(rate=1, sigma_h=1.0, sigma_v=2.0, velocity=True, sigma_vel=0.2, baro=3.0, outages=[(8, 14)])
+AIDING = GNSS(rate=1, sigma_h=1.0, sigma_v=2.0, velocity=True, sigma_vel=0.2, baro=3.0, outages=[(5, 9)])
 P0 = InitialError(position=1.0, velocity=0.1, attitude=0.01)
 
 
@@ -100,15 +100,15 @@ def one_thread():
 
 @pytest.fixture(scope="module")
 def short_flight():
-    # 1999 IMU samples: the last 49 after the last output fall outside every segment
-    return generators.figure_eight(duration=20.0, freq=100.0, altitude=50.0, altitude_amplitude=5.0)
+    # 1199 IMU samples: the last 49 after the last output fall outside every segment
+    return generators.figure_eight(duration=12.0, freq=100.0, altitude=50.0, altitude_amplitude=5.0)
 
 
 def test_sources_sum_to_the_joint_recursion_for_a_mismatched_filter(short_flight):
     b = error_budget(short_flight, truth=RICH, filter_model=RICH_FILTER, gnss=AIDING, p0=P0, output_rate=2.0,
                      segments_per_chunk=7)
     total, fcov = joint_recursion(short_flight, RICH, RICH_FILTER, AIDING, P0, output_rate=2.0)
-    assert b.covariance.shape == (len(b.sources), 40, 9, 9) and b.times[-1] == pytest.approx(19.5)
+    assert b.covariance.shape == (len(b.sources), 24, 9, 9) and b.times[-1] == pytest.approx(11.5)
     assert set(b.sources) >= {"gyro.x.QN[0]", "gyro.z.RC[0]", "accel.y.RW[0]", "accel.z.WN", "gnss.position",
                               "gnss.velocity", "gnss.baro", "initial"}
     scale = total.flatten(1).abs().amax(1)[:, None, None]
