@@ -37,6 +37,7 @@ from torchins.aiding import GNSS  # noqa: E402
 from torchins.bench import filter_model  # noqa: E402
 from torchins.generators import figure_eight, fixed_wing_survey  # noqa: E402
 from torchins.montecarlo import monte_carlo  # noqa: E402
+from torchins.options import RunOptions  # noqa: E402
 from torchins.processes import AR1, WN  # noqa: E402
 from torchins.roofline import step_cost  # noqa: E402
 from torchins.statespace import ImuModel  # noqa: E402
@@ -59,12 +60,13 @@ def sync(device: str) -> None:
 def throughput(device: str, B: int, dtype, duration: float, mode: str = "eager") -> float:
     """Replicate-steps/s of `monte_carlo` on the torch backend, `mode` "eager", "compiled" or "shared-gain"."""
     traj = figure_eight(duration=duration, freq=100.0)
-    kw = dict(n_runs=B, seed=0, device=device, dtype=dtype, chunk_size=B, backend="torch", progress=False,
-              compile=mode == "compiled", shared_gain=mode == "shared-gain")
-    monte_carlo(figure_eight(duration=0.5, freq=100.0), MODEL24, MODEL24, GNSS(), **kw)  # warm-up
+    kw = dict(truth=MODEL24, filter_model=MODEL24, aiding=GNSS(), n_runs=B, seed=0,
+              options=RunOptions(device=device, dtype=dtype, chunk_size=B, backend="torch", progress=False,
+                                 compile=mode == "compiled", shared_gain=mode == "shared-gain"))
+    monte_carlo(figure_eight(duration=0.5, freq=100.0), **kw)  # warm-up
     sync(device)
     t = time.perf_counter()
-    monte_carlo(traj, MODEL24, MODEL24, GNSS(), **kw)
+    monte_carlo(traj, **kw)
     sync(device)
     return B * (len(traj) - 2) / (time.perf_counter() - t)
 
@@ -97,7 +99,8 @@ def launch_latency(device: str, n: int = 2000) -> float:
 def consistency(device: str, n_runs: int) -> dict:
     traj = fixed_wing_survey(duration=60.0, freq=100.0)
     gnss = GNSS(rate=1.0, sigma_h=1.0, sigma_v=2.0, outages=[(25.0, 45.0)])
-    r = monte_carlo(traj, TRUE, TRUE, gnss, n_runs=n_runs, seed=3, device=device, chunk_size=n_runs, backend="torch")
+    r = monte_carlo(traj, truth=TRUE, filter_model=TRUE, aiding=gnss, n_runs=n_runs, seed=3,
+                    options=RunOptions(device=device, chunk_size=n_runs, backend="torch"))
     e = torch.cat([r.position_error, r.orientation_error], -1)
     q = torch.einsum("nei,neij,nej->ne", e, torch.linalg.inv(r.covariance), e).numpy()
     nees, inside = q.mean(1), (q <= stats.chi2.ppf(0.7, 6)).mean(1)

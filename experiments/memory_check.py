@@ -16,6 +16,7 @@ sys.path.insert(0, {root!r})
 from torchins.aiding import GNSS
 from torchins.generators import figure_eight
 from torchins.montecarlo import monte_carlo
+from torchins.options import RunOptions
 from torchins.processes import AR1, WN
 from torchins.statespace import ImuModel
 import math
@@ -27,8 +28,9 @@ model = ImuModel(gyro=WN(1e-6) + gm(5.0, 5e-5) + gm(200.0, 1e-4),
 traj = figure_eight(duration={duration}, freq=100.0)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t = time.perf_counter()
-r = monte_carlo(traj, model, model, GNSS(rate=1.0, outages=[(300.0, 360.0)] if {duration} > 400 else []),
-                n_runs={B}, seed=0, progress=False)
+r = monte_carlo(traj, truth=model, filter_model=model,
+                aiding=GNSS(rate=1.0, outages=[(300.0, 360.0)] if {duration} > 400 else []),
+                n_runs={B}, seed=0, options=RunOptions(progress=False))
 wall = time.perf_counter() - t
 out_bytes = sum(getattr(r, k).numel() * r.position_error.element_size() for k in
                 ("position_error", "velocity_error", "orientation_error", "covariance", "sensor_states",

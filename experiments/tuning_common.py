@@ -12,6 +12,7 @@ import torch
 
 from torchins.metrics import coverage, mean_error, nees
 from torchins.montecarlo import intra_op_threads, monte_carlo
+from torchins.options import RunOptions
 
 OUT = pathlib.Path(__file__).resolve().parent / "tuning"
 
@@ -27,8 +28,8 @@ def evaluate(traj, noise, model, gnss, n_runs: int, seed: int, p0, outage) -> di
     """Held-out statistics of filter `model` over `n_runs` replicates (seed `seed`), inside `outage` (t0, t1) s."""
     t0 = time.perf_counter()
     with intra_op_threads(1):
-        res = monte_carlo(traj, noise, model, gnss, n_runs, seed, chunk_size=n_runs, p0=p0, progress=False,
-                          threads=1)
+        res = monte_carlo(traj, truth=noise, filter_model=model, aiding=gnss, n_runs=n_runs, seed=seed, p0=p0,
+                          options=RunOptions(chunk_size=n_runs, progress=False, threads=1))
     t = res.times.numpy()
     inside = (t >= outage[0]) & (t < outage[1])
     cov = coverage(res, 0.7)
@@ -123,7 +124,7 @@ def _section_adis16405(d: dict) -> str:
               "of the paper study. With seed 0 GMWM ends, on the gyro z axis, at an AR1 whose phi equals 1 to six "
               "digits: the filter's initial variance of that state, sigma2 / (1 - phi^2), is then absurdly large and "
               "every filter built on that model loses its attitude within a second (checked against the NumPy "
-              "reference filter `torchins.oracle`), so neither it nor its tuning means anything.",
+              "reference filter of the tests, tests/oracle.py), so neither it nor its tuning means anything.",
               "", f"Held-out evaluation on recordings 5-6 ({s['test_runs']} runs); ratio against the GMWM fit of "
               "recording 1.\n", HEADER]
     return "\n".join(lines + _results(d, ("avlr", "gmwm", "tuned"), ref, "adis16405"))

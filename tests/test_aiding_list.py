@@ -3,6 +3,7 @@ filter (torch, shared-gain, native), and a state-dependent measurement through t
 import numpy as np
 import pytest
 import torch
+from oracle import oracle_monte_carlo
 
 from torchins import so3
 from torchins.aiding import GNSS, Measurement, MeasurementPlan
@@ -12,6 +13,7 @@ from torchins.generators import figure_eight
 from torchins.montecarlo import monte_carlo
 from torchins.native import LANES
 from torchins.noise import ModelNoise
+from torchins.options import RunOptions
 from torchins.processes import AR1, DR, RW, WN
 from torchins.rng import NormalStream
 from torchins.statespace import ImuModel
@@ -109,14 +111,16 @@ def test_sequential_updates_match_the_joint_one(traj, backend, shared_gain):
     joint = GNSS(rate=2.0, velocity=True, sigma_vel=0.05, outages=[(2.0, 3.5)])
     position = GNSS(rate=2.0, outages=[(2.0, 3.5)])
     truth = ModelNoise(gyro=MODEL.gyro, accel=MODEL.accel)
-    kw = dict(n_runs=LANES + 2, seed=5, output_rate=10.0, shared_gain=shared_gain)
-    a = monte_carlo(traj, truth, MODEL, joint, backend="torch", **kw)
-    b = monte_carlo(traj, truth, MODEL, [position, VelocityFix(joint)], backend=backend, **kw)
+    kw = dict(truth=truth, filter_model=MODEL, n_runs=LANES + 2, seed=5, output_rate=10.0)
+    torch_ = RunOptions(backend="torch", shared_gain=shared_gain)
+    a = monte_carlo(traj, aiding=joint, options=torch_, **kw)
+    b = monte_carlo(traj, aiding=[position, VelocityFix(joint)], options=dict(backend=backend, shared_gain=shared_gain),
+                    **kw)
     assert b.metadata["config"]["backend"] == backend
     for k in ARRAYS:
         x, y = getattr(a, k), getattr(b, k)
         torch.testing.assert_close(y, x, rtol=0, atol=1e-2 * float(x.abs().max()), msg=k)
-    gnss_only = monte_carlo(traj, truth, MODEL, position, backend="torch", **kw)
+    gnss_only = monte_carlo(traj, aiding=position, options=torch_, **kw)
     assert float((gnss_only.velocity_error - a.velocity_error).abs().max()) > 0.1 * float(a.velocity_error.abs().max())
 
 
@@ -131,13 +135,26 @@ def test_sources_at_different_rates_on_the_compiled_filter(traj, shared_gain):
     vel = VelocityFix(GNSS(rate=5.0, sigma_vel=0.2))
     aiding = [vel, GNSS(rate=1.0, baro=0.5, outages=[(1.5, 4.2)])]
     truth = ModelNoise(gyro=MODEL.gyro, accel=MODEL.accel)
-    kw = dict(n_runs=LANES + 3, seed=9, output_rate=20.0, shared_gain=shared_gain, time_chunk=70)
-    ours = monte_carlo(traj, truth, MODEL, aiding, backend="native", **kw)
-    ref = monte_carlo(traj, truth, MODEL, aiding, backend="torch", **kw)
+    kw = dict(truth=truth, filter_model=MODEL, n_runs=LANES + 3, seed=9, output_rate=20.0)
+    native = RunOptions(backend="native", shared_gain=shared_gain, time_chunk=70)
+    ours = monte_carlo(traj, aiding=aiding, options=native, **kw)
+    ref = monte_carlo(traj, aiding=aiding, options=dict(backend="torch", shared_gain=shared_gain, time_chunk=70), **kw)
     _close(ref, ours, 1e-9)
     # in another order the updates at the common epochs differ
-    other = monte_carlo(traj, truth, MODEL, aiding[::-1], backend="native", **kw)
+    other = monte_carlo(traj, aiding=aiding[::-1], options=native, **kw)
     assert float((other.position_error - ours.position_error).abs().max()) > 1e-12
+
+
+def test_sequential_updates_equal_the_oracle(traj, backend):
+    """Velocity at 5 Hz and GNSS position + baro at 1 Hz with an outage, in that order: the batched filter equals
+    the independent NumPy filter (tests/oracle.py), which applies the same sources one after the other."""
+    aiding = [VelocityFix(GNSS(rate=5.0, sigma_vel=0.2)), GNSS(rate=1.0, baro=0.5, outages=[(1.5, 4.2)])]
+    truth = ModelNoise(gyro=MODEL.gyro, accel=MODEL.accel)
+    kw = dict(n_runs=3, seed=6, output_rate=10.0)
+    ours = monte_carlo(traj, truth=truth, filter_model=MODEL, aiding=aiding, options=RunOptions(backend=backend), **kw)
+    ref = oracle_monte_carlo(traj, truth, MODEL, aiding, **kw)
+    _close(ref, ours, 1e-8)
+    assert float(ours.position_error.abs().max()) > 1e-3
 
 
 def test_autodiff_jacobian_of_body_velocity_is_the_closed_form():
@@ -162,14 +179,14 @@ def test_body_velocity_keeps_a_true_model_filter_consistent():
     model = ImuModel(gyro=WN(1e-6) + AR1(0.9995, 4e-12), accel=WN(1e-4) + AR1(0.999, 1e-8))
     truth = ModelNoise(gyro=model.gyro, accel=model.accel)
     gnss = GNSS(rate=1.0, outages=[(10.0, 25.0)])
-    kw = dict(n_runs=120, seed=17, output_rate=1.0, p0=InitialError(1.0, 0.1, 0.01))
-    aided = monte_carlo(traj, truth, model, [gnss, BodyVelocity(10.0, 0.05)], **kw)
+    kw = dict(truth=truth, filter_model=model, seed=17, output_rate=1.0, p0=InitialError(1.0, 0.1, 0.01))
+    aided = monte_carlo(traj, aiding=[gnss, BodyVelocity(10.0, 0.05)], n_runs=120, **kw)
     assert aided.metadata["config"]["backend"] == "torch"  # auto: the compiled filter cannot run it
     e = torch.cat([aided.position_error, aided.orientation_error], -1)
     q = torch.einsum("nei,neij,nej->ne", e, torch.linalg.inv(aided.covariance), e).numpy().mean(1)
     se = q.std(ddof=1) / np.sqrt(len(q))
     assert abs(q.mean() - 6.0) < 5 * se, (q.mean(), se)
-    alone = monte_carlo(traj, truth, model, gnss, n_runs=1, **{k: v for k, v in kw.items() if k != "n_runs"})
+    alone = monte_carlo(traj, aiding=gnss, n_runs=1, **kw)
     end = int(np.searchsorted(aided.times.numpy(), 25.0)) - 1  # the last output epoch in the outage
     var = [float(r.covariance[0, end, :3, :3].trace()) for r in (aided, alone)]
     assert var[0] < var[1], var  # the velocity aiding slows the position error growth in the outage
@@ -184,11 +201,11 @@ def test_shared_gain_with_a_state_dependent_jacobian_on_a_noise_free_replicate(m
     monkeypatch.setattr(GNSS, "noise", zero)
     monkeypatch.setattr(BodyVelocity, "noise", zero)
     aiding = [GNSS(rate=1.0, outages=[(2.0, 4.5)]), BodyVelocity(20.0, 0.05)]
-    kw = dict(n_runs=3, seed=4, output_rate=10.0, p0=InitialError(0.0, 0.0, 0.0))
-    silent = ImuModel(gyro=WN(0.0), accel=WN(0.0))
     drifting = ImuModel(gyro=MODEL.gyro, accel=WN(1e-4) + DR(1e-7) + AR1(0.99, 1e-7))
-    full = monte_carlo(traj, silent, drifting, aiding, **kw)
-    shared = monte_carlo(traj, silent, drifting, aiding, shared_gain=True, **kw)
+    kw = dict(truth=ImuModel(gyro=WN(0.0), accel=WN(0.0)), filter_model=drifting, aiding=aiding, n_runs=3, seed=4,
+              output_rate=10.0, p0=InitialError(0.0, 0.0, 0.0))
+    full = monte_carlo(traj, **kw)
+    shared = monte_carlo(traj, options=RunOptions(shared_gain=True), **kw)
     _close(full, shared, 1e-10)
     assert float(full.position_error.abs().max()) > 1e-6
 
@@ -200,6 +217,7 @@ def test_the_compiled_filter_names_the_measurement_it_cannot_run(traj):
         pytest.skip(f"native kernels unavailable: {unavailable()}")
     with pytest.raises(TorchinsError, match="body-velocity: its Jacobian depends on the state; the compiled filter "
                                             "supports GNSS position/velocity and barometer rows"):
-        monte_carlo(traj, MODEL, MODEL, [GNSS(), BodyVelocity(10.0, 0.1)], n_runs=1, seed=0, backend="native")
+        monte_carlo(traj, truth=MODEL, filter_model=MODEL, aiding=[GNSS(), BodyVelocity(10.0, 0.1)], n_runs=1,
+                    seed=0, options=RunOptions(backend="native"))
     with pytest.raises(TorchinsError, match="distinct names"):
-        monte_carlo(traj, MODEL, MODEL, [GNSS(), GNSS(rate=2.0)], n_runs=1, seed=0)
+        monte_carlo(traj, truth=MODEL, filter_model=MODEL, aiding=[GNSS(), GNSS(rate=2.0)], n_runs=1, seed=0)

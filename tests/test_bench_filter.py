@@ -10,12 +10,13 @@ import math
 
 import pytest
 import torch
+from oracle import oracle_monte_carlo
 
 from torchins.aiding import GNSS
 from torchins.generators import figure_eight
 from torchins.montecarlo import monte_carlo
 from torchins.noise import ModelNoise
-from torchins.oracle import oracle_monte_carlo
+from torchins.options import RunOptions
 from torchins.processes import AR1, WN
 from torchins.statespace import ImuModel, build_state_space
 
@@ -61,8 +62,8 @@ def test_bench_batched_filter(benchmark, traj, B, workers, chunk, mode):
     kw = dict(backend="torch") if mode == "torch" else dict(backend="native", shared_gain=mode == "shared-gain")
 
     def go():
-        return monte_carlo(traj, truth, MODEL, GNSS_1HZ, n_runs=B, seed=0, chunk_size=chunk or B, workers=workers,
-                           **kw)
+        return monte_carlo(traj, truth=truth, filter_model=MODEL, aiding=GNSS_1HZ, n_runs=B, seed=0,
+                           options=RunOptions(chunk_size=chunk or B, workers=workers, **kw))
 
     r = benchmark.pedantic(go, rounds=1 if B < 1024 else 2, iterations=1, warmup_rounds=0)
     assert r.position_error.shape == (B, len(r.times), 3) and len(r.times) == int(traj.duration) and bool(torch.isfinite(r.covariance).all())

@@ -132,22 +132,19 @@ def tiny(tmp_path_factory):
 def test_run_bench_rows(tiny):
     rows, _, logged = tiny
     assert logged == list(rows) and bench.planned_rows(_grid_override=TINY) == len(rows)  # the progress total
-    assert [r["section"] for r in rows] == ["oracle"] + ["filter"] * len(BACKENDS) + ["noise", "calibration",
-                                                                                      "calibration", "scenario"]
+    assert [r["section"] for r in rows] == ["filter"] * len(BACKENDS) + ["noise", "calibration", "calibration",
+                                                                         "scenario"]
     for r in rows:
         assert tuple(r) == bench.COLUMNS
         if r["throughput"] is not None:
             assert r["note"] == "" or r["section"] == "scenario"
             assert r["seconds"] > 0 and r["throughput"] > 0 and r["size"] >= 1
-    oracle = rows[0]
-    assert oracle["backend"] == "numpy" and oracle["vs_oracle"] == 1.0 and oracle["states"] == 15
-    for r in rows[1 : 1 + len(BACKENDS)]:
+    for r in rows[: len(BACKENDS)]:
         if r["throughput"] is None:  # the native filter could not run here: the row says why
             assert r["backend"] in ("native", "shared-gain") and r["note"].startswith("skipped: ") and r["B"] is None
             continue
         assert r["B"] == 2 and r["states"] == 15 and r["dtype"] == "float64" and r["unit"] == bench.STEP_UNIT
         assert r["throughput"] == pytest.approx(r["B"] * r["size"] / r["seconds"])
-        assert r["vs_oracle"] == pytest.approx(r["throughput"] / oracle["throughput"])
     noise = rows[-4]
     assert noise["size"] % 4096 == 0 and noise["throughput"] == pytest.approx(3 * noise["size"] / noise["seconds"])
     assert rows[-3]["size"] == 2**12 and rows[-1]["B"] == 2 and rows[-1]["size"] == 399
@@ -165,8 +162,7 @@ def test_run_bench_json_and_table(tiny):
     lines = text.splitlines()
     assert m["date"] in lines[0] and f"{m['logical_cores']} logical cores" in lines[1]
     head = next(i for i, ln in enumerate(lines) if ln.startswith("section"))
-    assert lines[head].split() == ["section", "case", "backend", "size", "best", "s", "throughput", "unit",
-                                   "x", "oracle", "note"]
+    assert lines[head].split() == ["section", "case", "backend", "size", "best", "s", "throughput", "unit", "note"]
     assert len(lines) == head + 2 + len(rows)
     for ln, r in zip(lines[head + 2 :], rows):
         assert ln.startswith(r["section"]) and r["case"] in ln and (r["unit"] or "") in ln and r["backend"] in ln

@@ -22,7 +22,7 @@ def test_info_names_backend_generator_threads_devices_and_folders(capsys):
 
 def _run():
     model = ImuModel(gyro=WN(1e-6), accel=WN(1e-4))
-    return monte_carlo(figure_eight(duration=5, freq=100), truth=model, filter_model=model, gnss=GNSS(), n_runs=2,
+    return monte_carlo(figure_eight(duration=5, freq=100), truth=model, filter_model=model, aiding=GNSS(), n_runs=2,
                        seed=0)
 
 

@@ -23,6 +23,7 @@ from torchins.data import load_trajectory
 from torchins.generators import fixed_wing_survey
 from torchins.montecarlo import monte_carlo
 from torchins.noise import ModelNoise
+from torchins.options import RunOptions
 from torchins.processes import AR1, WN
 from torchins.statespace import ImuModel
 
@@ -63,7 +64,8 @@ def assert_mean(x, expected, what, z=5.0):
 def check(traj, outage, n_runs, seed, per_epoch: bool):
     truth = ModelNoise(gyro=GYRO, accel=ACCEL)
     gnss = GNSS(rate=1.0, sigma_h=1.0, sigma_v=2.0, outages=[outage])
-    good = monte_carlo(traj, truth, TRUE_MODEL, gnss, n_runs=n_runs, seed=seed, chunk_size=n_runs)
+    good = monte_carlo(traj, truth=truth, filter_model=TRUE_MODEL, aiding=gnss, n_runs=n_runs, seed=seed,
+                       options=RunOptions(chunk_size=n_runs))
     during = (good.times.numpy() >= outage[0]) & (good.times.numpy() < outage[1])
     nees_all, cov_all, nees_out, cov_out = replicate_means(good, during)
     assert_mean(nees_all, 6.0, "time-averaged NEES")
@@ -76,7 +78,8 @@ def check(traj, outage, n_runs, seed, per_epoch: bool):
         assert cov.fraction_inside >= 0.9, cov
         assert nees.inside[during].mean() >= 0.75 and cov.inside[during].mean() >= 0.75
 
-    bad = monte_carlo(traj, truth, WHITE_ONLY, gnss, n_runs=n_runs, seed=seed, chunk_size=n_runs)
+    bad = monte_carlo(traj, truth=truth, filter_model=WHITE_ONLY, aiding=gnss, n_runs=n_runs, seed=seed,
+                      options=RunOptions(chunk_size=n_runs))
     nees_b, cov_b = metrics.average_nees(bad, alpha=0.05), metrics.coverage(bad, level=0.7)
     assert nees_b.overconfident >= 0.5 and nees_b.fraction_inside < 0.5
     assert cov_b.overconfident >= 0.5 and cov_b.fraction_inside < 0.5

@@ -17,6 +17,7 @@ from torchins.errors import TorchinsError
 from torchins.generators import figure_eight
 from torchins.montecarlo import monte_carlo
 from torchins.noise import ModelNoise
+from torchins.options import RunOptions
 from torchins.processes import AR1, RC, RW, WN, SensorModel
 from torchins.statespace import ImuModel, build_state_space
 
@@ -33,7 +34,8 @@ CONVENTIONS = {  # truth start, filter sensor rule, initial navigation sigmas
 def _run(start, sensors, p0, n_runs=200, seed=7, **kw):
     traj = figure_eight(duration=90, freq=FREQ)
     return monte_carlo(traj, truth=ModelNoise(TRUE.gyro, TRUE.accel, start=start), filter_model=TRUE,
-                       gnss=GNSS(outages=[(40, 60)]), n_runs=n_runs, seed=seed, p0=p0, sensor_p0=sensors, **kw)
+                       aiding=GNSS(outages=[(40, 60)]), n_runs=n_runs, seed=seed, p0=p0, sensor_p0=sensors,
+                       options=RunOptions(**kw))
 
 
 def _assert_mean(x, expected, what, z=5.0):

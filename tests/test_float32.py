@@ -5,6 +5,7 @@ import torch
 from torchins.aiding import GNSS
 from torchins.generators import fixed_wing_survey
 from torchins.montecarlo import monte_carlo
+from torchins.options import RunOptions
 from torchins.processes import AR1, WN
 from torchins.statespace import ImuModel
 
@@ -16,9 +17,9 @@ MODEL = ImuModel(gyro=WN(1e-6) + AR1(0.99, 1e-9) + AR1(0.99995, 1e-12),
 def test_float32_covariance_stays_positive_definite_over_600_s():
     traj = fixed_wing_survey(duration=600.0, freq=F)
     gnss = GNSS(rate=1.0, outages=[(300.0, 360.0)])
-    kw = dict(n_runs=4, seed=2, backend="torch")
-    r32 = monte_carlo(traj, MODEL, MODEL, gnss, dtype=torch.float32, **kw)
-    r64 = monte_carlo(traj, MODEL, MODEL, gnss, **kw)
+    kw = dict(truth=MODEL, filter_model=MODEL, aiding=gnss, n_runs=4, seed=2)
+    r32 = monte_carlo(traj, options=RunOptions(dtype=torch.float32, backend="torch"), **kw)
+    r64 = monte_carlo(traj, options=RunOptions(backend="torch"), **kw)
     P = r32.covariance.double()
     assert bool(torch.isfinite(P).all()) and torch.equal(P, P.mT)
     ev = torch.linalg.eigvalsh(P)

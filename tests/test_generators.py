@@ -15,6 +15,7 @@ from torchins.aiding import GNSS
 from torchins.errors import TorchinsError
 from torchins.imu import GRAVITY, imu_from_trajectory
 from torchins.montecarlo import monte_carlo
+from torchins.options import RunOptions
 from torchins.processes import AR1, WN
 from torchins.scenario import load_scenario
 from torchins.statespace import ImuModel
@@ -215,9 +216,9 @@ def test_filter_is_consistent_on_a_car_drive():
     model = ImuModel(gyro=WN(1e-3**2) + gauss_markov(5.0, 5e-5) + gauss_markov(200.0, 1e-4),
                      accel=WN(1e-2**2) + gauss_markov(100.0, 5e-3))
     outage = (60.0, 90.0)  # includes the stop at 76.5 .. 81.5 s
-    res = monte_carlo(generators.car_drive(duration=120.0, freq=freq), model, model,
-                      GNSS(rate=1.0, sigma_h=1.0, sigma_v=2.0, outages=[outage]), n_runs=n_runs, seed=0,
-                      chunk_size=n_runs)
+    res = monte_carlo(generators.car_drive(duration=120.0, freq=freq), truth=model, filter_model=model,
+                      aiding=GNSS(rate=1.0, sigma_h=1.0, sigma_v=2.0, outages=[outage]), n_runs=n_runs, seed=0,
+                      options=RunOptions(chunk_size=n_runs))
     q = metrics.nees(res).numpy()  # (N, E)
     t = res.times.numpy()
     during = (t >= outage[0]) & (t < outage[1])

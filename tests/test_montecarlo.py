@@ -1,4 +1,5 @@
 """Monte-Carlo engine: noise-free runs, batch/chunk invariance, bad input, divergence, files, gradients."""
+import dataclasses
 import json
 
 import numpy as np
@@ -12,6 +13,7 @@ from torchins.errors import TorchinsError
 from torchins.generators import figure_eight
 from torchins.montecarlo import intra_op_threads, monte_carlo
 from torchins.noise import StaticNoise
+from torchins.options import RunOptions
 from torchins.processes import AR1, DR, QN, RC, RW, WN
 from torchins.results import MonteCarloResult
 from torchins.statespace import ImuModel
@@ -50,9 +52,15 @@ class _Stream:
         return g, g.clone()
 
 
+OPTIONS = {f.name for f in dataclasses.fields(RunOptions)}
+
+
 def run(traj, truth=RICH, model=RICH, gnss=None, n_runs=4, **kw):
+    """Seed 11, `RICH` for both models and a GNSS with velocity, baro and an outage unless told otherwise; keywords
+    naming a `RunOptions` field go into the options."""
     gnss = gnss or GNSS(rate=2.0, velocity=True, sigma_vel=0.05, baro=0.5, outages=[(2.0, 4.0)])
-    return monte_carlo(traj, truth, model, gnss, n_runs=n_runs, seed=11, **kw)
+    opt = RunOptions(**{k: kw.pop(k) for k in list(kw) if k in OPTIONS})
+    return monte_carlo(traj, truth=truth, filter_model=model, aiding=gnss, n_runs=n_runs, seed=11, options=opt, **kw)
 
 
 def test_noise_free_run_reproduces_the_trajectory(traj):
@@ -146,10 +154,12 @@ def test_bad_input(traj):
 def test_real_static_noise_source_and_its_rate(shared_data):
     src = StaticNoise.from_npz(shared_data / "static" / "adis16405_imu2.npz")
     model = ImuModel(gyro=WN(1e-5) + AR1(0.999, 1e-10), accel=WN(1e-3) + AR1(0.999, 1e-8))
-    r = monte_carlo(figure_eight(duration=5.0, freq=100.0), src, model, GNSS(), n_runs=3, seed=0)
+    r = monte_carlo(figure_eight(duration=5.0, freq=100.0), truth=src, filter_model=model, aiding=GNSS(), n_runs=3,
+                    seed=0)
     assert bool(torch.isfinite(r.covariance).all()) and float(r.orientation_error.abs().max()) > 0
     with pytest.raises(TorchinsError, match="truth.freq"):
-        monte_carlo(figure_eight(duration=5.0, freq=200.0), src, model, GNSS(), n_runs=3, seed=0)
+        monte_carlo(figure_eight(duration=5.0, freq=200.0), truth=src, filter_model=model, aiding=GNSS(), n_runs=3,
+                    seed=0)
 
 
 def test_gnss_plan_and_noise_streams():
@@ -181,7 +191,7 @@ def test_gradients_wrt_filter_parameters():
 
     def loss(phi, s2, w):
         model = ImuModel(gyro=WN(w) + AR1(phi, s2), accel=WN(1e-3))
-        r = monte_carlo(traj, truth, model, gnss, n_runs=3, seed=2, output_rate=10.0,
+        r = monte_carlo(traj, truth=truth, filter_model=model, aiding=gnss, n_runs=3, seed=2, output_rate=10.0,
                         p0=InitialError(position=0.05, velocity=0.05, attitude=0.01))
         return metrics.nees(r).mean() + r.orientation_error.pow(2).sum() * 1e4
 

@@ -12,6 +12,7 @@ from torchins.montecarlo import monte_carlo
 from torchins.native import LANES
 from torchins.native.filter import NativeFilter, as_c
 from torchins.noise import ModelNoise
+from torchins.options import RunOptions
 from torchins.processes import AR1, DR, QN, RC, RW, WN
 from torchins.statespace import ImuModel, build_state_space
 
@@ -29,8 +30,10 @@ def _needs_native():
         pytest.skip(f"native kernels unavailable: {why}")
 
 
-def both(traj, truth, model, gnss, **kw):
-    return [monte_carlo(traj, truth, model, gnss, seed=3, backend=b, **kw) for b in ("torch", "native")]
+def both(traj, truth, model, gnss, n_runs, output_rate, chunk_size):
+    return [monte_carlo(traj, truth=truth, filter_model=model, aiding=gnss, n_runs=n_runs, seed=3,
+                        output_rate=output_rate, options=RunOptions(backend=b, chunk_size=chunk_size))
+            for b in ("torch", "native")]
 
 
 @pytest.mark.parametrize("case", ["every process, velocity and baro", "no sensor state", "anisotropic accel"])
@@ -60,10 +63,10 @@ def test_lane_position_does_not_change_a_replicate():
     traj = figure_eight(duration=3.0, freq=100.0)
     truth = ModelNoise(gyro=EVERY.gyro, accel=EVERY.accel)
     gnss = GNSS(rate=2.0)
-    kw = dict(seed=8, backend="native", output_rate=5.0)
-    ref = monte_carlo(traj, truth, EVERY, gnss, n_runs=1, first_run=9, **kw)
+    kw = dict(truth=truth, filter_model=EVERY, aiding=gnss, seed=8, output_rate=5.0)
+    ref = monte_carlo(traj, n_runs=1, options=RunOptions(backend="native", first_run=9), **kw)
     for first, n in ((8, 3), (2, 8), (0, 10)):
-        r = monte_carlo(traj, truth, EVERY, gnss, n_runs=n, first_run=first, chunk_size=n, **kw)
+        r = monte_carlo(traj, n_runs=n, options=RunOptions(backend="native", first_run=first, chunk_size=n), **kw)
         for k in ARRAYS:
             assert torch.equal(getattr(r, k)[9 - first], getattr(ref, k)[0]), k
 
@@ -71,13 +74,14 @@ def test_lane_position_does_not_change_a_replicate():
 def test_backend_choice_and_errors():
     traj = figure_eight(duration=1.0, freq=100.0)
     model = ImuModel(gyro=WN(1e-6), accel=WN(1e-4))
+    kw = dict(truth=model, filter_model=model, aiding=GNSS(), n_runs=1, seed=0)
     with pytest.raises(TorchinsError, match="backend 'native' is unavailable: .*float64"):
-        monte_carlo(traj, model, model, GNSS(), n_runs=1, seed=0, dtype=torch.float32, backend="native")
+        monte_carlo(traj, options=RunOptions(dtype=torch.float32, backend="native"), **kw)
     with pytest.raises(TorchinsError, match="backend.*'auto' or 'torch' or 'native'"):
-        monte_carlo(traj, model, model, GNSS(), n_runs=1, seed=0, backend="fast")
-    r = monte_carlo(traj, model, model, GNSS(), n_runs=1, seed=0, dtype=torch.float32)
+        monte_carlo(traj, options=dict(backend="fast"), **kw)
+    r = monte_carlo(traj, options=RunOptions(dtype=torch.float32), **kw)
     assert r.metadata["config"]["backend"] == "torch"  # auto falls back where native cannot run
-    r = monte_carlo(traj, model, model, GNSS(), n_runs=1, seed=0)
+    r = monte_carlo(traj, **kw)
     assert r.metadata["config"]["backend"] == "native"
 
 

@@ -1,13 +1,13 @@
 """The batched filter against the independent one-replicate NumPy implementation, on the same inputs."""
 import numpy as np
 import pytest
-import torch
+from oracle import DenseModel, oracle_monte_carlo
 
 from torchins.aiding import GNSS
 from torchins.generators import figure_eight
 from torchins.montecarlo import monte_carlo
 from torchins.noise import ModelNoise
-from torchins.oracle import DenseModel, oracle_monte_carlo
+from torchins.options import RunOptions
 from torchins.processes import AR1, DR, QN, RC, RW, WN
 from torchins.statespace import ImuModel
 
@@ -35,7 +35,8 @@ def test_batched_filter_equals_the_oracle(case, backend):
         gnss = GNSS(rate=1.0, outages=[(2.0, 4.0)])
         truth = ModelNoise(gyro=WN(1e-6) + AR1(0.999, 1e-9), accel=WN(1e-4) + AR1(0.99, 1e-6))
     kw = dict(n_runs=3, seed=5, output_rate=2.0)
-    batched = monte_carlo(traj, truth, model, gnss, chunk_size=2, backend=backend, **kw)
+    batched = monte_carlo(traj, truth=truth, filter_model=model, aiding=gnss,
+                          options=RunOptions(chunk_size=2, backend=backend), **kw)
     ref = oracle_monte_carlo(traj, truth, model, gnss, **kw)
     assert_agree(batched, ref)
     assert float(batched.position_error.abs().max()) > 1e-3  # errors are not trivially zero

@@ -6,6 +6,7 @@ from torchins.aiding import GNSS
 from torchins.generators import figure_eight
 from torchins.montecarlo import monte_carlo
 from torchins.noise import ModelNoise
+from torchins.options import RunOptions
 from torchins.processes import AR1, DR, QN, RC, RW, WN
 from torchins.statespace import ImuModel
 
@@ -33,9 +34,10 @@ def test_shared_gain_equals_the_full_filter_on_a_noise_free_replicate(monkeypatc
     traj = figure_eight(duration=6.0, freq=100.0, altitude_amplitude=4.0)
     gnss = GNSS(rate=2.0, velocity=True, sigma_vel=0.05, baro=0.5, outages=[(2.0, 3.5)])
     zero = ImuModel(gyro=WN(0.0), accel=WN(0.0))
-    kw = dict(n_runs=3, seed=4, output_rate=10.0, p0=InitialError(0.0, 0.0, 0.0))
-    full = monte_carlo(traj, zero, EVERY, gnss, backend=backend, **kw)
-    shared = monte_carlo(traj, zero, EVERY, gnss, backend=backend, shared_gain=True, **kw)
+    kw = dict(truth=zero, filter_model=EVERY, aiding=gnss, n_runs=3, seed=4, output_rate=10.0,
+              p0=InitialError(0.0, 0.0, 0.0))
+    full = monte_carlo(traj, options=RunOptions(backend=backend), **kw)
+    shared = monte_carlo(traj, options=RunOptions(backend=backend, shared_gain=True), **kw)
     for k in ARRAYS:
         x, y = getattr(full, k), getattr(shared, k)
         torch.testing.assert_close(y, x, rtol=1e-10, atol=1e-10 * float(x.abs().max()), msg=k)
@@ -50,9 +52,9 @@ def test_shared_gain_matches_the_full_filter_within_monte_carlo_error(backend):
     gnss = GNSS(rate=1.0, outages=[(15.0, 30.0)])
     model = ImuModel(gyro=WN(1e-6) + AR1(0.9998, 1e-12), accel=WN(1e-4) + AR1(0.999, 1e-9))
     truth = ModelNoise(gyro=model.gyro, accel=model.accel)
-    kw = dict(n_runs=200, seed=21, output_rate=1.0, backend=backend)
-    full = monte_carlo(traj, truth, model, gnss, **kw)
-    shared = monte_carlo(traj, truth, model, gnss, shared_gain=True, **kw)
+    kw = dict(truth=truth, filter_model=model, aiding=gnss, n_runs=200, seed=21, output_rate=1.0)
+    full = monte_carlo(traj, options=RunOptions(backend=backend), **kw)
+    shared = monte_carlo(traj, options=RunOptions(backend=backend, shared_gain=True), **kw)
     assert torch.equal(shared.covariance, shared.covariance[:1].expand_as(shared.covariance))
     a, b = _paired_nees(full, shared)
     d = b - a  # paired: the Monte-Carlo error of the difference is far below that of either

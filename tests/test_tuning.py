@@ -14,6 +14,7 @@ from torchins.ekf import InitialError
 from torchins.errors import TorchinsError
 from torchins.metrics import nees
 from torchins.montecarlo import initial_errors, monte_carlo
+from torchins.options import RunOptions
 from torchins.processes import AR1, WN, SensorModel
 from torchins.statespace import ImuModel
 from torchins.tuning import (LearnableModel, Loss, TuningProblem, apply_gradients, as_losses, project, run_losses,
@@ -48,7 +49,8 @@ def test_exp_series_is_so3_exp():
 def test_run_reproduces_monte_carlo(small):
     traj, gnss, _ = small
     problem = TuningProblem(traj, gnss, TRUTH, p0=InitialError())
-    ref = monte_carlo(traj, TRUTH, RICH, gnss, 3, 11, chunk_size=3, progress=False)
+    ref = monte_carlo(traj, truth=TRUTH, filter_model=RICH, aiding=gnss, n_runs=3, seed=11,
+                      options=RunOptions(chunk_size=3, progress=False))
     out = run_losses(problem, RICH, [0, 1, 2], 11, ALL_LOSSES, collect=True, checkpoint=None)
     rec = out.records
     assert torch.allclose(rec["times"], ref.times.double())
@@ -299,7 +301,8 @@ def test_static_recordings_feed_the_run(shared_data):
     traj = generators.figure_eight(duration=3.0, freq=100.0)
     gnss = GNSS()
     model = ImuModel(gyro="WN(sigma2=5e-5) + AR1(phi=0.9999, sigma2=1e-12)", accel="WN(sigma2=2.5e-3)")
-    ref = monte_carlo(traj, pool, model, gnss, 2, 8, chunk_size=2, progress=False)
+    ref = monte_carlo(traj, truth=pool, filter_model=model, aiding=gnss, n_runs=2, seed=8,
+                      options=RunOptions(chunk_size=2, progress=False))
     out = run_losses(TuningProblem(traj, gnss, pool), model, [0, 1], 8, ["nll"], collect=True)
     assert (out.records["orientation_error"] - ref.orientation_error).abs().max() < 1e-12
 

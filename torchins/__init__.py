@@ -16,6 +16,9 @@ _LAZY = {
     "GNSS": "aiding",
     "Outage": "aiding",
     "monte_carlo": "montecarlo",
+    "RunOptions": "options",
+    "Problem": "problem",
+    "build_problem": "problem",
     "MonteCarloResult": "results",
     "TorchinsError": "errors",
     "ImuModel": "statespace",
@@ -34,8 +37,9 @@ _LAZY = {
     "sensor_models": "sensors",
 }
 _MODULES = {"so3", "processes", "trajectory", "generators", "imu", "data", "rng", "metrics", "calibration",
-            "aiding", "noise", "ekf", "montecarlo", "results", "oracle", "cli", "errors", "plots",
-            "statespace", "scenario", "study", "tuning", "config", "sensors"}
+            "aiding", "noise", "ekf", "montecarlo", "results", "cli", "errors", "plots",
+            "statespace", "scenario", "study", "tuning", "config", "sensors", "options", "problem", "loop",
+            "filters"}
 
 
 def __getattr__(name: str):

@@ -15,8 +15,6 @@ Sections (one row each case):
   outputs included. The truth noise is read from a recording sampled once from the same model (`StaticNoise`),
   so the cell times the filter: the model sampler works in blocks of 4096 samples per replicate, a fixed cost
   that a 1 s cell cannot amortise (the noise section measures it).
-- oracle: the NumPy reference filter (`torchins.oracle`, 2 replicates one after the other, float64) in the same
-  process; every filter row carries its ratio to the oracle of the same state count (`vs_oracle`).
 - noise: output samples/s of a 3-axis WN + 3 AR1 + RW model (`SensorModel.sample`), whole 4096-sample blocks.
 - calibration: Haar wavelet variance of 1e6 x 6 samples; GMWM fit of WN + 2 AR1 to the WV of 2^20 samples.
 - scenario: one paper cell end to end (GMWM fit to a synthetic 10 min static recording, Monte-Carlo of the
@@ -26,12 +24,11 @@ Sections (one row each case):
 Each timed case grows its size (IMU steps, samples) from a short warm-up until one run takes about `target_s`,
 then reports the minimum of `repeats` runs at that size. Rows (dicts, JSON-ready): section, case, backend, B,
 states, dtype, device, size (IMU steps per replicate, or samples per series), repeats, seconds (best run, s),
-throughput, unit, vs_oracle, note (why a row has no figure, or what it measured besides).
+throughput, unit, note (why a row has no figure, or what it measured besides).
 """
 from __future__ import annotations
 
 import datetime
-import inspect
 import json
 import math
 import os
@@ -47,14 +44,13 @@ from .errors import TorchinsError, bad_input
 from .files import write_text
 
 COLUMNS = ("section", "case", "backend", "B", "states", "dtype", "device", "size", "repeats", "seconds",
-           "throughput", "unit", "vs_oracle", "note")
+           "throughput", "unit", "note")
 BATCHES = (1, 64, 256, 1024, 4096)
 STATES = (15, 24)
 DTYPES = ("float64", "float32")
 FREQ = 100.0  # Hz, IMU rate of every benchmark trajectory
 RECORDING = 2**18  # samples of the noise recording the filter cases read (the cap on their IMU steps)
-ORACLE_RUNS = 2
-SECTIONS = ("oracle", "filter", "noise", "calibration", "scenario")
+SECTIONS = ("filter", "noise", "calibration", "scenario")
 STEP_UNIT = "replicate-steps/s"
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
@@ -106,15 +102,9 @@ def imu_steps(traj) -> int:
 
 
 def backends() -> tuple:
-    """Backends `monte_carlo` takes here: ("torch", "native", "shared-gain") when it has the `backend` argument
-    ("shared-gain": the native filter's covariance-analysis mode), else (None,) (the engine's only filter,
-    reported as torch)."""
-    from .montecarlo import monte_carlo
-
-    params = inspect.signature(monte_carlo).parameters
-    if "backend" not in params:
-        return (None,)
-    return ("torch", "native", "shared-gain") if "shared_gain" in params else ("torch", "native")
+    """Backends `monte_carlo` takes: "torch", "native" and "shared-gain" (the native filter's covariance-analysis
+    mode)."""
+    return ("torch", "native", "shared-gain")
 
 
 def gnss():
@@ -127,13 +117,15 @@ def run_filter(traj, truth, model, B: int, dtype: str, device: str, backend: str
     """One `monte_carlo` call of the filter cases (seed 0, 1 Hz GNSS and outputs); `engine`: chunk_size,
     workers (omitted when None: the engine's defaults)."""
     from .montecarlo import monte_carlo
+    from .options import RunOptions
 
     kw = {k: v for k, v in engine.items() if v is not None}
     if backend == "shared-gain":
         kw.update(backend="native", shared_gain=True)
     elif backend is not None:
         kw["backend"] = backend
-    return monte_carlo(traj, truth, model, gnss(), n_runs=B, seed=0, device=device, dtype=_DTYPES[dtype], **kw)
+    return monte_carlo(traj, truth=truth, filter_model=model, aiding=gnss(), n_runs=B, seed=0,
+                       options=RunOptions(device=device, dtype=_DTYPES[dtype], **kw))
 
 
 # ------------------------------------------------------------------------------------------ timing
@@ -184,7 +176,6 @@ class _Runner:
         self.device, self.target_s, self.repeats, self.engine, self.log = device, target_s, repeats, engine, log
         self._noise: dict = {}
         self._traj: dict = {}
-        self.oracle: dict = {}  # states -> oracle replicate-steps/s
 
     def noise(self, states):
         if states not in self._noise:
@@ -216,23 +207,6 @@ def check_result(r, B: int, states: int) -> None:
         raise TorchinsError("torchins.bench: non-finite covariance in a benchmark result: expected a finite filter")
 
 
-def _oracle_rows(rn: _Runner, states_list) -> list[dict]:
-    from .oracle import oracle_monte_carlo
-
-    rows = []
-    for states in states_list:
-        model, truth = filter_model(states), rn.noise(states)
-        steps, best = rn.filter_time(
-            lambda tr: oracle_monte_carlo(tr, truth, model, gnss(), n_runs=ORACLE_RUNS, seed=0), ORACLE_RUNS, states)
-        rate = ORACLE_RUNS * steps / best
-        rn.oracle[states] = rate
-        rows.append(_row("oracle", f"B={ORACLE_RUNS} one at a time, {states} states, float64", backend="numpy",
-                         B=ORACLE_RUNS, states=states, dtype="float64", device="cpu", size=steps,
-                         repeats=rn.repeats, seconds=best, throughput=rate, unit=STEP_UNIT, vs_oracle=1.0))
-        rn.log(rows[-1])
-    return rows
-
-
 def _filter_rows(rn: _Runner, batches, states_list, dtypes, backend_list) -> list[dict]:
     rows = []
     for states in states_list:
@@ -245,8 +219,8 @@ def _filter_rows(rn: _Runner, batches, states_list, dtypes, backend_list) -> lis
                     case = f"B={B}, {states} states, {dtype}"
                     try:
                         steps, best = rn.filter_time(
-                            lambda tr: run_filter(tr, truth, model, B, dtype, rn.device, backend, **rn.engine),
-                            B, states)
+                            lambda tr, truth=truth, model=model, B=B, dtype=dtype, backend=backend: run_filter(
+                                tr, truth, model, B, dtype, rn.device, backend, **rn.engine), B, states)
                     except TorchinsError as e:
                         if backend not in ("native", "shared-gain") or "unavailable" not in str(e):
                             raise
@@ -257,9 +231,8 @@ def _filter_rows(rn: _Runner, batches, states_list, dtypes, backend_list) -> lis
                         rn.log(rows[-1])
                         break
                     rate = B * steps / best
-                    ratio = rate / rn.oracle[states] if states in rn.oracle else None
                     rows.append(_row("filter", case, **base, size=steps, repeats=rn.repeats, seconds=best,
-                                     throughput=rate, vs_oracle=ratio))
+                                     throughput=rate))
                     rn.log(rows[-1])
     return rows
 
@@ -274,7 +247,7 @@ def _noise_rows(rn: _Runner, batches) -> list[dict]:
     model = SensorModel(parse_model(NOISE_MODEL))
     rows = []
     for B in batches:
-        def run(T):
+        def run(T, B=B):
             return _timed(lambda: model.sample(B, T, seed=0, tag="bench", device=rn.device), rn.device)
 
         # at most 2^22 samples per series (100 MB of output at B = 1)
@@ -430,7 +403,7 @@ def run_bench(quick: bool = False, out=None, device: str = "cpu", target_s: floa
     ({"machine": machine_info, "rows": rows}).
 
     quick: B in {64, 1024}, 24 states, float64 only, shorter cells (under 30 s on 2 cores). device: "cpu" or
-    "cuda[:N]" (the oracle always runs on the CPU). target_s: seconds one timed run aims at (default 1, quick
+    "cuda[:N]". target_s: seconds one timed run aims at (default 1, quick
     0.4); repeats: runs per figure, the best reported (default 3, quick 2). chunk_size, workers: passed to
     `monte_carlo` (default: the engine's). log: called with each row as it is measured.
     """
@@ -447,8 +420,6 @@ def run_bench(quick: bool = False, out=None, device: str = "cpu", target_s: floa
                         workers=workers)
     rn = _Runner(str(dev), target_s, repeats, dict(chunk_size=chunk_size, workers=workers), log or (lambda r: None))
     sections = grid["sections"]
-    if "oracle" in sections:
-        rows += _oracle_rows(rn, grid["states"])
     if "filter" in sections:
         rows += _filter_rows(rn, grid["batches"], grid["states"], grid["dtypes"], backends())
     if "noise" in sections:
@@ -464,11 +435,10 @@ def run_bench(quick: bool = False, out=None, device: str = "cpu", target_s: floa
 
 def planned_rows(quick: bool = False, _grid_override: dict | None = None) -> int:
     """How many rows `run_bench` measures with these arguments (it calls `log` once per row): the total of its
-    progress. Oracle: one per state count; filter: one per (states, dtype, backend, B), skipped ones included;
+    progress. Filter: one per (states, dtype, backend, B), skipped ones included;
     noise: one per batch size; calibration: the wavelet variance and the GMWM fit; scenario: one cell."""
     grid = _grid(quick, _grid_override)
-    counts = {"oracle": len(grid["states"]),
-              "filter": len(grid["states"]) * len(grid["dtypes"]) * len(backends()) * len(grid["batches"]),
+    counts = {"filter": len(grid["states"]) * len(grid["dtypes"]) * len(backends()) * len(grid["batches"]),
               "noise": len(grid["noise_batches"]), "calibration": 2, "scenario": 1}
     return sum(n for section, n in counts.items() if section in grid["sections"])
 
@@ -490,8 +460,7 @@ def _si(x: float | None) -> str:
 
 
 TABLE = (("section", "section"), ("case", "case"), ("backend", "backend"), ("size", "size"),
-         ("seconds", "best s"), ("throughput", "throughput"), ("unit", "unit"), ("vs_oracle", "x oracle"),
-         ("note", "note"))
+         ("seconds", "best s"), ("throughput", "throughput"), ("unit", "unit"), ("note", "note"))
 
 
 NOTE_WIDTH = 100  # characters of a note in the table (the JSON keeps it whole)
@@ -503,7 +472,7 @@ def _cell(row: dict, key: str) -> str:
         return ""
     if key == "throughput":
         return _si(v)
-    if key in ("seconds", "vs_oracle"):
+    if key == "seconds":
         return f"{v:.3g}"
     text = " ".join(str(v).split())  # one line: a compiler's message can span many
     return text if len(text) <= NOTE_WIDTH else text[: NOTE_WIDTH - 3] + "..."
@@ -530,7 +499,7 @@ def format_table(rows: Sequence[dict], machine: dict | None = None) -> str:
     head = [h for _, h in TABLE]
     body = [[_cell(r, k) for k, _ in TABLE] for r in rows]
     width = [max([len(h)] + [len(b[i]) for b in body]) for i, h in enumerate(head)]
-    right = {"size", "best s", "throughput", "x oracle"}
+    right = {"size", "best s", "throughput"}
 
     def line(cells):
         return "  ".join(c.rjust(w) if h in right else c.ljust(w) for c, w, h in zip(cells, width, head)).rstrip()

@@ -16,6 +16,7 @@ import platform
 import sys
 import threading
 import time
+import warnings
 from typing import Callable
 
 import numpy as np
@@ -28,13 +29,14 @@ from .ekf import ErrorStateEKF
 from .errors import TorchinsError, bad_input
 from .filters import NativeChunkFilter, SharedGainFilter, TorchFilter
 from .loop import INITIAL_ERROR_TAG, Recorder, initial_errors, perturbed_start, run_replicates
+from .options import BACKENDS, RunOptions, as_options
 from .problem import build_problem
 from .results import MonteCarloResult
 from .rng import check_seed
 from .statespace import StateSpace, as_imu_model, build_state_space
 
-__all__ = ["BACKENDS", "INITIAL_ERROR_TAG", "Progress", "as_noise_source", "initial_errors", "intra_op_threads",
-           "monte_carlo", "perturbed_start"]
+__all__ = ["BACKENDS", "INITIAL_ERROR_TAG", "Progress", "RunOptions", "as_noise_source", "initial_errors",
+           "intra_op_threads", "monte_carlo", "perturbed_start"]
 
 
 def as_noise_source(truth):
@@ -81,80 +83,68 @@ class Progress:
 
 def monte_carlo(
     trajectory,
+    *,
     truth,
     filter_model,
-    gnss: GNSS,
+    aiding=None,
     n_runs: int,
     seed: int,
-    device: str | torch.device = "cpu",
-    dtype: torch.dtype = torch.float64,
-    output_rate: float = 1.0,
-    chunk_size: int = 256,
     p0=None,
     sensor_p0="stationary",
     gravity: float | None = None,
-    time_chunk: int = 1000,
-    first_run: int = 0,
-    progress: bool | Callable | None = None,
-    workers: int | None = None,
-    threads: int | None = None,
-    backend: str = "auto",
-    shared_gain: bool = False,
-    compile: bool = False,
-    divergence: str = "raise",
+    output_rate: float = 1.0,
+    options: RunOptions | dict | None = None,
+    gnss=None,
 ) -> MonteCarloResult:
-    """Run `n_runs` replicates of the INS/GNSS filter along `trajectory` and collect errors and covariances.
+    """Run `n_runs` replicates of the aided INS filter along `trajectory` and collect errors and covariances.
 
     trajectory: `torchins.Trajectory` (the truth; its rate is the IMU rate).
     truth: the IMU noise: a noise source (`torchins.noise`), or an `ImuModel` / (gyro, accel) pair to sample.
     filter_model: the filter's `ImuModel` (or (gyro, accel) pair, or a prebuilt `StateSpace`).
-    gnss: `GNSS` receiver model (rate, noise, outages). seed: non-negative int naming all random streams.
-    output_rate: output epochs per s (must divide the IMU rate; epoch 0 is an output).
-    chunk_size: replicates per batch; time_chunk: IMU samples per noise chunk (memory, not results).
+    aiding: a `GNSS` receiver model (rate, noise, outages), any `torchins.aiding.Measurement`, or a list of them
+        (each with its own plan; where several are due at one epoch they update the state one after the other,
+        in list order). `gnss` is its former name, still accepted (deprecated).
+    n_runs: replicates; seed: non-negative int naming all random streams.
     p0: initial uncertainty: `InitialError` (sigmas of position m, velocity m/s, attitude rad), a dict of
         those, or a (9, 9) covariance of [dp, dv, dtheta]; defaults to `InitialError()`. Zero is allowed:
         every replicate then starts at the true navigation state and the filter knows it (P0 = 0).
     sensor_p0: initial variances of the filter's sensor-error states: "stationary" (the state space's own: AR1
         stationary variance, RW one step), "zero" (AR1, RW states known to start at 0) or per-sensor values;
         see `torchins.conventions.check_sensor_rule`.
-    gravity: g (m/s^2), default `torchins.imu.GRAVITY`. first_run: id of the first replicate.
-    progress: None (a stderr line on long interactive runs), True, False, or a callable(done_runs, total_runs).
-    workers: batches stepped concurrently (threads) on the CPU; None: one per CPU core. Runs are split into at
-        least that many batches (at most chunk_size each). Workers never wait for each other, unlike intra-op
-        threads, whose per-operation synchronisation is costly on these tiny per-replicate matrices (and
-        collapses when other processes share the cores).
-    threads: intra-op threads per worker; None: 1 on the CPU (torch's setting on other devices). The global
-        torch setting is restored on return.
-    backend: "torch" (batched torch filter: any device and dtype, differentiable), "native" (the compiled CPU
-        filter of `torchins.native`, float64; an error where it cannot run) or "auto" (native where it can run,
-        else torch). Both give the same results up to rounding (about 1e-12 relative).
-    shared_gain: covariance-analysis mode (either backend): the covariance and the gains are those of one
-        noise-free replicate linearised along the true trajectory, computed once per step and shared by every
-        replicate, which then only propagates and corrects its own nominal state. Valid while the estimation
-        errors stay small enough that the filter's Jacobians at the estimate equal those at the truth (the
-        attitude error enters F through R [f]x): then NEES, coverage and errors match the full EKF within
+    gravity: g (m/s^2), default `torchins.imu.GRAVITY`.
+    output_rate: output epochs per s (must divide the IMU rate; epoch 0 is an output).
+    options: the execution policy, a `torchins.options.RunOptions` (or a dict of its fields): device, dtype,
+        chunk_size, time_chunk, workers, threads, backend, compile, progress, divergence, first_run and
+        shared_gain. Shared gain is the covariance-analysis mode (either backend): the covariance and the gains
+        are those of one noise-free replicate linearised along the true trajectory, computed once per step and
+        shared by every replicate, which then only propagates and corrects its own nominal state. Valid while the
+        estimation errors stay small enough that the filter's Jacobians at the estimate equal those at the truth
+        (the attitude error enters F through R [f]x): then NEES, coverage and errors match the full EKF within
         Monte-Carlo error (see the tests), at a fraction of the cost. All replicates report the same covariance.
-    compile: torch backend: step with `torch.compile`d propagation (fused kernels; on CUDA also captured as CUDA
-        graphs, mode "reduce-overhead", so that launch overhead does not dominate). The first batch pays the
-        compilation (about 10 s on a CPU); results equal the eager filter's to rounding. Batches then run one
-        at a time unless `workers` says otherwise.
-
-    divergence: "raise" (a TorchinsError naming the first replicate whose state or covariance turns
-        non-finite, and when) or "record" (such replicates run on, their outputs non-finite from then on, for
-        `torchins.divergence.detect` to find).
 
     Raises TorchinsError for inconsistent inputs and, with divergence="raise", when a replicate diverges.
+
+    >>> from torchins import GNSS, ImuModel, WN
+    >>> from torchins.generators import figure_eight
+    >>> model = ImuModel(gyro=WN(1e-6), accel=WN(1e-4))
+    >>> r = monte_carlo(figure_eight(duration=3.0, freq=100.0), truth=model, filter_model=model,
+    ...                 aiding=GNSS(rate=1.0), n_runs=2, seed=0, options=RunOptions(backend="torch"))
+    >>> tuple(r.position_error.shape)
+    (2, 3, 3)
     """
+    if gnss is not None:
+        if aiding is not None:
+            raise bad_input("monte_carlo", "gnss", gnss, "no value beside aiding (gnss is aiding's former name)")
+        warnings.warn("monte_carlo: gnss= is deprecated, pass aiding=", DeprecationWarning, stacklevel=2)
+        aiding = gnss
+    if aiding is None:
+        raise bad_input("monte_carlo", "aiding", None, "a GNSS(...) receiver model, a Measurement or a list of them")
+    opt = as_options(options)
     n_runs = _count("n_runs", n_runs, 1)
-    chunk_size = _count("chunk_size", chunk_size, 1)
-    time_chunk = _count("time_chunk", time_chunk, 1)
-    first_run = _count("first_run", first_run, 0)
     seed = check_seed(seed)
-    device = torch.device(device)
-    if dtype not in (torch.float64, torch.float32):
-        raise bad_input("monte_carlo", "dtype", dtype, "torch.float64 or torch.float32")
+    dtype, device = opt.dtype, opt.device
     source = as_noise_source(truth)
-    problem = build_problem(trajectory, aiding=gnss, p0=p0, gravity=gravity, output_rate=output_rate, dtype=dtype,
+    problem = build_problem(trajectory, aiding=aiding, p0=p0, gravity=gravity, output_rate=output_rate, dtype=dtype,
                             device=device)
     freq = problem.freq
     src_freq = getattr(source, "freq", None)
@@ -164,29 +154,20 @@ def monte_carlo(
     ss = filter_model if isinstance(filter_model, StateSpace) else build_state_space(
         as_imu_model(filter_model, "monte_carlo", "filter_model"), dtype, device)
     ss = initial_sensor_covariance(ss, sensor_p0)
-    model_repr = repr(filter_model)
     ekf = ErrorStateEKF(ss, problem.dt, problem.gravity)
-    if divergence not in ("raise", "record"):
-        raise bad_input("monte_carlo", "divergence", divergence, "'raise' or 'record'")
-    if backend not in BACKENDS:
-        raise bad_input("monte_carlo", "backend", backend, " or ".join(repr(b) for b in BACKENDS))
-    if compile and (backend == "native" or shared_gain):
-        raise bad_input("monte_carlo", "compile", True, "backend 'torch' or 'auto' without shared_gain (the native "
-                        "filter is compiled already)")
-    if compile and workers is None:
-        workers = 1  # one thread: compilation is per process, and one batch at a time keeps the shapes static
+    # compile: one worker thread unless told otherwise (compilation is per process, and one batch at a time keeps
+    # the shapes static)
+    workers = 1 if opt.compile and opt.workers is None else opt.workers
 
-    ids_all = list(range(first_run, first_run + n_runs))
-    E = len(problem.output_epochs)
-    if not compile and _use_native(backend, ss, problem):
-        outs = _native_outputs(n_runs, E, ss.n)  # every batch writes its rows in place: nothing to join
-        filt = NativeChunkFilter(problem, ekf, shared_gain, outs, first_run)
+    ids_all = list(range(opt.first_run, opt.first_run + n_runs))
+    if not opt.compile and _use_native(opt.backend, ss, problem):
+        outs = _native_outputs(n_runs, len(problem.output_epochs), ss.n)  # batches write their rows in place
+        filt = NativeChunkFilter(problem, ekf, opt.shared_gain, outs, opt.first_run)
     else:
-        cls = SharedGainFilter if shared_gain else TorchFilter
-        filt = cls(problem, ekf, _compiled_step(ekf, device) if compile else None)
-    bar = Progress(n_runs, progress, float(n_runs) * problem.K * ekf.n ** 2)
-    parts = _run_all(problem, filt, source, seed, ids_all, chunk_size, time_chunk, divergence, workers, threads,
-                     bar)
+        cls = SharedGainFilter if opt.shared_gain else TorchFilter
+        filt = cls(problem, ekf, _compiled_step(ekf, device) if opt.compile else None)
+    bar = Progress(n_runs, opt.progress, float(n_runs) * problem.K * ekf.n ** 2)
+    parts = _run_all(problem, filt, source, seed, ids_all, opt, workers, bar)
     if filt.backend == "native":
         out = _native_results(problem, outs)
     else:
@@ -194,18 +175,18 @@ def monte_carlo(
         for k in list(parts[0]):  # key by key, releasing the batches' arrays as they are joined (peak memory)
             out[k] = torch.cat([p.pop(k) for p in parts], 0) if len(parts) > 1 else parts[0].pop(k)
 
-    t_all = (problem.reference.span, problem.n_samples)
-    gnss_cfg = problem.aiding[0].config() if len(problem.aiding) == 1 and isinstance(problem.aiding[0], GNSS) \
-        else [_aiding_config(m) for m in problem.aiding]
+    (t0, t1), aids = problem.reference.span, problem.aiding
+    single_gnss = len(aids) == 1 and isinstance(aids[0], GNSS)
     meta = dict(
         config=dict(
-            trajectory=dict(name=str(getattr(trajectory, "name", "") or ""), n_samples=t_all[1], freq=freq,
-                            t0=float(t_all[0][0]), t1=float(t_all[0][1])),
-            truth=repr(truth), filter_model=model_repr, state_labels=list(ss.labels), gnss=gnss_cfg,
-            p0=problem.P0.tolist(), sensor_p0=ss.p0.tolist(), n_runs=n_runs, first_run=first_run,
+            trajectory=dict(name=str(getattr(trajectory, "name", "") or ""), n_samples=problem.trajectory_length,
+                            freq=freq, t0=t0, t1=t1),
+            truth=repr(truth), filter_model=repr(filter_model), state_labels=list(ss.labels),
+            gnss=aids[0].config() if single_gnss else [_aiding_config(m) for m in aids],
+            p0=problem.P0.tolist(), sensor_p0=ss.p0.tolist(), n_runs=n_runs, first_run=opt.first_run,
             output_rate=float(output_rate), gravity=problem.gravity,
             dtype=str(dtype).replace("torch.", ""), device=str(device),
-            backend=filt.backend, shared_gain=bool(shared_gain), compile=bool(compile),
+            backend=filt.backend, shared_gain=opt.shared_gain, compile=opt.compile,
         ),
         seed=seed,
         versions=_versions(),
@@ -223,9 +204,6 @@ def _aiding_config(m) -> dict:
     """What the metadata says about measurement `m`."""
     cfg = m.config() if hasattr(m, "config") else {}
     return dict(name=m.name, kind=type(m).__name__, rows=list(m.rows()), sigmas=list(m.sigmas()), **cfg)
-
-
-BACKENDS = ("auto", "torch", "native")
 
 
 def _compiled_step(ekf: ErrorStateEKF, device: torch.device) -> Callable:
@@ -272,17 +250,15 @@ def intra_op_threads(n: int):
         torch.set_num_threads(before)
 
 
-def _run_all(problem, filt, source, seed: int, ids_all: list, chunk_size: int, time_chunk: int, divergence: str,
-             workers, threads, bar: "Progress") -> list:
+def _run_all(problem, filt, source, seed: int, ids_all: list, opt: RunOptions, workers, bar: "Progress") -> list:
     """Outputs of every batch (torch filters; None for the native one, which writes them in place), in
     replicate order; batches run on `workers` threads."""
     cpu = problem.device.type == "cpu"
     if workers is None:
         workers = (os.cpu_count() or 1) if cpu else 1
-    workers = _count("workers", workers, 1)
-    threads = (1 if cpu else torch.get_num_threads()) if threads is None else _count("threads", threads, 1)
+    threads = (1 if cpu else torch.get_num_threads()) if opt.threads is None else opt.threads
     n = len(ids_all)
-    size = min(chunk_size, -(-n // workers))
+    size = min(opt.chunk_size, -(-n // workers))
     batches = [ids_all[i : i + size] for i in range(0, n, size)]
     done = [0.0] * len(batches)
     lock = threading.Lock()
@@ -300,7 +276,7 @@ def _run_all(problem, filt, source, seed: int, ids_all: list, chunk_size: int, t
 
         def check(state, chunk):
             ok = filt.finite(state)
-            if bool(ok.all()) or divergence == "record":
+            if bool(ok.all()) or opt.divergence == "record":
                 return
             b = int((~ok).nonzero()[0][0])
             if native:
@@ -310,7 +286,7 @@ def _run_all(problem, filt, source, seed: int, ids_all: list, chunk_size: int, t
                 finite_at = lambda e: rec.finite_at(b, e)  # noqa: E731
             _diverged(problem, ids[b], chunk.out_lo, chunk.out_hi, chunk.k_hi - 1, finite_at)
 
-        run_replicates(problem, filt, ids, source, seed, time_chunk=time_chunk, observers=() if native else (rec,),
+        run_replicates(problem, filt, ids, source, seed, time_chunk=opt.time_chunk, observers=() if native else (rec,),
                        check=check, report=report)
         return None if native else rec.result()
 

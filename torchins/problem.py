@@ -13,14 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .aiding import GNSS, Measurement, MeasurementPlan, Reference, as_gnss, integer_ratio
+from .aiding import Measurement, MeasurementPlan, Reference, as_gnss, integer_ratio
 from .ekf import initial_covariance
 from .errors import TorchinsError, bad_input
 
 __all__ = ["Problem", "as_aiding", "build_problem"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Problem:
     """A trajectory with its aiding, prepared for filter runs (all tensors in `dtype` on `device`).
 
@@ -37,7 +37,7 @@ class Problem:
     gravity: g (m/s^2, down). dt: IMU period (s). output_rate: output epochs per s.
     output_epochs: (E,) int64 epochs at which outputs are recorded (0 first).
     in_outage: (K,) bool, epochs inside an outage window of an aiding source.
-    n_samples: the trajectory's sample count T (K + 1).
+    trajectory_length: the trajectory's sample count T (K + 1).
     """
 
     reference: Reference
@@ -53,7 +53,7 @@ class Problem:
     output_rate: float
     output_epochs: np.ndarray
     in_outage: np.ndarray
-    n_samples: int
+    trajectory_length: int
     dtype: torch.dtype
     device: torch.device
 
@@ -123,7 +123,7 @@ def build_problem(trajectory, *, aiding, p0=None, gravity: float | None = None, 
     >>> from torchins.generators import figure_eight
     >>> pb = build_problem(figure_eight(duration=2.0, freq=100.0), aiding=GNSS(rate=1.0))
     >>> pb.imu.shape, pb.output_epochs.tolist(), pb.plans[0].epochs.tolist()
-    (torch.Size([198, 6]), [0, 100], [0, 100])
+    (torch.Size([199, 6]), [0, 100], [0, 100])
     """
     from . import imu
 
@@ -167,12 +167,8 @@ def build_problem(trajectory, *, aiding, p0=None, gravity: float | None = None, 
         output_rate=float(output_rate),
         output_epochs=out_epochs,
         in_outage=in_outage,
-        n_samples=int(len(t_all)),
+        trajectory_length=int(len(t_all)),
         dtype=dtype,
         device=device,
     )
 
-
-def gnss_of(problem: Problem) -> GNSS | None:
-    """The problem's first GNSS receiver, or None."""
-    return next((m for m in problem.aiding if isinstance(m, GNSS)), None)

@@ -255,15 +255,17 @@ def _variances(sc, instance: int, model, data: CalibrationData | None) -> dict:
 def run_cell(sc, instance: int, name: str, progress: Callable | None = None, draw: int | None = None):
     """Run one cell (calibration `draw` of a calibrated filter) -> (arrays, metadata, MonteCarloResult)."""
     from ..montecarlo import monte_carlo
+    from ..options import RunOptions
 
     t_start = time.perf_counter()
     model, info, data = filter_model(sc, instance, name, draw)
     t_cal = time.perf_counter() - t_start
     t1 = time.perf_counter()
-    res = monte_carlo(sc.trajectory, sc.noise[instance], model, sc.gnss, n_runs=sc.n_runs, seed=sc.seed,
-                      device=sc.device, dtype=sc.dtype, output_rate=sc.output_rate, chunk_size=sc.chunk_size,
-                      p0=sc.initial, sensor_p0=sc.sensor_p0, progress=progress if progress is not None else False,
-                      threads=sc.threads, shared_gain=sc.shared_gain, divergence="record")
+    opt = RunOptions(device=sc.device, dtype=sc.dtype, chunk_size=sc.chunk_size, threads=sc.threads,
+                     progress=progress if progress is not None else False, shared_gain=sc.shared_gain,
+                     divergence="record")
+    res = monte_carlo(sc.trajectory, truth=sc.noise[instance], filter_model=model, aiding=sc.gnss, n_runs=sc.n_runs,
+                      seed=sc.seed, output_rate=sc.output_rate, p0=sc.initial, sensor_p0=sc.sensor_p0, options=opt)
     t_mc = time.perf_counter() - t1
     arrays, div = summarise_kept(res, summarise, sc.outputs["level"], sc.outputs["alpha"], sc.gnss.outages)
     arrays.update(_variances(sc, instance, model, data))

@@ -1,8 +1,9 @@
-"""Reference implementation of the filter in plain NumPy: one replicate at a time, dense matrices, loops.
+"""Test oracle: the filter in plain NumPy, one replicate at a time, dense matrices, loops.
 
-Written independently of `torchins.ekf` and `torchins.statespace` (its own state-space construction, dense F
-and Q = G W G^T, its own Rodrigues formula and mechanisation) and fed the same inputs (truth noise, initial
-errors, GNSS noise), so agreement of the two checks the batched filter. It is also the speed baseline.
+Written independently of `torchins.ekf`, `torchins.statespace` and the time loop (its own state-space
+construction, dense F and Q = G W G^T, its own Rodrigues formula, mechanisation, measurement rows and schedule)
+and fed the same inputs (truth noise, initial errors, measurement noise), so agreement of the two checks the
+batched filters. It is also the tests' speed baseline.
 """
 from __future__ import annotations
 
@@ -13,11 +14,15 @@ import scipy.linalg
 import torch
 from scipy.spatial.transform import Rotation
 
-from .aiding import as_gnss, integer_ratio
-from .ekf import initial_covariance
-from .processes import AR1, DR, QN, RC, RW, WN
-from .results import MonteCarloResult
-from .statespace import as_imu_model
+from torchins.aiding import GNSS, Reference, as_gnss, integer_ratio
+from torchins.ekf import initial_covariance
+from torchins.processes import AR1, DR, QN, RC, RW, WN
+from torchins.results import MonteCarloResult
+from torchins.statespace import as_imu_model
+
+# measured components: index into [p, v] and the sign of h
+ROWS = {"pn": (0, 1.0), "pe": (1, 1.0), "pd": (2, 1.0), "vn": (3, 1.0), "ve": (4, 1.0), "vd": (5, 1.0),
+        "alt": (2, -1.0)}
 
 
 def _exp(w: np.ndarray) -> np.ndarray:
@@ -73,11 +78,11 @@ class DenseModel:
             self.W[c, 6 + j] = self.W[6 + j, c] = crossv[j]
 
 
-def oracle_filter(model: DenseModel, gyro_meas, accel_meas, p0, v0, R0, P0nav, dt, g, fixes, H, Rm, out_epochs):
+def oracle_filter(model: DenseModel, gyro_meas, accel_meas, p0, v0, R0, P0nav, dt, g, fixes, out_epochs):
     """Run the filter for one replicate.
 
     gyro_meas, accel_meas: (K-1, 3) measured IMU samples; (p0, v0, R0): nominal start; P0nav (9, 9);
-    fixes: dict epoch -> measurement y (m,); H (m, n); Rm (m, m); out_epochs: epochs to record.
+    fixes: dict epoch -> list of (y (m,), H (m, n), Rm (m, m)), applied in list order; out_epochs: epochs to record.
     Returns a dict of arrays (E, ...): position p_hat, velocity v_hat, attitude R_hat, sensor states x_hat,
     covariance P (E, n, n).
     """
@@ -112,10 +117,8 @@ def oracle_filter(model: DenseModel, gyro_meas, accel_meas, p0, v0, R0, P0nav, d
             P = F @ P @ F.T + G @ model.W @ G.T
             p, v, R = p + v * dt, v + (R @ f + gvec) * dt, R @ dR
             x = model.Phi @ x + model.drift
-        if k in fixes:
-            y = fixes[k]
-            full = np.concatenate([p, v])
-            h = H[:, :6] @ full
+        for y, H, Rm in fixes.get(k, ()):
+            h = H[:, :6] @ np.concatenate([p, v])
             Sm = H @ P @ H.T + Rm
             cf = scipy.linalg.cho_factor(Sm, lower=True)
             Kg = scipy.linalg.cho_solve(cf, H @ P).T
@@ -130,13 +133,25 @@ def oracle_filter(model: DenseModel, gyro_meas, accel_meas, p0, v0, R0, P0nav, d
     return {k: np.array(v) for k, v in outs.items()}
 
 
-def oracle_monte_carlo(trajectory, truth, filter_model, gnss, n_runs, seed, output_rate=1.0, p0=None,
-                       gravity=None, first_run=0) -> MonteCarloResult:
-    """Same inputs and outputs as `torchins.monte_carlo` (float64, CPU), one replicate after another."""
-    from . import imu
-    from .montecarlo import as_noise_source, initial_errors, measurement_truth, perturbed_start
+def _rows_matrix(rows, n: int) -> np.ndarray:
+    """H (m, n) of position/velocity components `rows`."""
+    H = np.zeros((len(rows), n))
+    for i, r in enumerate(rows):
+        j, s = ROWS[r]
+        H[i, j] = s
+    return H
 
-    gnss = as_gnss(gnss)
+
+def oracle_monte_carlo(trajectory, truth, filter_model, aiding, n_runs, seed, output_rate=1.0, p0=None,
+                       gravity=None, first_run=0) -> MonteCarloResult:
+    """Same inputs and outputs as `torchins.monte_carlo` (float64, CPU), one replicate after another. aiding: a
+    GNSS, or a list of measurements of position/velocity components (their `rows()` among `ROWS`), applied in
+    list order where several are due."""
+    from torchins import imu
+    from torchins.montecarlo import as_noise_source, initial_errors, perturbed_start
+
+    aiding = [as_gnss(a) if isinstance(a, (GNSS, dict)) else a
+              for a in (aiding if isinstance(aiding, (list, tuple)) else [aiding])]
     model = DenseModel(filter_model)
     g = float(imu.GRAVITY if gravity is None else gravity)
     freq, dt = float(trajectory.freq), float(trajectory.dt)
@@ -147,14 +162,15 @@ def oracle_monte_carlo(trajectory, truth, filter_model, gnss, n_runs, seed, outp
     t_all = np.asarray(torch.as_tensor(trajectory.t, dtype=torch.float64))
     t = t_all[:K]
     out_epochs = np.arange(0, K, integer_ratio("oracle", "output_rate", output_rate, freq))
-    plan = gnss.plan_times(t, freq, span=(t_all[0], t_all[-1]))
+    reference = Reference(t=t, p=p_ref, v=v_ref, R=R_ref, freq=freq, span=(float(t_all[0]), float(t_all[-1])))
     P0 = initial_covariance(p0)
     n = 9 + model.S
-    H = np.zeros((len(plan.rows), n))
-    for i, r in enumerate(plan.rows):
-        H[i, {"pn": 0, "pe": 1, "pd": 2, "vn": 3, "ve": 4, "vd": 5, "alt": 2}[r]] = -1.0 if r == "alt" else 1.0
-    Rm = np.diag(np.array(gnss.sigmas()) ** 2)
-    y_true = measurement_truth(plan.rows, p_ref[plan.epochs], v_ref[plan.epochs]).numpy()
+    pv_ref = np.concatenate([p_ref.numpy(), v_ref.numpy()], 1)  # (K, 6)
+    sources = []
+    for m in aiding:
+        plan = m.plan(reference)
+        H = _rows_matrix(m.rows(), n)
+        sources.append((m, plan, H, np.diag(np.array(m.sigmas()) ** 2), pv_ref[plan.epochs] @ H[:, :6].T))
     source = as_noise_source(truth)
     keys = ("position_error", "velocity_error", "orientation_error", "covariance", "sensor_states", "sensor_variances")
     res = {k: [] for k in keys}
@@ -164,10 +180,13 @@ def oracle_monte_carlo(trajectory, truth, filter_model, gnss, n_runs, seed, outp
         gn, an = source.open([i], seed, K - 1, torch.float64, "cpu").next(K - 1)
         err = initial_errors(seed, [i], P0)
         ps, vs, Rs = perturbed_start(p_ref[0], v_ref[0], R_ref[0], err)
-        noise = gnss.noise(seed, [i], plan.index).numpy()[0]
-        fixes = {int(k): y_true[j] + noise[j] for j, k in enumerate(plan.epochs)}
+        fixes = {}
+        for m, plan, H, Rm, y_true in sources:
+            noise = m.noise(seed, [i], plan.index).numpy()[0]
+            for j, k in enumerate(plan.epochs):
+                fixes.setdefault(int(k), []).append((y_true[j] + noise[j], H, Rm))
         o = oracle_filter(model, gyro + gn[0].numpy(), accel + an[0].numpy(), ps[0].numpy(), vs[0].numpy(),
-                          Rs[0].numpy(), P0, dt, g, fixes, H, Rm, out_epochs)
+                          Rs[0].numpy(), P0, dt, g, fixes, out_epochs)
         pr, vr, Rr = p_ref.numpy()[out_epochs], v_ref.numpy()[out_epochs], R_ref.numpy()[out_epochs]
         res["position_error"].append(o["p"] - pr)
         res["velocity_error"].append(o["v"] - vr)
