@@ -34,7 +34,7 @@ def _check(rc: int):
 
 
 class NativeSampler:
-    """The terms of a `_Plan` (processes.py) as sampler.c reads them: for each position k, the index of the
+    """The primitives of a `_Plan` (torchins.processes.sampling) as sampler.c reads them: for each position k, the index of the
     k-th term of each axis among a row's values (recursive channels, the WN/QN channels, the DR terms, the RC
     terms, then a -0.0 that pads the axes with fewer terms)."""
 

@@ -38,7 +38,7 @@ from .base import (
                    TensorParams,
                    White,
 )
-from .gauss_markov import AR1, _ar1_haar_wv
+from .gauss_markov import AR1, ar1_haar_wv
 from .parse import parse_model
 from .sampling import BLOCK, ProcessStream, check_ids
 from .sum import SensorModel, Sum, as_sum
@@ -52,4 +52,4 @@ del _c
 
 __all__ = ["PROCESS_TYPES", "Process", "WN", "QN", "RW", "DR", "AR1", "RC", "Sum", "SensorModel", "as_sum",
            "parse_model", "ProcessStream", "BLOCK", "check_ids", "StateBlock", "StateRow", "TensorParams",
-           "Recursion", "White", "Difference", "Ramp", "Constant", "_ar1_haar_wv"]
+           "Recursion", "White", "Difference", "Ramp", "Constant", "ar1_haar_wv"]

@@ -34,7 +34,7 @@ def _f_cubic(y: torch.Tensor) -> torch.Tensor:
 
 
 def _ar1_haar_wv(phi: torch.Tensor, sigma2: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
-    """Haar WV of AR1(phi, sigma2) at scale tau = 2L (shape of L).
+    """Haar WV of AR1(phi, sigma2) at scale tau = 2L (tensors broadcast together; float64; differentiable).
 
     WV = sigma2 N / (2 L^2 (1-phi)^2 (1-phi^2)),  N = L (1-phi^2) - 3 phi + 4 phi^(L+1) - phi^(2L+1).
     N has a triple root at phi = 1, so for phi > 1/2 it is rewritten with a = -log(phi) as
@@ -52,6 +52,9 @@ def _ar1_haar_wv(phi: torch.Tensor, sigma2: torch.Tensor, L: torch.Tensor) -> to
     stable = (2.0 * L * sinh_minus_a + _f_cubic(L * a)) / (16.0 * L**2 * torch.sinh(a / 2.0) ** 2 * torch.sinh(a) * ph)
     return sigma2 * torch.where(lo, direct, stable)
 
+
+
+ar1_haar_wv = _ar1_haar_wv  # public name, for processes built on the AR1 form (docs/extending.md)
 
 
 class AR1(Process):
