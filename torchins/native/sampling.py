@@ -34,19 +34,21 @@ def _check(rc: int):
 
 
 class NativeSampler:
-    """The primitives of a `_Plan` (torchins.processes.sampling) as sampler.c reads them: for each position k, the index of the
-    k-th term of each axis among a row's values (recursive channels, the WN/QN channels, the DR terms, the RC
-    terms, then a -0.0 that pads the axes with fewer terms)."""
+    """The primitives of a `_Plan` (torchins.processes.sampling) as sampler.c reads them: for each position k,
+    the index of the k-th term of each axis among a row's values (recursive channels, the WN/QN channels, the
+    DR terms, the RC terms, then a -0.0 that pads the axes with fewer terms)."""
 
     def __init__(self, plan, n_axes: int, block: int):
         self.lib = library()
         C, n_dr, n_rc = plan.n_innov, len(plan.dr_omega), len(plan.rc_sigma)
         per_axis = [[] for _ in range(n_axes)]  # value index of each term, in term order (groups are position-major)
+        # where each primitive kind's values sit in a row: innovation channels, then DR, then RC terms
+        where = {"rec": lambda i: i, "wn": plan.wn_ch.__getitem__, "qn": plan.qn_ch.__getitem__,
+                 "dr": lambda i: C + i, "rc": lambda i: C + n_dr + i}
         for kd, runs in plan.groups:
             for a0, a1, i0 in runs:
                 for i, ax in enumerate(range(a0, a1), i0):
-                    per_axis[ax].append({"rec": lambda: i, "wn": lambda: plan.wn_ch[i], "qn": lambda: plan.qn_ch[i],
-                                         "dr": lambda: C + i, "rc": lambda: C + n_dr + i}[kd]())
+                    per_axis[ax].append(where[kd](i))
         depth = max((len(t) for t in per_axis), default=0)
         src = np.full((depth, n_axes), C + n_dr + n_rc, dtype=np.int64)
         for ax, t in enumerate(per_axis):
@@ -161,7 +163,7 @@ class NativeSampler:
                 for j, (a, b) in enumerate(pieces):
                     with cond:
                         if not done[j] and owner[j % ring] == j:
-                            cond.wait_for(lambda: done[j] or owner[j % ring] != j, timeout=wait_s)
+                            cond.wait_for(lambda j=j: done[j] or owner[j % ring] != j, timeout=wait_s)
                         ready = done[j]
                         st["next"] = max(st["next"], j + 1)
                     if ready:
