@@ -174,7 +174,8 @@ class SensorModel:
 
         ids: replicate ids (non-negative ints); B = len(ids). seed, tag: name the random streams (module
         docstring); the three axes are independent. stationary: AR1 terms start from their stationary law
-        (False: x_{-1} = 0); RW and DR start at 0, RC is drawn once, QN is always the stationary MA(1).
+        (False: x_{-1} = 0, as every term whose `zero_start` is True); RW and DR start at 0, RC is drawn once,
+        QN is always the stationary MA(1).
         horizon: the number of samples that will be asked for, a hint that lets the stream work ahead in
         larger blocks (never past it). Replicate i's values are the same, bit for bit, whatever the batch
         composition, the chunk lengths passed to `next` and `horizon`.
