@@ -159,3 +159,13 @@ def test_gmwm_recovers_its_parameters(registered):
     ref = gmwm(x, "AR1 + WN", freq=100.0, seed=0)
     assert float(fit.objective) == pytest.approx(float(ref.objective), rel=1e-6)
     assert -1.0 / math.log(float(ref.model.terms[0].phi)) == pytest.approx(got.length, rel=1e-4)
+
+
+def test_unregistered_process_is_refused_by_name():
+    from torchins.errors import TorchinsError
+
+    x = Sum([WN(1.0)]).sample(1, 1024, seed=0)[0]
+    with pytest.raises(TorchinsError, match="TGM.*registered process"):
+        gmwm(x, Sum([TGM(), WN()]), freq=100.0)
+    with pytest.raises(TorchinsError, match="TGM"):
+        parse_model("WN + TGM")

@@ -76,9 +76,11 @@ class Structure:
         if len(s) == 0:
             raise bad_input(_WHERE, "model", model, "at least one process, e.g. 'WN + AR1'")
         for t in s:
-            if t.wv_amplitude is None or PROCESS_TYPES.get(t.name) is not type(t):
+            if t.wv_amplitude is None:
                 raise bad_input(_WHERE, "model", t.name, f"processes the WV identifies: {', '.join(_fittable())} "
                                 "(a random constant RC leaves no trace in the wavelet variance)")
+            if PROCESS_TYPES.get(t.name) is not type(t):
+                raise bad_input(_WHERE, "model", t.name, "a registered process (defined without register=False)")
         return cls(tuple(t.name for t in s))
 
     @property
