@@ -95,7 +95,8 @@ def test_bad_input_is_one_line_before_any_work(capsys, tmp_path):
     assert code == 2 and "trajectory.freq: got 'abc': expected a number" in err
     code, _, err = run(capsys, CONFIGS / "quickstart.yaml", "--set", "gnss.outages=[[100, 130]]", "--set",
                        "trajectory.duration=110", "--out", tmp_path / "x")
-    assert code == 2 and "outside the trajectory [0, 110] s" in err
+    assert code == 2 and "gnss: outages = (100.0, 130.0): expected a window inside the trajectory's time span " \
+                         "[0, 110] s" in err
     code, _, err = run(capsys, "no_such_scenario", "--out", tmp_path / "x")
     assert code == 2 and "no such scenario file or built-in scenario" in err
     code = main(["report", str(tmp_path / "nothing")])
@@ -143,12 +144,12 @@ def test_blocked_output_paths_are_refused_before_any_work(capsys, tmp_path):
                                    OSError(30, "Read-only file system", "/ro/out/cells"),
                                    OSError(28, "No space left on device")])
 def test_unwritable_output_is_one_line(capsys, monkeypatch, error):
-    import torchins.scenario
+    import torchins.study.run
 
     def fail(*args, **kwargs):
         raise error
 
-    monkeypatch.setattr(torchins.scenario, "run_scenario", fail)
+    monkeypatch.setattr(torchins.study.run, "run_scenario", fail)
     where = f"{error.filename}: " if error.filename else ""
     one_line_error(capsys, ["run", "--quiet"], re.escape(f"torchins: error: {where}{error.strerror}") + "$")
 
@@ -195,12 +196,12 @@ def test_report_of_a_file_and_interrupts(capsys, monkeypatch, tmp_path):
     one_line_error(capsys, ["report", str(tmp_path / "study.json")], r"study.json: is a file: expected a study output "
                                                                      r"folder \(torchins run --out\)$")
     import torchins.calibration.command
-    import torchins.scenario
+    import torchins.study.run
 
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(torchins.scenario, "run_scenario", interrupt)
+    monkeypatch.setattr(torchins.study.run, "run_scenario", interrupt)
     monkeypatch.setattr(torchins.calibration.command, "calibrate_command", interrupt)
     (tmp_path / "rec.npz").write_text("x")
     assert main(["run", "--quiet"]) == 130

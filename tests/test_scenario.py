@@ -70,8 +70,9 @@ def test_wrong_types_and_ranges(tmp_path):
     error(tmp_path, merged(n_runs="ten"), r"n_runs: got 'ten': expected an integer")
     error(tmp_path, merged(n_runs=0), r"n_runs: got 0: expected an integer in \[1, inf\)")
     error(tmp_path, merged(output_rate=3), r"output_rate: got 3: expected a rate dividing the IMU rate 100 Hz")
-    error(tmp_path, merged(gnss={"rate": 3}), r"gnss.rate: got 3: expected a rate dividing")
-    error(tmp_path, merged(gnss={"outages": [8, 12]}), r"gnss.outages: got \[8, 12\]: expected a list of \[t_start")
+    error(tmp_path, merged(gnss={"rate": 3}), r"s.yaml: gnss: rate = 3: expected a rate dividing")
+    error(tmp_path, merged(gnss={"outages": [8, 12]}), r"s.yaml: gnss: outages = 8.0: expected a list of \(t_start, "
+                                                       r"t_end\) pairs in s$")
     error(tmp_path, merged(truth={"gyro": 3, "accel": "WN(sigma2=1)"}), r"truth.gyro: got 3: expected a model string")
     error(tmp_path, merged(truth={"gyro": "WN", "accel": "WN(sigma2=1)"}), r"truth.gyro: 'WN' has unset parameters")
     error(tmp_path, merged(truth={"gyro": "XX(1)", "accel": "WN(sigma2=1)"}), r"truth.gyro: .*process = 'XX'")
@@ -81,8 +82,8 @@ def test_wrong_types_and_ranges(tmp_path):
 
 def test_missing_files_and_outages_outside_the_flight(tmp_path):
     error(tmp_path, merged(trajectory={"file": "nope.csv"}), r"trajectory.file: file 'nope.csv' does not exist")
-    error(tmp_path, merged(gnss={"outages": [[15, 25]]}), r"gnss.outages: window \[15, 25\] lies outside the trajectory "
-                                                            r"\[0, 20\] s")
+    error(tmp_path, merged(gnss={"outages": [[15, 25]]}), r"gnss: outages = \(15.0, 25.0\): expected a window inside "
+                                                            r"the trajectory's time span \[0, 20\] s")
     d = merged(truth={"static": "missing.npz"})
     error(tmp_path, d, r"truth.static: file 'missing.npz' does not exist")
 
@@ -145,10 +146,12 @@ def test_placeholders_and_calibration_keys(tmp_path):
 
 
 def test_each_message_names_the_file_once(tmp_path):
-    """GNSS fields are checked where the other fields are: one `file: path` prefix, not two."""
-    for gnss, match in [({"sigma_h": [1, 2]}, r"gnss.sigma_h: got \[1, 2\]: expected a number$"),
-                        ({"sigma_v": float("nan")}, r"gnss.sigma_v: got nan: expected a finite number in \(0, inf\)$"),
-                        ({"baro": -1}, r"gnss.baro: got -1: expected a number in \(0, inf\)$")]:
+    """GNSS fields are checked by `GNSS` itself, named as keys of the file's gnss section: one `file: path`
+    prefix, not two."""
+    for gnss, match in [({"sigma_h": [1, 2]}, r"s.yaml: gnss: sigma_h = \[1, 2\]: expected a finite number > 0$"),
+                        ({"sigma_v": float("nan")}, r"s.yaml: gnss: sigma_v = nan: expected a finite number > 0$"),
+                        ({"baro": -1}, r"s.yaml: gnss: baro = -1: expected a finite number > 0$"),
+                        ({"velocity": "yes"}, r"s.yaml: gnss: velocity = 'yes': expected True or False$")]:
         with pytest.raises(TorchinsError, match=match) as e:
             load_scenario(write(tmp_path, merged(gnss=gnss)))
         assert str(e.value).count("s.yaml") == 1, e.value
@@ -167,10 +170,10 @@ def test_folders_and_unreadable_files_given_as_data_files(tmp_path):
 
 
 def test_outage_windows_and_probabilities_are_checked_before_any_work(tmp_path):
-    error(tmp_path, merged(gnss={"outages": [[12, 8]]}), r"gnss.outages: window \[12, 8\] is empty: expected "
-                                                         r"\[t_start, t_end\] with t_start < t_end")
-    error(tmp_path, merged(gnss={"outages": [[-1, 3]]}), r"window \[-1, 3\] lies outside the trajectory \[0, 20\] s: "
-                                                         r"expected a window inside it")
+    error(tmp_path, merged(gnss={"outages": [[12, 8]]}), r"s.yaml: gnss: Outage: end = 8.0: expected a time after "
+                                                         r"start = 12 s$")
+    error(tmp_path, merged(gnss={"outages": [[-1, 3]]}), r"gnss: outages = \(-1.0, 3.0\): expected a window inside "
+                                                         r"the trajectory's time span \[0, 20\] s$")
     # coverage of the 100% region and NEES bounds of level 0 do not exist: refused here, not in every cell
     error(tmp_path, merged(outputs={"level": 1}), r"outputs.level: got 1: expected a number in \(0, 1\)$")
     error(tmp_path, merged(outputs={"alpha": 1.0}), r"outputs.alpha: got 1.0: expected a number in \(0, 1\)$")
@@ -178,11 +181,11 @@ def test_outage_windows_and_probabilities_are_checked_before_any_work(tmp_path):
 
 
 def test_rates_generators_and_names(tmp_path):
-    for key, data in [("output_rate", merged(output_rate=200)), ("gnss.rate", merged(gnss={"rate": 200}))]:
-        error(tmp_path, data, rf"s.yaml: {key}: got 200: expected at most the IMU rate 100 Hz$")
+    error(tmp_path, merged(output_rate=200), r"s.yaml: output_rate: got 200: expected at most the IMU rate 100 Hz$")
+    error(tmp_path, merged(gnss={"rate": 200}), r"s.yaml: gnss: rate = 200: expected at most the IMU rate 100 Hz$")
     error(tmp_path, merged(output_rate=0.3), r"output_rate: got 0.3: expected a rate dividing the IMU rate 100 Hz "
                                              r"\(IMU rate / rate = 333.333 is not an integer\)$")
-    error(tmp_path, merged(gnss={"rate": 0.3}), r"gnss.rate: got 0.3: expected a rate dividing the IMU rate 100 Hz \(")
+    error(tmp_path, merged(gnss={"rate": 0.3}), r"gnss: rate = 0.3: expected a rate dividing the IMU rate 100 Hz \(")
     assert load_scenario(write(tmp_path, merged(output_rate=100, gnss={"rate": 0.1}))).output_rate == 100.0
     error(tmp_path, merged(trajectory={"generator": "static", "duration": 1, "freq": 1}, gnss={}),
           r"s.yaml: trajectory: generators.static: duration\*freq = 1.0: expected at least 2 sampling intervals")

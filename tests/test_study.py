@@ -154,10 +154,10 @@ def test_failed_cells_are_recorded_reported_and_retried(config, tmp_path, monkey
     sc = load_scenario(config, instances=[0], overrides=["calibration={}", "filters={a: truth, b: truth}", "n_runs=2"])
     real = pipeline.run_cell
 
-    def flaky(sc_, i, name, progress=None, draw=None):
+    def flaky(sc_, i, name, progress=None, draw=None, **kw):
         if name == "b":
             raise TorchinsError("monte_carlo: replicate 1 diverged")
-        return real(sc_, i, name, progress, draw)
+        return real(sc_, i, name, progress, draw, **kw)
 
     monkeypatch.setattr(pipeline, "run_cell", flaky)
     out = tmp_path / "f"

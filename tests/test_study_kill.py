@@ -122,9 +122,9 @@ def _rerun(config, out, monkeypatch, **kw):
     """Run the study again in this process -> (RunSummary, names of the cells it computed)."""
     real, computed = pipeline.run_cell, []
 
-    def spy(sc, instance, name, progress=None, draw=None):
+    def spy(sc, instance, name, progress=None, draw=None, **kw):
         computed.append(sc.cell_id(instance, name, draw))
-        return real(sc, instance, name, progress, draw)
+        return real(sc, instance, name, progress, draw, **kw)
 
     monkeypatch.setattr(pipeline, "run_cell", spy)
     summary = run_study(load_scenario(config, **kw), out, progress=False)

@@ -29,7 +29,7 @@ _LAZY = {
     "DR": "processes",
     "AR1": "processes",
     "RC": "processes",
-    "run_scenario": "scenario",
+    "run_scenario": "study",
     "sensor_model": "sensors",
     "sensor_models": "sensors",
 }

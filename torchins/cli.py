@@ -34,7 +34,7 @@ def _check_out(path, flag: str = "--out", file: bool = False) -> None:
 
 
 def _run(args) -> int:
-    from .scenario import run_scenario
+    from .study.run import run_scenario
 
     _check_out(args.out)
     executor = None

@@ -1,7 +1,7 @@
 """Executors: how the independent cells of a study are run.
 
 An executor has one method, `map(fn, tasks, progress=None)`, yielding `(task, fn(task))` as cells finish, in
-any order. `fn` is `torchins.study.pipeline.execute`: a module-level function of a small picklable
+any order. `fn` is a `torchins.study.pipeline.CellRunner`: a picklable callable of a small picklable
 `CellTask` that writes its own cell into the output folder, so any engine that can call a function on another
 process or machine works, provided the workers see the same output folder and data files (a shared file
 system) and have torchins installed.

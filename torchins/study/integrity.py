@@ -25,18 +25,16 @@ ARRAY_KEYS = ("times", "t_rel", "position_mean", "orientation_mean", "orientatio
               "nees_bounds", "coverage", "coverage_band", "level", "n_runs")
 
 
-_SEEN: dict = {}  # (path, inode, size, mtime_ns) -> record: a file checked once per process, not per look
-
-
-def checked_record(path: pathlib.Path) -> dict:
-    """`file_record(path)`, computed again only when the file's inode, size or modification time changed."""
+def checked_record(path: pathlib.Path, seen: dict | None = None) -> dict:
+    """`file_record(path)`; `seen`: records by (path, inode, size, modification time) of files checked before
+    (e.g. a `Store`'s), so that a file is hashed again only when one of those changed."""
+    if seen is None:
+        return file_record(path)
     st = path.stat()
     key = (str(path), st.st_ino, st.st_size, st.st_mtime_ns)
-    if key not in _SEEN:
-        if len(_SEEN) > 4096:
-            _SEEN.clear()
-        _SEEN[key] = file_record(path)
-    return _SEEN[key]
+    if key not in seen:
+        seen[key] = file_record(path)
+    return seen[key]
 
 
 def file_record(path: pathlib.Path) -> dict:
@@ -88,8 +86,9 @@ def meta_problem(meta: dict, cell: str, study: dict | None = None) -> str | None
     return None
 
 
-def files_problem(cells_dir: pathlib.Path, meta: dict) -> str | None:
-    """Whether the files a cell's metadata lists are there as written (sizes, checksums), or what differs."""
+def files_problem(cells_dir: pathlib.Path, meta: dict, seen: dict | None = None) -> str | None:
+    """Whether the files a cell's metadata lists are there as written (sizes, checksums), or what differs;
+    `seen`: see `checked_record`."""
     files = meta.get("files")
     if not isinstance(files, dict) or not files:
         return None if (cells_dir / f"{meta.get('cell')}.npz").is_file() else "its .npz is missing"
@@ -102,7 +101,7 @@ def files_problem(cells_dir: pathlib.Path, meta: dict) -> str | None:
         size = p.stat().st_size
         if size != rec.get("size"):
             return f"{name} holds {size} bytes, {rec.get('size')} were written"
-        if checked_record(p)["sha256"] != rec.get("sha256"):
+        if checked_record(p, seen)["sha256"] != rec.get("sha256"):
             return f"{name} differs from what was written (checksum)"
     return None
 
@@ -132,7 +131,7 @@ def usable_cell(store, meta: dict, study: dict) -> str | None:
     from ..files import read_npz
 
     cell = meta["cell"]
-    problem = meta_problem(meta, cell, study) or files_problem(store.cells_dir, meta)
+    problem = meta_problem(meta, cell, study) or files_problem(store.cells_dir, meta, store.checked)
     if problem is None:
         try:
             problem = arrays_problem(read_npz(store.arrays_path(cell), "study"))

@@ -7,8 +7,8 @@ runs the Monte-Carlo with that model as the filter model. Every filter of an ins
 (the top-level seed names the IMU noise, GNSS noise and initial errors of each replicate: common random
 numbers), so differences between filters are not Monte-Carlo noise.
 
-`execute(task)` is what an executor runs: a module-level function of a small picklable `CellTask`, which writes
-its cell into the store itself and returns the cell's metadata.
+A `CellRunner` is what an executor runs: a picklable callable of a small picklable `CellTask`, which writes its
+cell into the store itself and returns the cell's metadata (`execute(task)` runs one cell alone).
 """
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ import torch
 
 from ..divergence import summarise_kept
 from ..errors import TorchinsError
+from ..scenario import ScenarioCache, build_scenario, run_monte_carlo
 from .store import Store
 
 CALIBRATION_TAG = "calibration"
@@ -46,19 +47,12 @@ class CalibrationData:
     source: str
 
 
-_CAL_CACHE: dict = {}
-
-
 def calibration_data(sc, instance: int, draw: int = 0) -> CalibrationData:
-    """Calibration recording `draw` of `instance` (cached: the filters of one draw share it). Synthetic: sampled
-    from the true model with seed `calibration.seed_of(draw)`; real: the draw-th window of n_samples."""
+    """Calibration recording `draw` of `instance`. Synthetic: sampled from the true model with seed
+    `calibration.seed_of(draw)`; real: the draw-th window of n_samples."""
     from ..calibration import allan_variance, wavelet_variance
 
     cal = sc.calibration
-    key = (sc.digest, instance if cal.static is None else -1, draw)
-    hit = _CAL_CACHE.get(key)
-    if hit is not None:
-        return hit
     freq = float(sc.trajectory.freq)
     n = cal.n_samples
     if cal.static is not None:
@@ -78,10 +72,23 @@ def calibration_data(sc, instance: int, draw: int = 0) -> CalibrationData:
     robust = any(v[1].get("robust", False) for v in cal.variants.values() if v[0] == "gmwm")
     wv = wavelet_variance(x, freq, robust=robust)
     av = allan_variance(x, freq)
-    data = CalibrationData(x=x, wv=wv, av=av, source=source)
-    _CAL_CACHE.clear()  # one instance at a time: recordings are large
-    _CAL_CACHE[key] = data
-    return data
+    return CalibrationData(x=x, wv=wv, av=av, source=source)
+
+
+class CalibrationCache:
+    """The calibration recording of the last (study, instance, draw) asked for: the calibrated filters of one
+    draw fit the same recording, computed once (one at a time: recordings are large)."""
+
+    def __init__(self):
+        self._last: dict = {}
+
+    def get(self, sc, instance: int, draw: int = 0) -> CalibrationData:
+        key = (sc.digest, instance if sc.calibration.static is None else -1, draw)
+        hit = self._last.get(key)
+        if hit is None:
+            hit = calibration_data(sc, instance, draw)
+            self._last = {key: hit}
+        return hit
 
 
 def fit_gmwm(sc, data: CalibrationData, g: dict, seed: int):
@@ -162,15 +169,16 @@ def long_memory_warnings(model, n_samples: int, freq: float) -> list[str]:
     return out
 
 
-def filter_model(sc, instance: int, name: str, draw: int | None = None):
-    """(filter ImuModel, calibration info or None, CalibrationData or None) of a cell."""
+def filter_model(sc, instance: int, name: str, draw: int | None = None, calibration: CalibrationCache | None = None):
+    """(filter ImuModel, calibration info or None, CalibrationData or None) of a cell; `calibration`: where the
+    calibration recordings already computed are kept (None: computed here)."""
     spec = sc.filters[name]
     if spec.kind == "model":
         return spec.model, None, None
     if spec.kind == "truth":
         return sc.truth_models[instance], None, None
     draw = draw or 0
-    data = calibration_data(sc, instance, draw)
+    data = calibration.get(sc, instance, draw) if calibration is not None else calibration_data(sc, instance, draw)
     model, info = FITS[spec.kind](sc, data, spec.options, sc.calibration.seed_of(draw))
     info["data"] = data.source
     info["draw"] = draw
@@ -252,18 +260,15 @@ def _variances(sc, instance: int, model, data: CalibrationData | None) -> dict:
                 av_tau=data.av.taus.numpy(), av_empirical=data.av.variance.numpy())
 
 
-def run_cell(sc, instance: int, name: str, progress: Callable | None = None, draw: int | None = None):
-    """Run one cell (calibration `draw` of a calibrated filter) -> (arrays, metadata, MonteCarloResult)."""
-    from ..montecarlo import monte_carlo
-
+def run_cell(sc, instance: int, name: str, progress: Callable | None = None, draw: int | None = None,
+             calibration: CalibrationCache | None = None):
+    """Run one cell (calibration `draw` of a calibrated filter) -> (arrays, metadata, MonteCarloResult);
+    `calibration`: see `filter_model`."""
     t_start = time.perf_counter()
-    model, info, data = filter_model(sc, instance, name, draw)
+    model, info, data = filter_model(sc, instance, name, draw, calibration)
     t_cal = time.perf_counter() - t_start
     t1 = time.perf_counter()
-    res = monte_carlo(sc.trajectory, sc.noise[instance], model, sc.gnss, n_runs=sc.n_runs, seed=sc.seed,
-                      device=sc.device, dtype=sc.dtype, output_rate=sc.output_rate, chunk_size=sc.chunk_size,
-                      p0=sc.initial, sensor_p0=sc.sensor_p0, progress=progress if progress is not None else False,
-                      threads=sc.threads, shared_gain=sc.shared_gain, divergence="record")
+    res = run_monte_carlo(sc, instance, model, progress)
     t_mc = time.perf_counter() - t1
     arrays, div = summarise_kept(res, summarise, sc.outputs["level"], sc.outputs["alpha"], sc.gnss.outages)
     arrays.update(_variances(sc, instance, model, data))
@@ -306,40 +311,52 @@ class CellTask:
     draw: int | None = None
 
 
-_SCENARIOS: dict = {}
+class CellRunner:
+    """Runs cells of studies: `runner(task, progress=None)` is what an executor calls. It keeps what the cells
+    it runs in one process share: the studies built from their tasks (by digest; `scenario`, when given, is
+    one already built), a `ScenarioCache` of file digests and flights, and a `CalibrationCache`. Pickled to
+    another process (a process pool, a Dask worker) it travels empty and builds what it needs there."""
 
+    def __init__(self, scenario=None):
+        self._scenarios: dict = {} if scenario is None else {scenario.digest: scenario}
+        self._files = ScenarioCache()
+        self.calibration = CalibrationCache()
 
-def remember(sc) -> None:
-    """Make `sc` available to `execute` in this process (so local runs do not re-validate the file)."""
-    _SCENARIOS.clear()
-    _SCENARIOS[sc.digest] = sc
+    def __getstate__(self) -> dict:
+        return {"empty": True}  # not {}: an empty state would skip __setstate__
 
+    def __setstate__(self, state: dict) -> None:
+        self.__init__()
 
-def _scenario(task: CellTask):
-    sc = _SCENARIOS.get(task.digest)  # one lookup: safe when a thread pool runs the cells
-    if sc is None:
-        from ..scenario import build_scenario
+    def scenario(self, task: CellTask):
+        """The study of `task`, built from its configuration the first time, and checked to be the same study."""
+        sc = self._scenarios.get(task.digest)  # one lookup: safe when a thread pool runs the cells
+        if sc is None:
+            sc = build_scenario(task.config, task.source, self._files)
+            if sc.digest != task.digest:
+                raise TorchinsError(f"{task.source}: its data files changed since the study started (digest "
+                                    f"{sc.digest}, expected {task.digest})")
+            self._scenarios = {sc.digest: sc}
+        return sc
 
-        sc = build_scenario(task.config, task.source)
-        if sc.digest != task.digest:
-            raise TorchinsError(f"{task.source}: its data files changed since the study started (digest "
-                                f"{sc.digest}, expected {task.digest})")
-        remember(sc)
-    return sc
+    def __call__(self, task: CellTask, progress: Callable | None = None) -> dict:
+        """Run a cell and write it into the store; a failure is written as a failed cell, not raised."""
+        store = Store(task.out)
+        t0 = time.perf_counter()
+        try:
+            sc = self.scenario(task)
+            arrays, meta, res = run_cell(sc, task.instance, task.filter, progress, task.draw,
+                                         calibration=self.calibration)
+            store.write_cell(task.cell, arrays, meta, result=res if sc.outputs["runs"] else None)
+            return meta
+        except (TorchinsError, RuntimeError, ValueError, FloatingPointError, torch.linalg.LinAlgError) as e:
+            meta = dict(status="failed", digest=task.digest, instance=task.instance, filter=task.filter,
+                        draw=task.draw, error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=8),
+                        wall_s=dict(total=time.perf_counter() - t0))
+            store.write_cell(task.cell, None, meta)
+            return meta
 
 
 def execute(task: CellTask, progress: Callable | None = None) -> dict:
-    """Run a cell and write it into the store; a failure is written as a failed cell, not raised."""
-    store = Store(task.out)
-    t0 = time.perf_counter()
-    try:
-        sc = _scenario(task)
-        arrays, meta, res = run_cell(sc, task.instance, task.filter, progress, task.draw)
-        store.write_cell(task.cell, arrays, meta, result=res if sc.outputs["runs"] else None)
-        return meta
-    except (TorchinsError, RuntimeError, ValueError, FloatingPointError, torch.linalg.LinAlgError) as e:
-        meta = dict(status="failed", digest=task.digest, instance=task.instance, filter=task.filter, draw=task.draw,
-                    error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=8),
-                    wall_s=dict(total=time.perf_counter() - t0))
-        store.write_cell(task.cell, None, meta)
-        return meta
+    """Run one cell with nothing kept for the next (`CellRunner` keeps the study between cells)."""
+    return CellRunner()(task, progress)

@@ -14,7 +14,7 @@ from ..progress import format_seconds as _fmt
 from ..sizing import allow_large, check_run, estimate
 from .executor import SerialExecutor
 from .lock import study_lock
-from .pipeline import CellTask, execute, remember
+from .pipeline import CellRunner, CellTask
 from .store import Store
 
 
@@ -96,8 +96,6 @@ class Eta:
         self.stream.flush()
 
 
-
-
 def run_study(sc, out, executor=None, progress: bool | Callable | None = True, overwrite: bool = False,
               force: bool = False) -> RunSummary:
     """Run every cell of the validated study `sc` that `out` does not hold yet; write each atomically.
@@ -140,7 +138,7 @@ def _run_locked(sc, store: Store, executor, progress, overwrite: bool, t0: float
     desc.setdefault("created", None)
     desc["created"] = desc["created"] or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     store.init(desc)
-    remember(sc)
+    runner = CellRunner(sc)  # the cells run in this process share the study built here
     cells = sc.cells()
     todo = []
     for i, f, d in cells:
@@ -160,7 +158,7 @@ def _run_locked(sc, store: Store, executor, progress, overwrite: bool, t0: float
     failed = {}
     executor = executor or SerialExecutor()
     try:
-        for task, meta in executor.map(execute, todo, progress=bar.running):
+        for task, meta in executor.map(runner, todo, progress=bar.running):
             if meta.get("status") != "ok":
                 failed[task.cell] = meta.get("error")
             bar.finished(task, meta)

@@ -88,6 +88,8 @@ class Store:
     def __init__(self, root):
         self.root = pathlib.Path(root)
         self.cells_dir = self.root / "cells"
+        # records of the cell files this store has checked: each hashed once while it is unchanged
+        self.checked: dict = {}
 
     # -------------------------------------------------------------------------------------- the study
     @property
@@ -237,7 +239,7 @@ class Store:
     def finished(self, cell: str, digest: str) -> bool:
         meta = self.meta(cell)
         return (meta is not None and meta.get("status") == "ok" and meta.get("digest") == digest
-                and files_problem(self.cells_dir, meta) is None)
+                and files_problem(self.cells_dir, meta, self.checked) is None)
 
     def damage(self, cell: str, digest: str) -> str | None:
         """What is wrong with the files of a cell whose metadata says it finished ("ok", `digest`), or None
@@ -245,7 +247,7 @@ class Store:
         meta = self.meta(cell)
         if meta is None or meta.get("status") != "ok" or meta.get("digest") != digest:
             return None
-        return files_problem(self.cells_dir, meta)
+        return files_problem(self.cells_dir, meta, self.checked)
 
     def meta(self, cell: str) -> dict | None:
         p = self.meta_path(cell)

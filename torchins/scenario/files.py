@@ -1,0 +1,23 @@
+"""Scenario files by name: the built-in ones shipped with torchins, or a path."""
+from __future__ import annotations
+
+import pathlib
+from importlib import resources
+
+from ..errors import TorchinsError
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenario files shipped with torchins (`torchins.scenarios`)."""
+    return sorted(p.name[:-5] for p in resources.files("torchins.scenarios").iterdir() if p.name.endswith(".yaml"))
+
+
+def resolve(config: str | pathlib.Path) -> pathlib.Path:
+    """The file of `config`: a path, or the name of a built-in scenario."""
+    p = pathlib.Path(config)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    if str(config) in builtin_scenarios():
+        return pathlib.Path(str(resources.files("torchins.scenarios") / f"{config}.yaml"))
+    raise TorchinsError(f"{config}: no such scenario file or built-in scenario; built-ins: "
+                        f"{', '.join(builtin_scenarios())}")

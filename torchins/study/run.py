@@ -1,0 +1,41 @@
+"""`run_scenario`: a scenario or study file validated, run as a study into its output folder, and reported.
+
+    from torchins.study import run_scenario
+    print(run_scenario("quickstart", n_runs=20))   # writes torchins-out/quickstart/
+"""
+from __future__ import annotations
+
+import pathlib
+import sys
+
+from ..config import output_problem
+from ..errors import TorchinsError
+from ..scenario import Scenario, load_scenario, slug_of
+from ..sizing import allow_large
+from .report import report
+from .runner import raise_failures, run_study
+
+
+def default_out(sc: Scenario) -> pathlib.Path:
+    """The output folder of a study when none is given: torchins-out/<name>."""
+    return pathlib.Path("torchins-out") / slug_of(sc.name)
+
+
+def run_scenario(config, out=None, n_runs=None, seed=None, device=None, progress=True, overrides=(),
+                 instances=None, executor=None, overwrite=False, force=False) -> str:
+    """Validate, run every cell not yet in `out` (default torchins-out/<name>), write the report; return its
+    summary text. See `torchins.scenario.load_scenario` for n_runs, seed, device, overrides and instances, and
+    `torchins.study.run_study` for the output folder, `executor` and `force`."""
+    with allow_large(force):
+        sc = load_scenario(config, n_runs=n_runs, seed=seed, device=device, overrides=overrides, instances=instances)
+    out = pathlib.Path(out) if out is not None else default_out(sc)
+    problem = output_problem(out)
+    if problem:
+        raise TorchinsError(f"{out}: expected {problem}")
+    summary = run_study(sc, out, executor=executor, progress=progress, overwrite=overwrite, force=force)
+    text = report(out)
+    if progress:
+        sys.stderr.write(f"wrote {out}/: report.md, report.html, figures (*.png), cells/ ({summary.ran} cells run now, "
+                         f"{summary.skipped} found finished)\n")
+    raise_failures(summary)
+    return text
