@@ -395,3 +395,50 @@ def test_repeated_draws_of_a_real_recording_are_consecutive_windows(tmp_path, sh
     np.testing.assert_array_equal(a.x[0], rec.gyro[:100_000, 0].numpy())
     np.testing.assert_array_equal(b.x[0], rec.gyro[100_000:200_000, 0].numpy())
     error(tmp_path, dict(d, calibration=dict(d["calibration"], repeats=20)), r"20 draw\(s\) of 1000 s")
+
+
+# ------------------------------------------------------------------------------------------ caches on objects
+def test_a_scenario_cache_shares_flights_and_digests_and_nothing_is_shared_without_one(tmp_path):
+    from torchins import generators
+    from torchins.scenario import ScenarioCache
+
+    generators.figure_eight(duration=20, freq=100).to_csv(tmp_path / "flight.csv")
+    p = write(tmp_path, merged(trajectory={"file": "flight.csv", "smooth": False}))
+    cache = ScenarioCache()
+    a, b = load_scenario(p, cache=cache), load_scenario(p, cache=cache, n_runs=7)
+    assert b.trajectory is a.trajectory and len(cache.digests) == 1
+    c = load_scenario(p)  # no cache: read afresh, the same flight and the same study
+    assert c.trajectory is not a.trajectory and torch.equal(c.trajectory.p, a.trajectory.p) and c.digest == a.digest
+    # the file changes: the cache reads it again, and the study is another one
+    generators.figure_eight(duration=20, freq=50).to_csv(tmp_path / "flight.csv")
+    d = load_scenario(p, cache=cache)
+    assert float(d.trajectory.freq) == 50.0 and d.digest != a.digest and len(cache.digests) == 2
+
+
+def test_a_cell_runner_travels_empty_and_builds_the_study_where_it_runs(tmp_path):
+    import pickle
+
+    from torchins.study import Store
+    from torchins.study.pipeline import CellRunner, CellTask
+
+    sc = load_scenario(write(tmp_path, merged(n_runs=2)))
+    task = CellTask(source=sc.source, config=sc.config, digest=sc.digest, instance=0, filter="wn", cell="wn",
+                    out=str(tmp_path / "out"))
+    runner = CellRunner(sc)
+    assert runner.scenario(task) is sc
+    sent = pickle.dumps(runner)
+    assert len(sent) < 1000  # the study is not sent along: the worker builds it from the task
+    clone = pickle.loads(sent)
+    assert clone.scenario(task) is not sc and clone.scenario(task).digest == sc.digest
+    meta = clone(task)
+    assert meta["status"] == "ok" and Store(tmp_path / "out").finished("wn", sc.digest)
+    stale = CellTask(**{**task.__dict__, "digest": "0" * 16})
+    assert "its data files changed" in CellRunner()(stale)["error"]
+
+
+def test_the_aiding_section_is_kept_as_given_and_is_part_of_the_study(tmp_path):
+    aiding = {"nhc": {"sigma": 0.1}, "zupt": {"sigma": 0.01}}
+    a = load_scenario(write(tmp_path, merged()))
+    b = load_scenario(write(tmp_path, merged(aiding=aiding)))
+    assert a.aiding is None and b.aiding == aiding and a.digest != b.digest
+    error(tmp_path, merged(aiding=3), r"s.yaml: aiding: got 3: expected a mapping \{nhc: ")

@@ -77,8 +77,9 @@ class Eta:
         if now - self._last < (REDRAW if self.tty else EVERY) and (frac < 1 or not self.tty):
             return
         self._last = now
-        self.stream.write(("\r" if self.tty else "") + f"[{self.done + 1}/{self.total}] {task.cell} {100 * frac:3.0f}% | "
-                          f"elapsed {_fmt(now - self.t0)} | ETA {_fmt(self.eta(frac))}" + ("   " if self.tty else "\n"))
+        self.stream.write(("\r" if self.tty else "") + f"[{self.done + 1}/{self.total}] {task.cell} "
+                          f"{100 * frac:3.0f}% | elapsed {_fmt(now - self.t0)} | ETA {_fmt(self.eta(frac))}"
+                          + ("   " if self.tty else "\n"))
         self.stream.flush()
 
     def finished(self, task, meta: dict):

@@ -176,7 +176,8 @@ class Store:
         out = [self.root / n for n in names if isinstance(n, str) and pathlib.Path(n).name == n]
         for m in self.cells():
             cell = m["cell"]
-            files = m.get("files") if isinstance(m.get("files"), dict) else {f"{cell}.npz": {}, f"{cell}.result.npz": {}}
+            files = m.get("files")
+            files = files if isinstance(files, dict) else {f"{cell}.npz": {}, f"{cell}.result.npz": {}}
             out += [self.cells_dir / n for n in files if isinstance(n, str) and pathlib.Path(n).name == n]
             out.append(self.meta_path(cell))
         return out
@@ -301,8 +302,8 @@ class Store:
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(list(INDEX_COLUMNS) + params)
         for m in cells:
-            w.writerow([m.get("cell"), m.get("instance"), m.get("filter"), m.get("draw"), m.get("kind"), m.get("status"),
-                        f"{m.get('wall_s', {}).get('total', float('nan')):.3f}"]
+            w.writerow([m.get("cell"), m.get("instance"), m.get("filter"), m.get("draw"), m.get("kind"),
+                        m.get("status"), f"{m.get('wall_s', {}).get('total', float('nan')):.3f}"]
                        + [repr(m.get("parameters", {}).get(k, "")) if k in m.get("parameters", {}) else ""
                           for k in params])
         return write_text(self.root / "cells.csv", buf.getvalue())
