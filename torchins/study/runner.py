@@ -14,7 +14,7 @@ from ..progress import format_seconds as _fmt
 from ..sizing import allow_large, check_run, estimate
 from .executor import SerialExecutor
 from .lock import study_lock
-from .pipeline import CellTask, execute, remember
+from .pipeline import CellRunner, CellTask
 from .store import Store
 
 
@@ -77,8 +77,9 @@ class Eta:
         if now - self._last < (REDRAW if self.tty else EVERY) and (frac < 1 or not self.tty):
             return
         self._last = now
-        self.stream.write(("\r" if self.tty else "") + f"[{self.done + 1}/{self.total}] {task.cell} {100 * frac:3.0f}% | "
-                          f"elapsed {_fmt(now - self.t0)} | ETA {_fmt(self.eta(frac))}" + ("   " if self.tty else "\n"))
+        self.stream.write(("\r" if self.tty else "") + f"[{self.done + 1}/{self.total}] {task.cell} "
+                          f"{100 * frac:3.0f}% | elapsed {_fmt(now - self.t0)} | ETA {_fmt(self.eta(frac))}"
+                          + ("   " if self.tty else "\n"))
         self.stream.flush()
 
     def finished(self, task, meta: dict):
@@ -94,8 +95,6 @@ class Eta:
                           f"{wall:.1f} s | elapsed {_fmt(time.perf_counter() - self.t0)} | ETA "
                           f"{_fmt(self.eta())}" + ("          \n" if self.tty else "\n"))
         self.stream.flush()
-
-
 
 
 def run_study(sc, out, executor=None, progress: bool | Callable | None = True, overwrite: bool = False,
@@ -140,7 +139,7 @@ def _run_locked(sc, store: Store, executor, progress, overwrite: bool, t0: float
     desc.setdefault("created", None)
     desc["created"] = desc["created"] or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     store.init(desc)
-    remember(sc)
+    runner = CellRunner(sc)  # the cells run in this process share the study built here
     cells = sc.cells()
     todo = []
     for i, f, d in cells:
@@ -160,7 +159,7 @@ def _run_locked(sc, store: Store, executor, progress, overwrite: bool, t0: float
     failed = {}
     executor = executor or SerialExecutor()
     try:
-        for task, meta in executor.map(execute, todo, progress=bar.running):
+        for task, meta in executor.map(runner, todo, progress=bar.running):
             if meta.get("status") != "ok":
                 failed[task.cell] = meta.get("error")
             bar.finished(task, meta)

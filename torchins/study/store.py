@@ -88,6 +88,8 @@ class Store:
     def __init__(self, root):
         self.root = pathlib.Path(root)
         self.cells_dir = self.root / "cells"
+        # records of the cell files this store has checked: each hashed once while it is unchanged
+        self.checked: dict = {}
 
     # -------------------------------------------------------------------------------------- the study
     @property
@@ -174,7 +176,8 @@ class Store:
         out = [self.root / n for n in names if isinstance(n, str) and pathlib.Path(n).name == n]
         for m in self.cells():
             cell = m["cell"]
-            files = m.get("files") if isinstance(m.get("files"), dict) else {f"{cell}.npz": {}, f"{cell}.result.npz": {}}
+            files = m.get("files")
+            files = files if isinstance(files, dict) else {f"{cell}.npz": {}, f"{cell}.result.npz": {}}
             out += [self.cells_dir / n for n in files if isinstance(n, str) and pathlib.Path(n).name == n]
             out.append(self.meta_path(cell))
         return out
@@ -237,7 +240,7 @@ class Store:
     def finished(self, cell: str, digest: str) -> bool:
         meta = self.meta(cell)
         return (meta is not None and meta.get("status") == "ok" and meta.get("digest") == digest
-                and files_problem(self.cells_dir, meta) is None)
+                and files_problem(self.cells_dir, meta, self.checked) is None)
 
     def damage(self, cell: str, digest: str) -> str | None:
         """What is wrong with the files of a cell whose metadata says it finished ("ok", `digest`), or None
@@ -245,7 +248,7 @@ class Store:
         meta = self.meta(cell)
         if meta is None or meta.get("status") != "ok" or meta.get("digest") != digest:
             return None
-        return files_problem(self.cells_dir, meta)
+        return files_problem(self.cells_dir, meta, self.checked)
 
     def meta(self, cell: str) -> dict | None:
         p = self.meta_path(cell)
@@ -299,8 +302,8 @@ class Store:
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(list(INDEX_COLUMNS) + params)
         for m in cells:
-            w.writerow([m.get("cell"), m.get("instance"), m.get("filter"), m.get("draw"), m.get("kind"), m.get("status"),
-                        f"{m.get('wall_s', {}).get('total', float('nan')):.3f}"]
+            w.writerow([m.get("cell"), m.get("instance"), m.get("filter"), m.get("draw"), m.get("kind"),
+                        m.get("status"), f"{m.get('wall_s', {}).get('total', float('nan')):.3f}"]
                        + [repr(m.get("parameters", {}).get(k, "")) if k in m.get("parameters", {}) else ""
                           for k in params])
         return write_text(self.root / "cells.csv", buf.getvalue())
