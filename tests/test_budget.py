@@ -11,6 +11,7 @@ from torchins.ekf import ErrorStateEKF
 from torchins.imu import GRAVITY, imu_from_trajectory, reference_states
 from torchins.montecarlo import intra_op_threads, measurement_truth
 from torchins.noise import ImuNoise
+from torchins.options import RunOptions
 from torchins.statespace import build_state_space
 
 SIGN = torch.tensor([-1.0] * 6 + [1.0] * 3, dtype=torch.float64)
@@ -173,8 +174,8 @@ def _source_checks(traj, truth, filter_model, gnss, sources, p0=P0, start="stati
     b = error_budget(traj, truth=truth, filter_model=filter_model, gnss=gnss, p0=p0, truth_start=start,
                      sensor_p0=sensor_p0)
     at = [int(np.argmin(np.abs(b.times.numpy() - t))) for t in EPOCHS]
-    kw = dict(filter_model=filter_model, gnss=gnss, n_runs=N_RUNS, seed=SEED, p0=p0, shared_gain=True,
-              sensor_p0=sensor_p0)
+    kw = dict(filter_model=filter_model, aiding=gnss, n_runs=N_RUNS, seed=SEED, p0=p0, sensor_p0=sensor_p0,
+              options=RunOptions(shared_gain=True))
     base = _errors(monte_carlo(traj, truth=ImuNoise(), **kw), at)
     total = b.variances.sum(0)[at]  # (4, 9)
     out = []

@@ -136,7 +136,7 @@ def test_true_model_filter_stays_consistent():
     traj = static(duration=60.0, freq=100.0)
     gnss = GNSS(rate=1.0, sigma_h=1.0, sigma_v=2.0, outages=[(20.0, 40.0)])
     res = monte_carlo(traj, truth=ModelNoise(gyro=gyro, accel=accel), filter_model=ImuModel(gyro=gyro, accel=accel),
-                      gnss=gnss, n_runs=200, seed=5)
+                      aiding=gnss, n_runs=200, seed=5)
     e = torch.cat([res.position_error, res.orientation_error], -1)
     nees = torch.einsum("nei,neij,nej->ne", e, torch.linalg.inv(res.covariance), e).mean(1).numpy()
     se = nees.std(ddof=1) / math.sqrt(len(nees))

@@ -1,7 +1,7 @@
 """Error budget: the contribution of each error source to the navigation error covariance, without replicates.
 
 Linear covariance analysis along the reference trajectory, the linearisation of the shared-gain Monte Carlo
-(`monte_carlo(..., shared_gain=True)`): the filter's covariance and gains come from its own model, run on the
+(`monte_carlo(..., options=RunOptions(shared_gain=True))`): the filter's covariance and gains come from its own model, run on the
 noise-free reference; the actual error then evolves linearly, driven by independent sources, so its
 covariance is exactly the sum of one covariance per source.
 
