@@ -73,7 +73,7 @@ def test_many_splits_into_pieces_and_switches_to_steps(monkeypatch):
     ref = stepwise(ekf, st, gyro, accel)
     monkeypatch.setattr(ekf_module, "SPAN_ELEMENTS", 5 * 4 * ekf.n**2)  # pieces of 5 samples
     assert_same_filter(ref, ekf.propagate_many(st, gyro, accel), 1e-12)
-    monkeypatch.setattr(ekf_module, "SPAN_MAX_BATCH", 3)
+    monkeypatch.setattr(ekf_module, "SPAN_BATCH_ELEMENTS", 3 * ekf.n**2)
     assert_same_filter(ref, ekf.propagate_many(st, gyro, accel), 0)
     assert ekf.propagate_many(st, gyro[:0], accel[:0]) is st
 

@@ -37,8 +37,10 @@ from .errors import bad_input, from_fields
 from .statespace import StateSpace
 
 NAV = 9  # dp, dv, dtheta
-SPAN_MAX_BATCH = 16
-"""`ErrorStateEKF.propagate_many` batches samples over time (`propagate_span`) up to this many replicates."""
+SPAN_BATCH_ELEMENTS = 1 << 14
+"""`ErrorStateEKF.propagate_many` batches samples over time (`propagate_span`) while B n^2 is at most this (the
+composition's work grows like B n^3 per sample, a step's operations cost about the same at any small B): up to
+28 replicates of 24 states, 72 of 15."""
 SPAN_ELEMENTS = 1 << 21
 """Elements of one dense (T, B, n, n) tensor of `propagate_span` in `propagate_many` (16 MiB in float64)."""
 # rows of the error state measured by each GNSS/baro component, and the sign of h(x) in that state
@@ -194,6 +196,7 @@ class ErrorStateEKF:
         self.C = ss.selection()  # (6, S)
         self.CT = self.C.T.contiguous()
         self.Cdt = -dt * self.C  # (6, S): Fns X = [0; R_hat E_a; E_g] with E = (-dt C) X
+        self.unit_c = bool((ss.c == 1).all()) and not ss.c.requires_grad
         self.phi = ss.phi
         self.phi2 = ss.phi * ss.phi
         Xc = self.C.abs() * ss.cross  # (6, S): Cov(eta_j, w_c), non-zero for QN only
@@ -274,7 +277,11 @@ class ErrorStateEKF:
         return torch.cat([rows_p, rows_v, rows_t], 0) if out is None else out
 
     def _sens(self, X: torch.Tensor) -> torch.Tensor:
-        """(-dt C) X^T (6, m, B) for a batch-last X (m, S, B): one batched GEMM."""
+        """(-dt C) X^T (6, m, B) for a batch-last X (m, S, B): the sums of the states of each channel (where every
+        coefficient c_j is 1), else one batched GEMM."""
+        if self.unit_c:
+            E = X.new_zeros(X.shape[0], 6, X.shape[-1]).index_add_(1, self.ss.channel, X, alpha=-self.dt)
+            return E.permute(1, 0, 2)
         return torch.matmul(self.Cdt, X).permute(1, 0, 2)
 
     def _sensor_step(self, x: torch.Tensor) -> torch.Tensor:
@@ -362,7 +369,7 @@ class ErrorStateEKF:
         T calls of `propagate`, by `propagate_span` in pieces of bounded memory for small batches (where the
         cost of a step is the number of its operations), else sample by sample."""
         T, B = gyro.shape[:2]
-        if B > SPAN_MAX_BATCH:
+        if B * self.n * self.n > SPAN_BATCH_ELEMENTS:
             for k in range(T):
                 st = self.propagate(st, gyro[k], accel[k])
             return st
