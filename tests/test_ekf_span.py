@@ -108,3 +108,18 @@ def test_span_gradients_are_the_stepwise_gradients():
 
     for a, b in zip(grads(stepwise), grads(ErrorStateEKF.propagate_span)):
         torch.testing.assert_close(b, a, rtol=1e-9, atol=1e-12 * float(a.abs().max()))
+
+
+def test_nominal_many_is_the_stepwise_nominal(monkeypatch):
+    """The nominal state alone (the shared-gain replicates), in pieces of 7 samples, is that of
+    `propagate_nominal` sample by sample; the covariance fields are kept."""
+    ekf = ErrorStateEKF(build_state_space(FULL), DT, GRAVITY)
+    st, gyro, accel = problem(ekf.ss, 5, 40)
+    ref = st
+    for k in range(gyro.shape[0]):
+        ref = ekf.propagate_nominal(ref, gyro[k], accel[k])
+    monkeypatch.setattr(ekf_module, "SPAN_ELEMENTS", 7 * 9 * 5)
+    out = ekf.propagate_nominal_many(st, gyro, accel)
+    for k in ("p", "v", "R", "x"):
+        torch.testing.assert_close(getattr(out, k), getattr(ref, k), rtol=1e-12, atol=1e-12, msg=k)
+    assert out.Pn is st.Pn and out.Pss_ref is st.Pss_ref

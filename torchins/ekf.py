@@ -378,20 +378,24 @@ class ErrorStateEKF:
             st = self.propagate_span(st, gyro[k : k + step], accel[k : k + step])
         return st
 
-    def propagate_span(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
-        """`propagate_many` in one piece, every operation batched over the T samples; the working memory is a few
-        dense (T, B, n, n) tensors.
+    def propagate_nominal_many(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """The nominal state of `propagate_many` (p, v, R, x) after T IMU samples, gyro and accel (T, B, 3),
+        batched over time in pieces of bounded memory (see `propagate_span`); the covariance fields are kept."""
+        step = max(1, SPAN_ELEMENTS // (9 * gyro.shape[1]))
+        for k in range(0, gyro.shape[0], step):
+            _, x, _, _, R, v, p = self._nominal_span(st, gyro[k : k + step], accel[k : k + step])
+            st = st._replace(p=p[-1], v=v[-1], R=R[-1], x=x[-1])
+        return st
+
+    def _nominal_span(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> tuple:
+        """The nominal states of T samples (gyro, accel (T, B, 3)) at once: phi^k (T + 1, S) for k = 0 .. T; at
+        epochs 0 .. T the sensor estimates (T + 1, B, S), attitudes (T + 1, B, 3, 3), velocities and positions
+        (T + 1, B, 3); of the samples the corrected specific force (T, B, 3) and Exp(w dt) (T, B, 3, 3).
 
         Between two updates the nominal state depends only on the IMU samples: the sensor estimates decay in
         closed form (x_k = phi^k x_0 + drift terms), the attitudes are prefix products of the increments
-        Exp(w_k dt) (a scan, log2 T batched products), velocity and position are cumulative sums. The
-        covariance follows from the composed transition: pairs (F, Q) of consecutive samples combine as
-        (F_b F_a, F_b Q_a F_b^T + Q_b) in a tree of log2 T levels, and P_T = F P_0 F^T + Q.
-        """
-        T = gyro.shape[0]
-        if T == 0:
-            return st
-        dt, S, n = self.dt, self.S, self.n
+        (a scan: log2 T batched products), velocities and positions are cumulative sums."""
+        T, S, dt = gyro.shape[0], self.S, self.dt
         one = torch.ones(1, S, dtype=st.x.dtype, device=st.x.device)
         pw = torch.cat([one, torch.cumprod(self.phi.expand(T, S), 0)])  # (T + 1, S): phi^0 .. phi^T
         xs = st.x[None] * pw[:, None]  # (T + 1, B, S): sensor estimates at epochs 0 .. T
@@ -405,15 +409,30 @@ class ErrorStateEKF:
         while d < T:  # inclusive prefix products X_k = E_0 .. E_k (Hillis-Steele scan)
             X = torch.cat([X[:d], X[:-d] @ X[d:]])
             d *= 2
-        R = st.R @ X  # (T, B, 3, 3): attitudes at epochs 1 .. T
-        Rk = torch.cat([st.R[None], R[:-1]])  # attitudes at epochs 0 .. T - 1
-        a = (Rk @ accel[..., None])[..., 0]
+        R = torch.cat([st.R[None], st.R @ X])  # (T + 1, B, 3, 3)
+        a = (R[:-1] @ accel[..., None])[..., 0]
         a = torch.cat((a[..., :2], a[..., 2:] + self.g), -1)
         v = torch.cumsum(torch.cat([st.v[None], a * dt]), 0)  # (T + 1, B, 3)
         p = torch.cumsum(torch.cat([st.p[None], v[:-1] * dt]), 0)
+        return pw, xs, accel, E, R, v, p
+
+    def propagate_span(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """`propagate_many` in one piece, every operation batched over the T samples; the working memory is a few
+        dense (T, B, n, n) tensors.
+
+        The nominal states come from `_nominal_span`. The covariance follows from the composed transition:
+        pairs (F, Q) of consecutive samples combine as (F_b F_a, F_b Q_a F_b^T + Q_b) in a tree of log2 T
+        levels, and P_T = F P_0 F^T + Q.
+        """
+        T = gyro.shape[0]
+        if T == 0:
+            return st
+        dt, S, n = self.dt, self.S, self.n
+        pw, xs, f, E, R, v, p = self._nominal_span(st, gyro, accel)
+        Rk = R[:-1]
         # dense transitions and process noise of the T samples, composed
         F = self.F0.expand(*E.shape[:2], n, n).clone()  # (T, B, n, n)
-        F[..., 3:6, 6:9] = -dt * (Rk @ so3.hat(accel))
+        F[..., 3:6, 6:9] = -dt * (Rk @ so3.hat(f))
         F[..., 6:9, 6:9] = E.mT
         if S:
             F[..., 3:6, NAV:] = Rk @ self.Cdt[3:]
