@@ -18,9 +18,12 @@ with e_hat = C x_hat, then
     dx' = phi dx + eta,        de = C dx + w,
 
 so P' = F P F^T + Q with F and Q sparse: propagation works on covariance blocks and never forms F densely
-(see `ErrorStateEKF.propagate`). Updates: Joseph form, symmetrised, gain from Cholesky solves; the estimated
-error is fed back into the nominal state (R_hat <- R_hat Exp(dtheta_hat)) and reset to zero (the reset
-Jacobian is taken as I).
+(see `ErrorStateEKF.propagate`). Between two updates the samples can also be taken together
+(`ErrorStateEKF.propagate_many`): for small batches, where a step costs the number of its operations rather
+than its arithmetic, every operation then covers all the samples (`propagate_span`).
+
+Updates: Joseph form, symmetrised, gain from Cholesky solves; the estimated error is fed back into the nominal
+state (R_hat <- R_hat Exp(dtheta_hat)) and reset to zero (the reset Jacobian is taken as I).
 """
 from __future__ import annotations
 
