@@ -335,7 +335,7 @@ class ErrorStateEKF:
         F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
           G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
           Pnn' = G1 Fnn^T + G2 Fns^T = (Fnn G1^T + Fns G2^T)^T,  Pns' = G2 Phi.
-        Fns is sparse (each sensor state drives one axis): its products go through E = -dt C X (a GEMM)
+        Fns is sparse (each sensor state drives one axis): its products go through E = -dt C X (`_sens`)
         and the rotation of the accelerometer part. Pnn' is taken untransposed (it is symmetric; rounding
         asymmetry is removed at updates and outputs)."""
         E_sn = self._sens(Pn[:, NAV:])  # (-dt C) Psn
