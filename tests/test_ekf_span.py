@@ -73,7 +73,7 @@ def test_many_splits_into_pieces_and_switches_to_steps(monkeypatch):
     ref = stepwise(ekf, st, gyro, accel)
     monkeypatch.setattr(ekf_module, "SPAN_ELEMENTS", 5 * 4 * ekf.n**2)  # pieces of 5 samples
     assert_same_filter(ref, ekf.propagate_many(st, gyro, accel), 1e-12)
-    monkeypatch.setattr(ekf_module, "SPAN_MAX_BATCH", 3)
+    monkeypatch.setattr(ekf_module, "SPAN_BATCH_ELEMENTS", 3 * ekf.n**2)
     assert_same_filter(ref, ekf.propagate_many(st, gyro, accel), 0)
     assert ekf.propagate_many(st, gyro[:0], accel[:0]) is st
 
@@ -108,3 +108,18 @@ def test_span_gradients_are_the_stepwise_gradients():
 
     for a, b in zip(grads(stepwise), grads(ErrorStateEKF.propagate_span)):
         torch.testing.assert_close(b, a, rtol=1e-9, atol=1e-12 * float(a.abs().max()))
+
+
+def test_nominal_many_is_the_stepwise_nominal(monkeypatch):
+    """The nominal state alone (the shared-gain replicates), in pieces of 7 samples, is that of
+    `propagate_nominal` sample by sample; the covariance fields are kept."""
+    ekf = ErrorStateEKF(build_state_space(FULL), DT, GRAVITY)
+    st, gyro, accel = problem(ekf.ss, 5, 40)
+    ref = st
+    for k in range(gyro.shape[0]):
+        ref = ekf.propagate_nominal(ref, gyro[k], accel[k])
+    monkeypatch.setattr(ekf_module, "SPAN_ELEMENTS", 7 * 9 * 5)
+    out = ekf.propagate_nominal_many(st, gyro, accel)
+    for k in ("p", "v", "R", "x"):
+        torch.testing.assert_close(getattr(out, k), getattr(ref, k), rtol=1e-12, atol=1e-12, msg=k)
+    assert out.Pn is st.Pn and out.Pss_ref is st.Pss_ref

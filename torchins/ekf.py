@@ -18,9 +18,12 @@ with e_hat = C x_hat, then
     dx' = phi dx + eta,        de = C dx + w,
 
 so P' = F P F^T + Q with F and Q sparse: propagation works on covariance blocks and never forms F densely
-(see `ErrorStateEKF.propagate`). Updates: Joseph form, symmetrised, gain from Cholesky solves; the estimated
-error is fed back into the nominal state (R_hat <- R_hat Exp(dtheta_hat)) and reset to zero (the reset
-Jacobian is taken as I).
+(see `ErrorStateEKF.propagate`). Between two updates the samples can also be taken together
+(`ErrorStateEKF.propagate_many`): for small batches, where a step costs the number of its operations rather
+than its arithmetic, every operation then covers all the samples (`propagate_span`).
+
+Updates: Joseph form, symmetrised, gain from Cholesky solves; the estimated error is fed back into the nominal
+state (R_hat <- R_hat Exp(dtheta_hat)) and reset to zero (the reset Jacobian is taken as I).
 """
 from __future__ import annotations
 
@@ -37,8 +40,10 @@ from .errors import bad_input, from_fields
 from .statespace import StateSpace
 
 NAV = 9  # dp, dv, dtheta
-SPAN_MAX_BATCH = 16
-"""`ErrorStateEKF.propagate_many` batches samples over time (`propagate_span`) up to this many replicates."""
+SPAN_BATCH_ELEMENTS = 1 << 14
+"""`ErrorStateEKF.propagate_many` batches samples over time (`propagate_span`) while B n^2 is at most this (the
+composition's work grows like B n^3 per sample, a step's operations cost about the same at any small B): up to
+28 replicates of 24 states, 72 of 15."""
 SPAN_ELEMENTS = 1 << 21
 """Elements of one dense (T, B, n, n) tensor of `propagate_span` in `propagate_many` (16 MiB in float64)."""
 # rows of the error state measured by each GNSS/baro component, and the sign of h(x) in that state
@@ -194,6 +199,7 @@ class ErrorStateEKF:
         self.C = ss.selection()  # (6, S)
         self.CT = self.C.T.contiguous()
         self.Cdt = -dt * self.C  # (6, S): Fns X = [0; R_hat E_a; E_g] with E = (-dt C) X
+        self.unit_c = bool((ss.c == 1).all()) and not ss.c.requires_grad
         self.phi = ss.phi
         self.phi2 = ss.phi * ss.phi
         Xc = self.C.abs() * ss.cross  # (6, S): Cov(eta_j, w_c), non-zero for QN only
@@ -274,7 +280,11 @@ class ErrorStateEKF:
         return torch.cat([rows_p, rows_v, rows_t], 0) if out is None else out
 
     def _sens(self, X: torch.Tensor) -> torch.Tensor:
-        """(-dt C) X^T (6, m, B) for a batch-last X (m, S, B): one batched GEMM."""
+        """(-dt C) X^T (6, m, B) for a batch-last X (m, S, B): the sums of the states of each channel (where every
+        coefficient c_j is 1), else one batched GEMM."""
+        if self.unit_c:
+            E = X.new_zeros(X.shape[0], 6, X.shape[-1]).index_add_(1, self.ss.channel, X, alpha=-self.dt)
+            return E.permute(1, 0, 2)
         return torch.matmul(self.Cdt, X).permute(1, 0, 2)
 
     def _sensor_step(self, x: torch.Tensor) -> torch.Tensor:
@@ -325,7 +335,7 @@ class ErrorStateEKF:
         F = [[Fnn, Fns], [0, Phi]]. With G = nav rows of F P = [G1 | G2]:
           G1 = Fnn Pnn + Fns Psn,  G2 = Fnn Pns + Fns Pss,
           Pnn' = G1 Fnn^T + G2 Fns^T = (Fnn G1^T + Fns G2^T)^T,  Pns' = G2 Phi.
-        Fns is sparse (each sensor state drives one axis): its products go through E = -dt C X (a GEMM)
+        Fns is sparse (each sensor state drives one axis): its products go through E = -dt C X (`_sens`)
         and the rotation of the accelerometer part. Pnn' is taken untransposed (it is symmetric; rounding
         asymmetry is removed at updates and outputs)."""
         E_sn = self._sens(Pn[:, NAV:])  # (-dt C) Psn
@@ -362,7 +372,7 @@ class ErrorStateEKF:
         T calls of `propagate`, by `propagate_span` in pieces of bounded memory for small batches (where the
         cost of a step is the number of its operations), else sample by sample."""
         T, B = gyro.shape[:2]
-        if B > SPAN_MAX_BATCH:
+        if B * self.n * self.n > SPAN_BATCH_ELEMENTS:
             for k in range(T):
                 st = self.propagate(st, gyro[k], accel[k])
             return st
@@ -371,20 +381,24 @@ class ErrorStateEKF:
             st = self.propagate_span(st, gyro[k : k + step], accel[k : k + step])
         return st
 
-    def propagate_span(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
-        """`propagate_many` in one piece, every operation batched over the T samples; the working memory is a few
-        dense (T, B, n, n) tensors.
+    def propagate_nominal_many(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """The nominal state of `propagate_many` (p, v, R, x) after T IMU samples, gyro and accel (T, B, 3),
+        batched over time in pieces of bounded memory (see `propagate_span`); the covariance fields are kept."""
+        step = max(1, SPAN_ELEMENTS // (9 * gyro.shape[1]))
+        for k in range(0, gyro.shape[0], step):
+            _, x, _, _, R, v, p = self._nominal_span(st, gyro[k : k + step], accel[k : k + step])
+            st = st._replace(p=p[-1], v=v[-1], R=R[-1], x=x[-1])
+        return st
+
+    def _nominal_span(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> tuple:
+        """The nominal states of T samples (gyro, accel (T, B, 3)) at once: phi^k (T + 1, S) for k = 0 .. T; at
+        epochs 0 .. T the sensor estimates (T + 1, B, S), attitudes (T + 1, B, 3, 3), velocities and positions
+        (T + 1, B, 3); of the samples the corrected specific force (T, B, 3) and Exp(w dt) (T, B, 3, 3).
 
         Between two updates the nominal state depends only on the IMU samples: the sensor estimates decay in
         closed form (x_k = phi^k x_0 + drift terms), the attitudes are prefix products of the increments
-        Exp(w_k dt) (a scan, log2 T batched products), velocity and position are cumulative sums. The
-        covariance follows from the composed transition: pairs (F, Q) of consecutive samples combine as
-        (F_b F_a, F_b Q_a F_b^T + Q_b) in a tree of log2 T levels, and P_T = F P_0 F^T + Q.
-        """
-        T = gyro.shape[0]
-        if T == 0:
-            return st
-        dt, S, n = self.dt, self.S, self.n
+        (a scan: log2 T batched products), velocities and positions are cumulative sums."""
+        T, S, dt = gyro.shape[0], self.S, self.dt
         one = torch.ones(1, S, dtype=st.x.dtype, device=st.x.device)
         pw = torch.cat([one, torch.cumprod(self.phi.expand(T, S), 0)])  # (T + 1, S): phi^0 .. phi^T
         xs = st.x[None] * pw[:, None]  # (T + 1, B, S): sensor estimates at epochs 0 .. T
@@ -398,15 +412,30 @@ class ErrorStateEKF:
         while d < T:  # inclusive prefix products X_k = E_0 .. E_k (Hillis-Steele scan)
             X = torch.cat([X[:d], X[:-d] @ X[d:]])
             d *= 2
-        R = st.R @ X  # (T, B, 3, 3): attitudes at epochs 1 .. T
-        Rk = torch.cat([st.R[None], R[:-1]])  # attitudes at epochs 0 .. T - 1
-        a = (Rk @ accel[..., None])[..., 0]
+        R = torch.cat([st.R[None], st.R @ X])  # (T + 1, B, 3, 3)
+        a = (R[:-1] @ accel[..., None])[..., 0]
         a = torch.cat((a[..., :2], a[..., 2:] + self.g), -1)
         v = torch.cumsum(torch.cat([st.v[None], a * dt]), 0)  # (T + 1, B, 3)
         p = torch.cumsum(torch.cat([st.p[None], v[:-1] * dt]), 0)
+        return pw, xs, accel, E, R, v, p
+
+    def propagate_span(self, st: FilterState, gyro: torch.Tensor, accel: torch.Tensor) -> FilterState:
+        """`propagate_many` in one piece, every operation batched over the T samples; the working memory is a few
+        dense (T, B, n, n) tensors.
+
+        The nominal states come from `_nominal_span`. The covariance follows from the composed transition:
+        pairs (F, Q) of consecutive samples combine as (F_b F_a, F_b Q_a F_b^T + Q_b) in a tree of log2 T
+        levels, and P_T = F P_0 F^T + Q.
+        """
+        T = gyro.shape[0]
+        if T == 0:
+            return st
+        dt, S, n = self.dt, self.S, self.n
+        pw, xs, f, E, R, v, p = self._nominal_span(st, gyro, accel)
+        Rk = R[:-1]
         # dense transitions and process noise of the T samples, composed
         F = self.F0.expand(*E.shape[:2], n, n).clone()  # (T, B, n, n)
-        F[..., 3:6, 6:9] = -dt * (Rk @ so3.hat(accel))
+        F[..., 3:6, 6:9] = -dt * (Rk @ so3.hat(f))
         F[..., 6:9, 6:9] = E.mT
         if S:
             F[..., 3:6, NAV:] = Rk @ self.Cdt[3:]
