@@ -42,5 +42,5 @@ def test_a_learn_pattern_matching_nothing_names_the_field_and_the_parameters(cap
     path = _tiny_tuning(tmp_path, learn=["gyro.*"], freeze=["gyro.*"])
     assert main(["tune", str(path), "--quiet", "--out", str(tmp_path / "out")]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
-    assert f"tuning.freeze: ['gyro.*'] freezes every parameter that learn selects" in line and PARAMETERS in line
+    assert "tuning.freeze: ['gyro.*'] freezes every parameter that learn selects" in line and PARAMETERS in line
     assert not (tmp_path / "out").exists()

@@ -7,18 +7,17 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from test_ekf import dense_F
 
-from torchins import generators, so3
+from torchins import generators
 from torchins.aiding import GNSS
-from torchins.ekf import InitialError
+from torchins.ekf import ErrorStateEKF, InitialError, make_state
 from torchins.errors import TorchinsError
 from torchins.metrics import nees
 from torchins.montecarlo import initial_errors, monte_carlo
 from torchins.processes import AR1, WN, SensorModel
 from torchins.statespace import ImuModel
-from torchins.tuning import (LearnableModel, Loss, TuningProblem, apply_gradients, as_losses, project, run_losses,
-                             train)
-from torchins.tuning.engine import exp_series
+from torchins.tuning import LearnableModel, Loss, TuningProblem, apply_gradients, as_losses, project, run_losses, train
 
 TRUTH = ImuModel(gyro="WN(sigma2=1e-6) + AR1(phi=0.99, sigma2=1e-8)", accel="WN(sigma2=1e-4)")
 # a filter model exercising every branch of the propagation: RW and QN states (QN's cross covariance),
@@ -35,14 +34,6 @@ def small():
     traj = generators.figure_eight(duration=8.0, freq=50.0)
     gnss = GNSS(outages=[(3.0, 6.0)])
     return traj, gnss, TuningProblem(traj, gnss, TRUTH, p0=InitialError())
-
-
-def test_exp_series_is_so3_exp():
-    g = torch.Generator().manual_seed(0)
-    u = (torch.rand(200, 3, generator=g, dtype=torch.float64) - 0.5) * 0.5
-    assert (exp_series(u) - so3.exp(u)).abs().max() < 1e-15
-    assert torch.autograd.gradcheck(exp_series, (torch.zeros(2, 3, dtype=torch.float64, requires_grad=True),))
-    assert torch.autograd.gradcheck(exp_series, (u[:3].clone().requires_grad_(True),))
 
 
 def test_run_reproduces_monte_carlo(small):
@@ -84,6 +75,44 @@ def test_innovation_loss_closed_form():
     assert out.values["innovation"] == pytest.approx(float(expected.mean()), rel=1e-12)
 
 
+def _dense_propagate(ekf, st, gyro, accel):
+    """Reference for `ErrorStateEKF.propagate`: P' = F P F^T + Q with F and Q formed densely (B, n, n)."""
+    nom = ekf.propagate_nominal(st, gyro, accel)
+    _, f = ekf.corrected(st, gyro, accel)
+    B, n, dt, ss = gyro.shape[0], ekf.n, ekf.dt, ekf.ss
+    F = dense_F(ekf, st.R, f, nom.R.mT @ st.R)
+    Q = torch.zeros(B, n, n, dtype=gyro.dtype)
+    Q[:, 3:6, 3:6] = st.R @ torch.diag(dt * dt * ss.white[3:]) @ st.R.mT  # -dt R w_a
+    Q[:, 6:9, 6:9] = torch.diag(dt * dt * ss.white[:3])  # -dt w_g
+    Q[:, 9:, 9:] = torch.diag(ss.q)
+    X = ss.selection().abs() * ss.cross  # (6, S) Cov(w, eta), QN only
+    Q[:, 3:6, 9:] = -dt * st.R @ X[3:]
+    Q[:, 6:9, 9:] = -dt * X[:3]
+    Q[:, 9:, 3:9] = Q[:, 3:9, 9:].mT
+    return make_state(nom.p, nom.v, nom.R, nom.x, F @ st.covariance() @ F.mT + Q)
+
+
+def test_block_sparse_filter_gives_the_dense_losses_and_gradients(small, monkeypatch):
+    """The tuning runs differentiate the block-sparse propagation of `ErrorStateEKF`: its losses and gradients
+    equal those of the dense F P F^T + Q, for a model with every kind of state, checkpointed or not."""
+    _, _, problem = small
+    # RICH with accelerometer QN too (the cross covariance rotated into the dv rows)
+    model = LearnableModel(ImuModel(gyro=RICH.gyro, accel=[s.to_string() + " + QN(q2=1e-6)" for s in RICH.accel.axes]))
+
+    def run(**kw):
+        model.zero_grad()
+        out = run_losses(problem, model, [0, 1, 2], 5, ALL_LOSSES, backward=True, **kw)
+        return out.values, model.theta.grad.clone()
+
+    values, grads = run(checkpoint=7)
+    monkeypatch.setattr(ErrorStateEKF, "propagate", _dense_propagate)
+    dense_values, dense_grads = run(checkpoint=None)
+    for name in ALL_LOSSES:
+        assert values[name] == pytest.approx(dense_values[name], rel=1e-10, abs=0), name
+    assert (grads - dense_grads).abs().max() < 1e-8 * dense_grads.abs().max()
+    assert (dense_grads != 0).sum() >= len(grads) - 3  # the comparison covers (almost) every parameter
+
+
 def _objective(problem, model, **kw):
     return run_losses(problem, model, [0, 1, 2], 5, ALL_LOSSES, **kw)
 
@@ -114,8 +143,9 @@ def test_checkpointing_is_exact_and_windows_truncate(small):
     _, _, problem = small
     model = LearnableModel(TRUTH, tie_axes=True)
     grads, objs = {}, {}
-    for name, kw in {"plain": dict(checkpoint=None), "ckpt": dict(checkpoint=7),
-                     "one window": dict(window=100.0, checkpoint=0), "windows": dict(window=2.0, checkpoint=13)}.items():
+    settings = {"plain": dict(checkpoint=None), "ckpt": dict(checkpoint=7),
+                "one window": dict(window=100.0, checkpoint=0), "windows": dict(window=2.0, checkpoint=13)}
+    for name, kw in settings.items():
         model.zero_grad()
         objs[name] = _objective(problem, model, backward=True, **kw).objective
         grads[name] = model.theta.grad.clone()
@@ -256,10 +286,6 @@ def test_run_rejects_bad_input(small):
         run_losses(problem, TRUTH, [0], 1, ["nll@outage"], start=6.5)
     with pytest.raises(TorchinsError, match="window"):
         run_losses(problem, TRUTH, [0], 1, ["nll"], window=-1.0)
-    fast = generators.static(duration=2.0, freq=10.0, euler=(0.0, 0.0, 0.0))
-    spin = TuningProblem(fast, GNSS(), ImuModel(gyro="WN(sigma2=400)", accel="WN(sigma2=1e-4)"))
-    with pytest.raises(TorchinsError, match="angular rate"):
-        run_losses(spin, TRUTH, [0], 1, ["nll"])
 
 
 def test_tune_command_writes_model_history_and_figure(tmp_path):
@@ -309,7 +335,8 @@ def test_learnable_model_near_unit_root_ar1_under_float32_default():
     before = torch.get_default_dtype()
     torch.set_default_dtype(torch.float32)
     try:
-        m = LearnableModel(ImuModel(gyro="WN(sigma2=1e-8) + AR1(phi=0.9999999999999, sigma2=1e-12)", accel="WN(sigma2=1)"))
+        m = LearnableModel(ImuModel(gyro="WN(sigma2=1e-8) + AR1(phi=0.9999999999999, sigma2=1e-12)",
+                                    accel="WN(sigma2=1)"))
     finally:
         torch.set_default_dtype(before)
     ar = m.export().gyro.axes[0].terms[1]

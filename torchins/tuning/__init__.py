@@ -6,13 +6,14 @@ error-state EKF over Monte-Carlo replicates of a flight and back-propagate navig
 innovation) into them; `train` fits them with train / validation replicates, early stopping and memory
 controls; `tune_command` does it all from a YAML file (`torchins tune CONFIG`).
 """
-from .engine import Loss, RunOutput, TuningProblem, as_losses, objective_value, propagate_dense, run_losses
+from .engine import RunOutput, TuningProblem, run_losses
+from .losses import Loss, LossObserver, as_losses, objective_value
 from .params import LearnableModel, model_yaml, project
 from .train import TrainResult, apply_gradients, plot_learning_curve, train
 
-__all__ = ["LearnableModel", "Loss", "RunOutput", "TrainResult", "TuningProblem", "apply_gradients", "as_losses",
-           "model_yaml", "objective_value", "plot_learning_curve", "project", "propagate_dense", "run_losses",
-           "train", "tune_command"]
+__all__ = ["LearnableModel", "Loss", "LossObserver", "RunOutput", "TrainResult", "TuningProblem", "apply_gradients",
+           "as_losses", "model_yaml", "objective_value", "plot_learning_curve", "project", "run_losses", "train",
+           "tune_command"]
 
 
 def __getattr__(name):

@@ -34,7 +34,8 @@ import pathlib
 from ..config import Section, load_yaml
 from ..errors import TorchinsError, describe
 from ..files import write_text
-from .engine import TuningProblem, as_losses
+from .engine import TuningProblem
+from .losses import as_losses
 from .params import LearnableModel, matches, model_yaml
 from .train import plot_learning_curve, train
 
@@ -171,8 +172,10 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
         problem = TuningProblem(sc.trajectory, sc.gnss, tr_noise, **kw)
         val_problem = TuningProblem(sc.trajectory, sc.gnss, va_noise, **kw)
         res = train(model, problem, losses, val_problem=val_problem,
-                    train_runs=tr.number("runs", 32, lo=1, integer=True), train_seed=tr.number("seed", 1, lo=0, integer=True),
-                    val_runs=va.number("runs", 32, lo=1, integer=True), val_seed=va.number("seed", 2, lo=0, integer=True),
+                    train_runs=tr.number("runs", 32, lo=1, integer=True),
+                    train_seed=tr.number("seed", 1, lo=0, integer=True),
+                    val_runs=va.number("runs", 32, lo=1, integer=True),
+                    val_seed=va.number("seed", 2, lo=0, integer=True),
                     iterations=n_iter, lr=t.number("lr", 0.1, lo=0, lo_open=True),
                     lr_decay=t.number("lr_decay", 1.0, lo=0, lo_open=True, hi=1.0),
                     resample=tr.boolean("resample", True),

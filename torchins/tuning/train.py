@@ -12,7 +12,8 @@ import torch
 
 from ..errors import bad_input
 from ..files import write_figure
-from .engine import TuningProblem, as_losses, objective_value, run_losses
+from .engine import TuningProblem, run_losses
+from .losses import as_losses, objective_value
 from .params import LearnableModel
 
 
@@ -104,7 +105,8 @@ def train(model: LearnableModel, problem: TuningProblem, losses: Sequence = ("nl
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise bad_input("train", name, v, f"an integer >= {lo}")
     if train_seed == val_seed:
-        raise bad_input("train", "val_seed", val_seed, f"a seed other than train_seed = {train_seed} (disjoint replicates)")
+        raise bad_input("train", "val_seed", val_seed,
+                        f"a seed other than train_seed = {train_seed} (disjoint replicates)")
     if not (isinstance(lr, (int, float)) and lr > 0):
         raise bad_input("train", "lr", lr, "a step size > 0")
     if not (isinstance(lr_decay, (int, float)) and 0 < lr_decay <= 1):
