@@ -163,7 +163,7 @@ def _run_losses(problem, model, ids, seed, losses, backward, start, window, chec
     plan, gnss = problem.plan, problem.gnss
     observer = LossObserver(losses, problem.p_ref, problem.R_ref, problem.out_epochs, problem.in_outage, k_start,
                             collect)
-    counts = observer.counts(plan.epochs)
+    counts = observer.counts([plan.epochs])
     denom = torch.tensor([B * counts[x.name] for x in losses], dtype=problem.dtype, device=problem.device)
     wts = torch.tensor([x.weight / (x.scale or 1.0) for x in losses], dtype=problem.dtype, device=problem.device)
     grad = bool(backward) and hasattr(model, "imu_model")
@@ -178,7 +178,9 @@ def _run_losses(problem, model, ids, seed, losses, backward, start, window, chec
     def fix(ekf: ErrorStateEKF, st: FilterState, k: int, noise: torch.Tensor, fix_lo: int) -> FilterState:
         j = problem.fix_at[k]
         y = problem.y_true[j] + noise[:, j - fix_lo]
-        observer.fix(k, st, y, gnss)
+        if k >= k_start:
+            Pp = H[:, :9] @ st.nav_covariance()
+            observer.fix(ekf, 0, k, y - ekf.predict_measurement(st, plan.rows), Pp @ H[:, :9].T + problem.Rm)
         return ekf.update(st, y, H, problem.Rm, plan.rows)
 
     def run_span(ekf: ErrorStateEKF | None, k0: int, k1: int, gyro_n, accel_n, gnss_n, fix_lo: int, _theta, *state):
@@ -199,7 +201,7 @@ def _run_losses(problem, model, ids, seed, losses, backward, start, window, chec
             st = ekf.propagate(st, gyro[k - k0], accel[k - k0])
             if k + 1 in problem.fix_at:
                 st = fix(ekf, st, k + 1, gnss_n, fix_lo)
-            observer.output(k + 1, st)
+            observer.output(ekf, st, k + 1)
         return (*st, observer.acc)
 
     # windows: [0, k_start) burn-in without a graph, then windows of W samples (one graph each)
@@ -219,7 +221,7 @@ def _run_losses(problem, model, ids, seed, losses, backward, start, window, chec
                 st = ekf.initial(p, v, R, problem.P0_t)
                 if 0 in problem.fix_at:  # a fix at epoch 0 updates the prior before the first output
                     st = fix(ekf, st, 0, gnss.noise(seed, ids, plan.index[:1], problem.dtype, problem.device), 0)
-                observer.output(0, st)
+                observer.output(ekf, st, 0)
                 pending = observer.acc
             else:
                 st = FilterState(*(t.detach() for t in st))

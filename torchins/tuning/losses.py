@@ -115,15 +115,6 @@ def epoch_errors(st: FilterState, p_ref: torch.Tensor, R_ref: torch.Tensor):
     return st.p - p_ref, so3.log(st.R.mT @ R_ref), output_covariance(st.nav_covariance())
 
 
-def innovation_nll(st: FilterState, y: torch.Tensor, measurement) -> torch.Tensor:
-    """NLL (B,) nats of the measurement y (B, m) of `measurement` (a `torchins.aiding.Measurement`) under the
-    filter's prediction from the prior state `st`: nu = y - h ~ N(0, H Pnn H^T + R)."""
-    h, H = measurement.predict(st.p, st.v, st.R)  # (B, m), (B, m, 9)
-    nu = measurement.innovation(y, h)
-    Rm = measurement.noise_covariance(y.dtype, y.device)
-    return gaussian_nll(nu, H @ st.nav_covariance() @ H.mT + Rm)
-
-
 class LossObserver:
     """Accumulates the loss terms of B replicates from the states the time loop shows it.
 
@@ -131,9 +122,10 @@ class LossObserver:
     output_epochs: the epochs of the nll and mse terms; in_outage (K,) bool: epochs inside an aiding outage;
     k_start: no term before this epoch; collect: also keep the errors and covariances of the output epochs.
 
-    The loop calls `fix(k, st, y, measurement)` with the prior state before each update and `output(k, st)` at
-    each epoch after its update; `acc` (n_losses,) holds the sums over replicates since `reset()`. Set
-    `recording` False while a checkpointed segment is recomputed, so that its records are not kept twice.
+    The filter calls `fix(filt, i, k, innovation, covariance)` after each measurement update and
+    `output(filt, state, k, e)` at each output epoch (after its updates); `acc` (n_losses,) holds the sums over
+    replicates since `reset()`. Set `recording` False while a checkpointed segment is recomputed, so that its
+    records are not kept twice.
     """
 
     def __init__(self, losses: Sequence[Loss], p_ref: torch.Tensor, R_ref: torch.Tensor, output_epochs,
@@ -154,14 +146,14 @@ class LossObserver:
         return self.acc
 
     def counts(self, fix_epochs) -> dict:
-        """Number of terms per run of each loss from `k_start` on, given the epochs with a fix; raises when a
-        loss would have none."""
+        """Number of terms per run of each loss from `k_start` on, given the epochs (J_i,) of each measurement's
+        fixes; raises when a loss would have none."""
         outs = self.output_epochs[self.output_epochs >= self.k_start]
-        fixes = np.asarray(fix_epochs, dtype=np.int64)
+        n_fixes = sum(int((np.asarray(f) >= self.k_start).sum()) for f in fix_epochs)
         n = {}
         for x in self.losses:
             if x.kind == "innovation":
-                n[x.name] = int((fixes >= self.k_start).sum())
+                n[x.name] = n_fixes
             else:
                 n[x.name] = int(self.in_outage[outs].sum()) if x.where == "outage" else len(outs)
             if n[x.name] == 0:
@@ -174,18 +166,19 @@ class LossObserver:
             idx = torch.tensor(list(terms), device=self.acc.device)
             self.acc = self.acc.index_add(0, idx, torch.stack(list(terms.values())))
 
-    def fix(self, k: int, st: FilterState, y: torch.Tensor, measurement) -> None:
-        """Fix at epoch k: y (B, m) of `measurement`, st the state before the update."""
+    def fix(self, filt, i: int, k: int, innovation: torch.Tensor, covariance: torch.Tensor) -> None:
+        """Measurement i updated the state at epoch k: innovation (B, m), its covariance H P H^T + R
+        (B or 1, m, m) from the state before the update."""
         if k < self.k_start or not self._innovation:
             return
-        v = innovation_nll(st, y, measurement).sum()
-        self._add({i: v for i in self._innovation})
+        v = gaussian_nll(innovation, covariance.expand(innovation.shape[0], -1, -1)).sum()
+        self._add({j: v for j in self._innovation})
 
-    def output(self, k: int, st: FilterState) -> None:
-        """Epoch k, after its update: the nll and mse terms, and the records."""
+    def output(self, filt, state: FilterState, k: int, e: int | None = None) -> None:
+        """Output epoch k (output number e): the nll and mse terms, and the records."""
         if k < self.k_start or k not in self._is_output:
             return
-        ep, eo, Sig = epoch_errors(st, self.p_ref[k], self.R_ref[k])
+        ep, eo, Sig = epoch_errors(state, self.p_ref[k], self.R_ref[k])
         if self.records is not None and self.recording:
             for key, val in (("k", k), ("position_error", ep.detach()), ("orientation_error", eo.detach()),
                              ("covariance", Sig.detach())):
