@@ -10,7 +10,7 @@ import yaml
 from test_ekf import dense_F
 
 from torchins import generators
-from torchins.aiding import GNSS
+from torchins.aiding import GNSS, Measurement, MeasurementPlan
 from torchins.ekf import ErrorStateEKF, InitialError, make_state
 from torchins.errors import TorchinsError
 from torchins.metrics import nees
@@ -57,6 +57,56 @@ def test_run_reproduces_monte_carlo(small):
     e_o = (ref.orientation_error ** 2).sum(-1)
     assert out.values["mse:orientation@outage"] == pytest.approx(float(e_o[:, inside].mean()), rel=1e-9)
     assert out.values["mse:position@all"] == pytest.approx(float((ref.position_error ** 2).sum(-1).mean()), rel=1e-9)
+
+
+class BodyVelocity(Measurement):
+    """Body-frame velocity R^T v (m/s) at 5 Hz: an attitude-dependent source (Jacobian by autodiff)."""
+
+    name = "body-velocity"
+
+    def rows(self):
+        return ("vx", "vy", "vz")
+
+    def sigmas(self):
+        return (0.05, 0.05, 0.05)
+
+    def plan(self, reference):
+        m = int(round(reference.freq / 5.0))
+        epochs = np.arange(0, len(reference.t), m)
+        return MeasurementPlan(epochs=epochs, index=epochs // m, rows=self.rows())
+
+    def truth(self, reference, epochs):
+        ep = torch.as_tensor(epochs)
+        return self.h(reference.p[ep], reference.v[ep], reference.R[ep])
+
+    def h(self, p, v, R):
+        return (R.mT @ v[..., None])[..., 0]
+
+
+def test_several_aiding_sources_reproduce_monte_carlo_and_differentiate(small):
+    """Tuning runs the problem's whole aiding list, as monte_carlo does, and differentiates through a
+    state-dependent Jacobian: gradient against central finite differences."""
+    traj, gnss, _ = small
+    aiding = [gnss, BodyVelocity()]
+    problem = TuningProblem(traj, aiding, TRUTH, p0=InitialError())
+    ref = monte_carlo(traj, TRUTH, RICH, aiding, 2, 3, chunk_size=2, progress=False, backend="torch")
+    out = run_losses(problem, RICH, [0, 1], 3, ["nll"], collect=True)
+    assert (out.records["orientation_error"] - ref.orientation_error).abs().max() < 1e-12
+    assert (out.records["position_error"] - ref.position_error).abs().max() < 1e-9
+    model = LearnableModel(TRUTH, tie_axes=True)
+    model.zero_grad()
+    losses = ["innovation", "nll"]
+    run_losses(problem, model, [0, 1], 3, losses, backward=True, checkpoint=9)
+    g, th, h = model.theta.grad.clone(), model.theta.detach().clone(), 1e-5
+    fd = torch.zeros_like(th)
+    for i in range(len(th)):
+        vals = []
+        for s in (1.0, -1.0):
+            model.set_theta(th + s * h * torch.eye(len(th), dtype=th.dtype)[i])
+            vals.append(run_losses(problem, model, [0, 1], 3, losses).objective)
+        fd[i] = (vals[0] - vals[1]) / (2 * h)
+    model.set_theta(th)
+    assert (g - fd).abs().max() < 1e-5 * fd.abs().max() and (fd.abs() > 0).all()
 
 
 def test_innovation_loss_closed_form():
