@@ -37,6 +37,8 @@ from .losses import LossObserver, as_losses, objective_value
 
 THREADED_BATCH = 128
 """Below this many replicates `run_losses` uses one intra-op thread (tiny per-replicate matrices)."""
+TIME_CHUNK = 1000
+"""IMU samples per chunk of the time loop outside checkpointed segments (memory only: results do not change)."""
 
 
 class TuningProblem:
@@ -174,13 +176,13 @@ def _run_losses(tp, model, ids, seed, losses, backward, start, window, checkpoin
             filt = _filter(model, pb)  # a fresh graph per window
             if a == 0:  # epoch 0 alone: a fix there updates the prior before the first output
                 st = filt.start(*start_state, ids)
-                pending = observer.reset()
+                observer.reset()
                 st = filt.advance(st, make_chunk(pb, ids, seed, 0, 0, None, k_lo=0), observers)
                 pending = observer.acc
             else:
                 st = FilterState(*(t.detach() for t in st))
                 pending = observer.reset()
-            step = seg if (with_graph and seg) else (b - a)
+            step = seg if (with_graph and seg) else TIME_CHUNK
             for t0 in range(a, b, step):
                 T = min(step, b - t0)
                 chunk = make_chunk(pb, ids, seed, t0, T, stream.next(T))
