@@ -224,7 +224,7 @@ def test_aiding_from_config_builds_the_sources():
 def test_config_round_trips():
     sources = [NonHolonomic(0.1, 0.2, 5.0, min_speed=0.5, outages=[(1.0, 2.0)], name="n2"), Odometer(0.07, 20.0),
                Heading(0.02, 2.0, name="mag"), ZeroVelocity(0.02, 5.0, 0.1)]
-    section = {m.kind: m.config() for m in sources}
+    section = {m.kind: dict(m.config(), name=m.name) for m in sources}
     assert aiding_from_config(section, "a") == sources
 
 

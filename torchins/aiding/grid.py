@@ -75,5 +75,6 @@ class GridMeasurement(Measurement):
         return self.h(reference.p[ep], reference.v[ep], reference.R[ep])
 
     def grid_config(self) -> dict:
-        """The fields shared by every grid source, as plain YAML values."""
-        return dict(rate=self.rate, outages=[[o.start, o.end] for o in self.outages], name=self.name)
+        """Rate and outages as plain YAML values (the `name` is not a setting of the source, so, as for GNSS, it
+        is not in `config()`)."""
+        return dict(rate=self.rate, outages=[[o.start, o.end] for o in self.outages])
