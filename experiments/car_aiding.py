@@ -6,8 +6,10 @@ model (a true-model filter: what each aid is worth when everything is modelled r
 replicates with the same IMU, GNSS and initial-error noise (common random numbers: the aids' noise has streams
 of its own), so differences between cases are differences of the aiding, not of the draws.
 
-    python experiments/car_aiding.py                         # N = 100 runs per case, 420 s of drive
-    python experiments/car_aiding.py --runs 8 --duration 330 --outage 270 300 --out /tmp/car   # a quick look
+    python experiments/car_aiding.py         # N = 100 runs per case, 240 s of drive, outage [150, 210) s
+    python experiments/car_aiding.py --runs 8 --duration 120 --outage 60 90 --out /tmp/car   # a quick look
+
+The outage holds one of the drive's stops (about 152-159 s), as a tunnel with a traffic light or a jam would.
 """
 import argparse
 import math
@@ -128,8 +130,8 @@ def figure(rows: list, outage, path: pathlib.Path) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=100)
-    ap.add_argument("--duration", type=float, default=420.0, help="s of the built-in car drive")
-    ap.add_argument("--outage", type=float, nargs=2, default=(300.0, 360.0), help="GNSS outage window (s)")
+    ap.add_argument("--duration", type=float, default=240.0, help="s of the built-in car drive")
+    ap.add_argument("--outage", type=float, nargs=2, default=(150.0, 210.0), help="GNSS outage window (s)")
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--out", type=pathlib.Path, default=OUT)
     args = ap.parse_args(argv)

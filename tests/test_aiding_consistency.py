@@ -22,6 +22,7 @@ from torchins import generators, metrics
 from torchins.aiding import GNSS, Heading, NonHolonomic, Odometer, ZeroVelocity
 from torchins.montecarlo import monte_carlo
 from torchins.noise import ModelNoise
+from torchins.options import RunOptions
 
 N_RUNS, SEED = 100, 11
 OUTAGE = (50.0, 85.0)  # s: the drive's second stop, about 75-83 s, lies in it
@@ -35,8 +36,8 @@ def drive():
 
 def run(traj, extra):
     gnss = GNSS(rate=1.0, sigma_h=1.0, sigma_v=2.0, outages=[OUTAGE])
-    return monte_carlo(traj, ModelNoise(gyro=GYRO, accel=ACCEL), TRUE_MODEL, [gnss] + extra, n_runs=N_RUNS,
-                       seed=SEED, chunk_size=N_RUNS)
+    return monte_carlo(traj, truth=ModelNoise(gyro=GYRO, accel=ACCEL), filter_model=TRUE_MODEL,
+                       aiding=[gnss] + extra, n_runs=N_RUNS, seed=SEED, options=RunOptions(chunk_size=N_RUNS))
 
 
 @pytest.fixture(scope="module")
