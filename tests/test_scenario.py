@@ -442,3 +442,7 @@ def test_the_aiding_section_is_kept_as_given_and_is_part_of_the_study(tmp_path):
     b = load_scenario(write(tmp_path, merged(aiding=aiding)))
     assert a.aiding is None and b.aiding == aiding and a.digest != b.digest
     error(tmp_path, merged(aiding=3), r"s.yaml: aiding: got 3: expected a mapping \{nhc: ")
+    # the section builds its sources, which every cell's filter applies after the GNSS fixes
+    assert a.measurements == () and [type(m).__name__ for m in b.measurements] == ["NonHolonomic", "ZeroVelocity"]
+    assert b.measurements[0].sigmas() == (0.1, 0.1)
+    error(tmp_path, merged(aiding={"nhc": {"sigma": -1}}), r"s.yaml: aiding.nhc: .*sigma")

@@ -10,6 +10,7 @@ import pathlib
 from typing import Callable, Sequence
 
 from ..aiding import GNSS, Outage
+from ..aiding.config import aiding_from_config
 from ..config import Section, load_yaml
 from ..datafiles import FileHashes
 from ..ekf import InitialError
@@ -149,6 +150,7 @@ def build_scenario(data: dict, path: str | pathlib.Path, cache: ScenarioCache | 
         output_rate=output_rate, device=s.device, dtype=s.dtype, chunk_size=s.chunk_size, threads=s.threads,
         shared_gain=s.shared_gain, outputs=f.outputs.as_dict(), source=str(path), config=data,
         digest=study_digest(data, hashes, random_generator(s.device)), aiding=s.aiding,
+        measurements=tuple(aiding_from_config(s.aiding, f"{path}: aiding")),
     )
 
 
@@ -191,6 +193,6 @@ def run_monte_carlo(sc: Scenario, instance: int, model, progress: Callable | Non
     opt = RunOptions(device=sc.device, dtype=sc.dtype, chunk_size=sc.chunk_size, threads=sc.threads,
                      progress=progress if progress is not None else False, shared_gain=sc.shared_gain,
                      divergence="record")
-    return monte_carlo(sc.trajectory, truth=sc.noise[instance], filter_model=model, aiding=sc.gnss,
+    return monte_carlo(sc.trajectory, truth=sc.noise[instance], filter_model=model, aiding=[sc.gnss, *sc.measurements],
                        n_runs=sc.n_runs, seed=sc.seed, output_rate=sc.output_rate, p0=sc.initial,
                        sensor_p0=sc.sensor_p0, options=opt)

@@ -66,7 +66,8 @@ class Scenario:
     noise: per instance, the Monte-Carlo noise source. instances: per instance, its parameter values;
     [{}] without a sweep. selected: indices of the instances to run. config: the file's data after overrides;
     digest: hash of what determines the results (config with file contents in place of paths).
-    aiding: the file's `aiding` section (NHC, odometer, heading, ZUPT settings) as given, or None.
+    aiding: the file's `aiding` section (NHC, odometer, heading, ZUPT settings) as given, or None;
+    measurements: the aiding sources it describes (`torchins.aiding.Measurement`s), run after the GNSS ones.
     """
 
     name: str
@@ -98,6 +99,7 @@ class Scenario:
     config: dict
     digest: str
     aiding: dict | None = None
+    measurements: tuple = ()
 
     @property
     def is_sweep(self) -> bool:
