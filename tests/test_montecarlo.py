@@ -273,3 +273,26 @@ def test_loading_a_file_that_is_not_a_result_says_why(tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(2))
     with pytest.raises(TorchinsError, match="missing entries"):
         MonteCarloResult.load(tmp_path / "other.npz")
+
+
+def test_run_options_are_validated_and_physics_is_keyword_only(traj):
+    for kw, field in ((dict(chunk_size=0), "chunk_size"), (dict(time_chunk=1.5), "time_chunk"),
+                      (dict(workers=0), "workers"), (dict(first_run=-1), "first_run"), (dict(device="gpu0"), "device"),
+                      (dict(dtype=torch.int32), "dtype"), (dict(progress="yes"), "progress"),
+                      (dict(divergence="ignore"), "divergence"), (dict(shared_gain=1), "shared_gain")):
+        with pytest.raises(TorchinsError, match=f"RunOptions: {field} = "):
+            RunOptions(**kw)
+    assert RunOptions(device="cpu").device == torch.device("cpu")
+    with pytest.raises(TorchinsError, match="RunOptions.*chunks"):
+        monte_carlo(traj, truth=RICH, filter_model=RICH, aiding=GNSS(), n_runs=1, seed=0, options=dict(chunks=3))
+    with pytest.raises(TypeError):  # truth and filter_model cannot be swapped by position
+        monte_carlo(traj, RICH, RICH, GNSS(), n_runs=1, seed=0)
+    with pytest.raises(TorchinsError, match="options"):
+        monte_carlo(traj, truth=RICH, filter_model=RICH, aiding=GNSS(), n_runs=1, seed=0, options="fast")
+    short = figure_eight(duration=1.0, freq=100.0)
+    with pytest.warns(DeprecationWarning, match="aiding"):
+        old = monte_carlo(short, truth=RICH, filter_model=RICH, gnss=GNSS(), n_runs=1, seed=0)
+    new = monte_carlo(short, truth=RICH, filter_model=RICH, aiding=GNSS(), n_runs=1, seed=0)
+    assert torch.equal(old.position_error, new.position_error)
+    with pytest.raises(TorchinsError, match="gnss"):
+        monte_carlo(short, truth=RICH, filter_model=RICH, aiding=GNSS(), gnss=GNSS(), n_runs=1, seed=0)
