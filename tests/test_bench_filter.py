@@ -200,7 +200,8 @@ def _run_filter(kind: str, ss, gyro, accel, fix_epochs, fixes, start):
             for i in range(k0, k):
                 st = ekf.propagate(st, gyro[i], accel[i])
         if j < len(fix_epochs):
-            st = ekf.update(st, fixes[j], H, Rm, ROWS) if kind == "torch" else ekf.update(st, fixes[j], H, Rm)
+            st = (ekf.innovation_update(st, fixes[j] - st.p, H, Rm)[0] if kind == "torch"
+                  else ekf.update(st, fixes[j], H, Rm))
         k0 = k
     return st, st.covariance() if kind == "torch" else st[4]
 

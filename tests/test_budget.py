@@ -9,7 +9,7 @@ from torchins import GNSS, ImuModel, InitialError, generators, monte_carlo, so3
 from torchins.budget import QUANTITIES, error_budget, outage_windows
 from torchins.ekf import ErrorStateEKF
 from torchins.imu import GRAVITY, imu_from_trajectory, reference_states
-from torchins.montecarlo import intra_op_threads, measurement_truth
+from torchins.montecarlo import intra_op_threads
 from torchins.noise import ImuNoise
 from torchins.options import RunOptions
 from torchins.statespace import build_state_space
@@ -37,9 +37,9 @@ def joint_recursion(traj, truth, filter_model, gnss, p0, output_rate):
     t = traj.t.numpy()
     K = p.shape[0]
     plan = gnss.plan_times(t[:K], freq, span=(t[0], t[-1]))
-    H = ekf.measurement_matrix(plan.rows)
+    H = ekf.measurement_matrix(gnss)
     Rm = torch.diag(torch.tensor(gnss.sigmas(), dtype=torch.float64) ** 2)
-    y_true = measurement_truth(plan.rows, p[plan.epochs], v[plan.epochs])
+    y_true = gnss.h(p[plan.epochs], v[plan.epochs], R[plan.epochs])
     fix_at = {int(k): j for j, k in enumerate(plan.epochs)}
     m_out = round(freq / output_rate)
     P0m = torch.as_tensor(p0.covariance())
@@ -62,7 +62,7 @@ def joint_recursion(traj, truth, filter_model, gnss, p0, output_rate):
     def event(st, Z, k):
         if k in fix_at:
             j = fix_at[k]
-            st, Kg = ekf.update_with_gain(st, y_true[j : j + 1], H, Rm, plan.rows)
+            st, Kg = ekf.update(st, gnss, y_true[j : j + 1], Rm, H)[:2]
             Kg, Hn = Kg[0], H[:, :9]
             T = torch.eye(nz, dtype=torch.float64)
             T[:9, :9] -= Kg[:9] @ Hn

@@ -4,11 +4,12 @@ import pytest
 import torch
 
 from torchins import so3
+from torchins.aiding import GNSS
 from torchins.ekf import NAV, ErrorStateEKF, InitialError, initial_covariance, make_state
 from torchins.errors import TorchinsError
 from torchins.generators import figure_eight
-from torchins.montecarlo import intra_op_threads
 from torchins.imu import GRAVITY, imu_from_trajectory, mechanize_step, reference_states
+from torchins.montecarlo import intra_op_threads
 from torchins.processes import AR1, DR, QN, RC, RW, WN
 from torchins.statespace import ImuModel, build_state_space
 
@@ -133,11 +134,13 @@ def test_joseph_update_matches_the_kalman_formulas():
     P = A @ A.mT / n + 0.1 * torch.eye(n)
     R = so3.exp(0.1 * torch.randn(B, 3, generator=g))
     st = make_state(torch.randn(B, 3, generator=g), torch.randn(B, 3, generator=g), R, torch.zeros(B, ekf.S), P)
-    rows = ("pn", "pe", "pd", "vn", "ve", "vd", "alt")
-    H = ekf.measurement_matrix(rows)
+    gnss = GNSS(velocity=True, baro=0.5)  # rows pn, pe, pd, vn, ve, vd, alt
+    H = ekf.measurement_matrix(gnss)
     Rm = torch.diag(torch.tensor([1.0, 1.0, 4.0, 0.01, 0.01, 0.02, 0.25]))
     y = torch.randn(B, 7, generator=g)
-    st1 = ekf.update(st, y, H, Rm, rows)
+    st1 = ekf.update(st, gnss, y, Rm, H)[0]
+    # the batched-Jacobian path gives the same update
+    torch.testing.assert_close(ekf.update(st, gnss, y, Rm)[0].covariance(), st1.covariance(), rtol=1e-12, atol=1e-14)
     for b in range(B):
         Pb = P[b].numpy()
         Hn, Rn = H.numpy(), Rm.numpy()
@@ -156,8 +159,7 @@ def test_failed_factorisation_poisons_only_that_replicate():
     P = torch.eye(9).repeat(2, 1, 1)
     P[1, 0, 0] = -10.0  # innovation covariance not positive definite
     st = make_state(torch.zeros(2, 3), torch.zeros(2, 3), torch.eye(3).repeat(2, 1, 1), torch.zeros(2, 0), P)
-    rows = ("pn", "pe", "pd")
-    st1 = ekf.update(st, torch.ones(2, 3), ekf.measurement_matrix(rows), torch.eye(3), rows)
+    st1 = ekf.update(st, GNSS(), torch.ones(2, 3), torch.eye(3), ekf.measurement_matrix(GNSS()))[0]
     assert st1.finite().tolist() == [True, False]
 
 

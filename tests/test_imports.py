@@ -20,9 +20,14 @@ def module_names() -> dict:
     return out
 
 
+def _type_checking_only(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
 def _module_level(tree: ast.Module):
     """The import statements executed when the module is imported (module level, in if/try blocks and class
-    bodies; not in function bodies)."""
+    bodies; not in function bodies nor under `if TYPE_CHECKING:`)."""
     todo = list(tree.body)
     while todo:
         node = todo.pop()
@@ -30,6 +35,8 @@ def _module_level(tree: ast.Module):
             yield node
         elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
             continue
+        elif isinstance(node, ast.If) and _type_checking_only(node.test):
+            todo.extend(node.orelse)  # `if TYPE_CHECKING:` imports are for type checkers; they never run
         else:
             todo.extend(ast.iter_child_nodes(node))
 

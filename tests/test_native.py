@@ -91,6 +91,16 @@ FAST = ImuModel(gyro=[WN(1e-6) + AR1(0.995, 1e-10) + RW(1e-14), WN(1e-6) + QN(1e
                       WN(2e-6) + RC(1e-8) + AR1(0.5, 1e-9)], accel=EVERY.accel)
 ROWS = ("pn", "pe", "pd", "vn", "alt")
 SIGMAS = (0.5, 0.6, 0.8, 0.05, 0.4)
+# the error state's row and the sign of h in it of each measured component
+_SELECT = {"pn": (0, 1.0), "pe": (1, 1.0), "pd": (2, 1.0), "vn": (3, 1.0), "alt": (2, -1.0)}
+
+
+def _rows_matrix(n: int) -> torch.Tensor:
+    """H (m, n) of the components ROWS: linear in [p, v], so h(x) = H[:, :6] [p; v]."""
+    H = torch.zeros(len(ROWS), n, dtype=torch.float64)
+    for i, r in enumerate(ROWS):
+        H[i, _SELECT[r][0]] = _SELECT[r][1]
+    return H
 
 
 def _torch_reference(ekf, p, v, R, P0nav, imu, fix_step, y, out_step):
@@ -98,14 +108,14 @@ def _torch_reference(ekf, p, v, R, P0nav, imu, fix_step, y, out_step):
     fixes y[:, j] (B, m) with fix_step[j] == i in order, then records the outputs with out_step == i (step -1:
     before the first sample). Returns the kernel's output arrays (B, E, ...)."""
     st = ekf.initial(p, v, R, P0nav)
-    H = ekf.measurement_matrix(ROWS)
+    H = _rows_matrix(ekf.n)
     Rm = torch.diag(torch.tensor(SIGMAS, dtype=torch.float64) ** 2)
     B, rec = p.shape[0], []
     for i in range(-1, imu.shape[0]):
         if i >= 0:
             st = ekf.propagate(st, imu[i, :3].expand(B, 3), imu[i, 3:].expand(B, 3))
         for j in np.flatnonzero(fix_step == i):
-            st = ekf.update(st, y[:, j], H, Rm, ROWS)
+            st = ekf.innovation_update(st, y[:, j] - torch.cat([st.p, st.v], 1) @ H[:, :6].T, H, Rm)[0]
         for _ in range(int((out_step == i).sum())):
             rec.append(dict(p=st.p, v=st.v, R=st.R, x=st.x, cov=output_covariance(st.nav_covariance()),
                             var=st.sensor_variances()))
@@ -133,7 +143,7 @@ def test_kernel_schedule_equals_torch_filter():
     ekf = ErrorStateEKF(ss, dt, g)
     ref = _torch_reference(ekf, p, v, R, P0nav, imu, fix_step, y, out_step)
 
-    nf = NativeFilter(ss, dt, g, [(ekf.measurement_matrix(ROWS)[:, :9], SIGMAS)])
+    nf = NativeFilter(ss, dt, g, [(_rows_matrix(ekf.n)[:, :9], SIGMAS)])
     P0, x0 = torch.block_diag(P0nav, torch.diag(ss.p0)), ss.x0.expand(B, S)
     z = int(np.flatnonzero(ss.phi.numpy() == 0.5)[0])
 

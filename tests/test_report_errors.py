@@ -77,7 +77,9 @@ def test_report_starts_with_its_conclusion_and_writes_the_new_figures(study):
     assert "mean abs. pos. err. (N, E, D avg.) before / outage [m]" in text
 
 
-def test_report_of_cells_without_full_results_says_so(tmp_path):
+def test_report_of_cells_without_full_results_has_the_navigation_errors(tmp_path):
+    """A study that keeps no runs (`outputs.runs: false`) stores each cell's error statistics, so its report
+    still has the navigation-error table, figures and CSV."""
     import yaml
 
     cfg = tmp_path / "lean.yaml"
@@ -85,10 +87,11 @@ def test_report_of_cells_without_full_results_says_so(tmp_path):
     out = tmp_path / "out"
     run_study(load_scenario(cfg), out, progress=False)
     text = report(out)
-    assert "No navigation-error figures" in text and not (out / "sigma_envelope.png").exists()
-    assert (out / "plan_view.png").is_file()
+    assert "No navigation-error figures" not in text and (out / "sigma_envelope.png").is_file()
+    assert (out / "plan_view.png").is_file() and not list((out / "cells").glob("*.result.npz"))
     with open(out / "summary.csv") as f:
-        assert f.read().strip() == ",".join(ne.COLUMNS)
+        lines = f.read().strip().splitlines()
+    assert lines[0] == ",".join(ne.COLUMNS) and len(lines) > 1
 
 
 def test_one_filter_concludes_with_its_horizontal_errors(tmp_path):
@@ -117,8 +120,8 @@ def test_stored_error_arrays_give_the_report_of_full_results(study, tmp_path, mo
 
     real = pipeline.run_cell
 
-    def with_errors(sc, instance, name, progress=None, draw=None):
-        arrays, meta, res = real(sc, instance, name, progress, draw)
+    def with_errors(sc, instance, name, progress=None, draw=None, **kw):
+        arrays, meta, res = real(sc, instance, name, progress, draw, **kw)
         masks = window_masks(res.times.numpy(), [(o.start, o.end) for o in sc.gnss.outages], **sc.outputs["windows"])
         diverged = np.isfinite(arrays["diverged_at"])
         arrays.update(ne.study_arrays(res, masks, attitude=ne.reference_attitude(sc.trajectory, res.times),

@@ -46,10 +46,6 @@ composition's work grows like B n^3 per sample, a step's operations cost about t
 28 replicates of 24 states, 72 of 15."""
 SPAN_ELEMENTS = 1 << 21
 """Elements of one dense (T, B, n, n) tensor of `propagate_span` in `propagate_many` (16 MiB in float64)."""
-# rows of the error state measured by each GNSS/baro component, and the sign of h(x) in that state
-_MEAS_ROWS = {"pn": (0, 1.0), "pe": (1, 1.0), "pd": (2, 1.0), "vn": (3, 1.0), "ve": (4, 1.0), "vd": (5, 1.0),
-              "alt": (2, -1.0)}
-
 
 @dataclass(frozen=True)
 class InitialError:
@@ -462,32 +458,30 @@ class ErrorStateEKF:
                            st.qacc * pw2[-1] + self.ss.q * pw2[:-1].sum(0))
 
     # ---------------------------------------------------------------------------------------------------
-    def measurement_matrix(self, rows: Sequence[str]) -> torch.Tensor:
-        """H (m, n) of measured components `rows` (see `torchins.aiding.GNSS.rows`)."""
-        H = torch.zeros(len(rows), self.n, dtype=self.phi.dtype, device=self.phi.device)
-        for i, r in enumerate(rows):
-            j, s = _MEAS_ROWS[r]
-            H[i, j] = s
-        return H
+    def measurement_matrix(self, measurement) -> torch.Tensor:
+        """H (m, n) of a `torchins.aiding.Measurement` whose Jacobian is constant (`constant_jacobian`), zero on
+        the sensor-error states."""
+        z = torch.zeros(1, 3, dtype=self.phi.dtype, device=self.phi.device)
+        H9 = measurement.predict(z, z, torch.eye(3, dtype=z.dtype, device=z.device)[None])[1][0]
+        return torch.nn.functional.pad(H9, (0, self.S))
 
-    def predict_measurement(self, st: FilterState, rows: Sequence[str]) -> torch.Tensor:
-        """h(nominal state) (B, m) for measured components `rows`."""
-        cols = []
-        for r in rows:
-            j, s = _MEAS_ROWS[r]
-            src = st.p if j < 3 else st.v
-            cols.append(s * src[:, j % 3])
-        return torch.stack(cols, -1)
+    def update(self, st: FilterState, measurement, y: torch.Tensor, Rm: torch.Tensor,
+               H: torch.Tensor | None = None) -> tuple:
+        """Measurement update by `measurement` (a `torchins.aiding.Measurement`) measured y (B, m), noise
+        covariance Rm (m, m): the innovation from its prediction at the nominal state, its Jacobian H (m, n) when
+        given (a constant one, see `measurement_matrix`) else its batched one; returns `innovation_update`'s
+        (state, gain K (B, n, m), innovation covariance (B, m, m), innovation (B, m))."""
+        h, H = self.predict(st, measurement, H)
+        innov = measurement.innovation(y, h)
+        return (*self.innovation_update(st, innov, H, Rm), innov)
 
-    def update(self, st: FilterState, y: torch.Tensor, H: torch.Tensor, Rm: torch.Tensor, rows) -> FilterState:
-        """Measurement update with y (B, m) of GNSS components `rows`, H (m, n), noise covariance Rm (m, m);
-        feedback and reset."""
-        return self.update_with_gain(st, y, H, Rm, rows)[0]
-
-    def update_with_gain(self, st: FilterState, y, H, Rm, rows) -> tuple[FilterState, torch.Tensor]:
-        """`update`, and the gain K (B, n, m) it applied."""
-        st, K, _ = self.innovation_update(st, y - self.predict_measurement(st, rows), H, Rm)
-        return st, K
+    def predict(self, st: FilterState, measurement, H: torch.Tensor | None = None) -> tuple:
+        """`measurement`'s prediction h (B, m) at the nominal states of `st` and its Jacobian: `H` (m, n) when
+        given (constant), else its batched one (B, m, n) at each replicate's state, zero on the sensor states."""
+        if H is not None:
+            return measurement.h(st.p, st.v, st.R), H
+        h, H9 = measurement.predict(st.p, st.v, st.R)
+        return h, torch.nn.functional.pad(H9, (0, self.S))
 
     def innovation_update(self, st: FilterState, innov: torch.Tensor, H: torch.Tensor, Rm: torch.Tensor) -> tuple:
         """Measurement update from the innovation innov (B, m) (measured minus predicted at the nominal state),
@@ -496,11 +490,6 @@ class ErrorStateEKF:
         K, P, Sm = self._gain(st, H, Rm)
         st = self.feedback(st, K, innov)
         return make_state(st.p, st.v, st.R, st.x, P, symmetrise=True), K, Sm
-
-    def correct(self, st: FilterState, K: torch.Tensor, y: torch.Tensor, rows) -> FilterState:
-        """The nominal state corrected by gain K (B or 1, n, m) and measurement y (B, m) of GNSS components
-        `rows` (see `feedback`)."""
-        return self.feedback(st, K, y - self.predict_measurement(st, rows))
 
     def feedback(self, st: FilterState, K: torch.Tensor, innov: torch.Tensor) -> FilterState:
         """The nominal state corrected by gain K (B or 1, n, m) and innovation innov (B, m): the error estimate

@@ -90,17 +90,12 @@ class TorchFilter:
     def prediction(self, i: int, st: FilterState) -> tuple:
         """Measurement i's prediction h (B, m) at the nominal states of `st` and H: (m, n) when constant, else
         (B, m, n)."""
-        m = self.problem.aiding[i]
-        if self.H[i] is not None:
-            return m.h(st.p, st.v, st.R), self.H[i]
-        h, H = m.predict(st.p, st.v, st.R)
-        return h, torch.nn.functional.pad(H, (0, self.ekf.S))
+        return self.ekf.predict(st, self.problem.aiding[i], self.H[i])
 
     def update(self, state, i: int, y: torch.Tensor, k: int, observers=(), j: int | None = None):
         """Measurement i with measured y (B, m) at epoch k (fix number j in its plan)."""
-        h, H = self.prediction(i, state)
-        innov = self.problem.aiding[i].innovation(y, h)
-        state, _, Sm = self.ekf.innovation_update(state, innov, H, self.problem.noise_covariances[i])
+        state, _, Sm, innov = self.ekf.update(state, self.problem.aiding[i], y, self.problem.noise_covariances[i],
+                                              self.H[i])
         for ob in observers:
             ob.fix(self, i, k, innov, Sm)
         return state

@@ -49,13 +49,6 @@ def as_noise_source(truth):
     return ModelNoise(gyro=model.gyro, accel=model.accel)
 
 
-def measurement_truth(rows, p_ref: torch.Tensor, v_ref: torch.Tensor) -> torch.Tensor:
-    """Noise-free values (J, m) of measured components `rows` from true positions/velocities (J, 3)."""
-    cols = {"pn": p_ref[:, 0], "pe": p_ref[:, 1], "pd": p_ref[:, 2], "vn": v_ref[:, 0], "ve": v_ref[:, 1],
-            "vd": v_ref[:, 2], "alt": -p_ref[:, 2]}
-    return torch.stack([cols[r] for r in rows], -1)
-
-
 class Progress:
     """Minimal progress line on stderr: runs done, elapsed and remaining time."""
 

@@ -23,13 +23,13 @@ CUDA-graph capture: the meta device has no values, so such a read raises.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
 
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_leaves
 from torch.utils.flop_counter import FlopCounterMode
 
+from .aiding import GNSS
 from .ekf import NAV, ErrorStateEKF
 from .errors import bad_input
 
@@ -126,10 +126,10 @@ def _count(fn, batch: int) -> tuple:
 
 
 def step_cost(model=None, batch: int = 65536, dtype: torch.dtype = torch.float64, dt: float = 0.01,
-              rows: Sequence[str] = ("pn", "pe", "pd"), fix_every: int = 100) -> StepCost:
+              aiding=None, fix_every: int = 100) -> StepCost:
     """Costs of one propagation and one update of the torch filter for `model` (an `ImuModel`, default the
-    24-state benchmark model of `torchins.bench.filter_model`) at `batch` replicates, IMU period `dt` (s), GNSS
-    measuring `rows` once every `fix_every` IMU steps."""
+    24-state benchmark model of `torchins.bench.filter_model`) at `batch` replicates, IMU period `dt` (s), and a
+    constant-Jacobian aiding source `aiding` (default `GNSS()`: position) measuring once every `fix_every` IMU steps."""
     from .bench import filter_model
     from .statespace import build_state_space
 
@@ -144,12 +144,14 @@ def step_cost(model=None, batch: int = 65536, dtype: torch.dtype = torch.float64
     R = torch.empty(batch, 3, 3, **kw)
     st = ekf.initial(p, v, R, torch.empty(NAV, NAV, **kw))
     st, prop = _count(lambda: ekf.propagate(st, gyro, accel), batch)
-    H = ekf.measurement_matrix(rows)
-    Rm = torch.empty(len(rows), len(rows), **kw)
-    y = torch.empty(batch, len(rows), **kw)
-    _, upd = _count(lambda: ekf.update(st, y, H, Rm, rows), batch)
+    aiding = GNSS() if aiding is None else aiding
+    m = len(aiding.rows())
+    H = ekf.measurement_matrix(aiding)
+    Rm = torch.empty(m, m, **kw)
+    y = torch.empty(batch, m, **kw)
+    _, upd = _count(lambda: ekf.update(st, aiding, y, Rm, H), batch)
     _, nominal = _count(lambda: ekf.propagate_nominal(st, gyro, accel), batch)
-    K = torch.empty(1, ekf.n, len(rows), **kw)
-    _, correct = _count(lambda: ekf.correct(st, K, y, rows), batch)
+    K = torch.empty(1, ekf.n, m, **kw)
+    _, correct = _count(lambda: ekf.feedback(st, K, y - aiding.h(st.p, st.v, st.R)), batch)
     words = 2 * (3 + 3 + 9 + ekf.S + NAV * ekf.n) + 6
     return StepCost(batch, ekf.n, dtype, prop, upd, nominal, correct, fix_every, words * torch.finfo(dtype).bits / 8)

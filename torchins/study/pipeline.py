@@ -25,8 +25,10 @@ import torch
 
 from ..divergence import summarise_kept
 from ..errors import TorchinsError
+from ..navigation_errors import reference_attitude, study_arrays
 from ..scenario import ScenarioCache, build_scenario, run_monte_carlo
 from .store import Store
+from .uncertainty import window_masks
 
 CALIBRATION_TAG = "calibration"
 CHANNELS = ("gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z")
@@ -201,7 +203,7 @@ def run_windows(result, level: float, outages, windows: dict, diverged=None) -> 
     from scipy.stats import chi2
 
     from .. import metrics
-    from .uncertainty import run_window_means, window_masks
+    from .uncertainty import run_window_means
 
     masks = window_masks(result.times.numpy(), [(o.start, o.end) for o in outages], windows["converge"],
                          windows["after"])
@@ -274,6 +276,10 @@ def run_cell(sc, instance: int, name: str, progress: Callable | None = None, dra
     arrays.update(_variances(sc, instance, model, data))
     win_names, win = run_windows(res, sc.outputs["level"], sc.gnss.outages, sc.outputs["windows"], div.diverged)
     arrays.update(win)
+    # the navigation-error statistics the report tabulates, so that a study without stored runs has them too
+    masks = window_masks(res.times.numpy(), [(o.start, o.end) for o in sc.gnss.outages], **sc.outputs["windows"])
+    arrays.update(study_arrays(res, masks, attitude=reference_attitude(sc.trajectory, res.times),
+                               diverged=div.diverged))
     steps = sc.n_runs * (len(sc.trajectory) - 1)
     meta = dict(
         status="ok", digest=sc.digest, instance=instance, parameters=sc.instances[instance], filter=name,
