@@ -13,10 +13,12 @@ from torchins import generators
 from torchins.aiding import GNSS, Measurement, MeasurementPlan
 from torchins.ekf import ErrorStateEKF, InitialError, make_state
 from torchins.errors import TorchinsError
+from torchins.filters import TorchFilter
+from torchins.loop import Recorder, run_replicates
 from torchins.metrics import nees
 from torchins.montecarlo import initial_errors, monte_carlo
 from torchins.processes import AR1, WN, SensorModel
-from torchins.statespace import ImuModel
+from torchins.statespace import ImuModel, build_state_space
 from torchins.tuning import LearnableModel, Loss, TuningProblem, apply_gradients, as_losses, project, run_losses, train
 
 TRUTH = ImuModel(gyro="WN(sigma2=1e-6) + AR1(phi=0.99, sigma2=1e-8)", accel="WN(sigma2=1e-4)")
@@ -83,16 +85,20 @@ class BodyVelocity(Measurement):
         return (R.mT @ v[..., None])[..., 0]
 
 
-def test_several_aiding_sources_reproduce_monte_carlo_and_differentiate(small):
-    """Tuning runs the problem's whole aiding list, as monte_carlo does, and differentiates through a
-    state-dependent Jacobian: gradient against central finite differences."""
+def test_several_aiding_sources_run_as_in_the_time_loop_and_differentiate(small):
+    """Tuning runs the problem's whole aiding list as the Monte-Carlo time loop does (here in other chunks), and
+    differentiates through a state-dependent Jacobian: gradient against central finite differences."""
     traj, gnss, _ = small
     aiding = [gnss, BodyVelocity()]
     problem = TuningProblem(traj, aiding, TRUTH, p0=InitialError())
-    ref = monte_carlo(traj, TRUTH, RICH, aiding, 2, 3, chunk_size=2, progress=False, backend="torch")
+    rec = Recorder()
+    ekf = ErrorStateEKF(build_state_space(RICH), problem.problem.dt, problem.problem.gravity)
+    run_replicates(problem.problem, TorchFilter(problem.problem, ekf), [0, 1], problem.noise, 3, time_chunk=7,
+                   observers=[rec])
+    ref = rec.result()
     out = run_losses(problem, RICH, [0, 1], 3, ["nll"], collect=True)
-    assert (out.records["orientation_error"] - ref.orientation_error).abs().max() < 1e-12
-    assert (out.records["position_error"] - ref.position_error).abs().max() < 1e-9
+    assert (out.records["orientation_error"] - ref["orientation_error"]).abs().max() < 1e-12
+    assert (out.records["position_error"] - ref["position_error"]).abs().max() < 1e-9
     model = LearnableModel(TRUTH, tie_axes=True)
     model.zero_grad()
     losses = ["innovation", "nll"]
