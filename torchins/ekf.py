@@ -348,12 +348,11 @@ class ErrorStateEKF:
             G2 = G[:, NAV:]
             return torch.cat([self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt),
                               G2 * self.phi[:, None]], 1)
-        G = torch.empty_like(out)
-        self._rows(Pn[:, :NAV], E_sn, M, Rc, dRt, out=G[:, :NAV])
-        self._rows(Pn[:, NAV:], E_ss, M, Rc, dRt, out=G[:, NAV:])
-        G2 = G[:, NAV:]
-        self._rows(G[:, :NAV].permute(1, 0, 2), self._sens(G2), M, Rc, dRt, out=out[:, :NAV])
-        torch.mul(G2, self.phi[:, None], out=out[:, NAV:])
+        # G2 is written where Pns' goes and scaled by Phi there once Pnn' is done
+        G1 = self._rows(Pn[:, :NAV], E_sn, M, Rc, dRt, out=torch.empty_like(out[:, :NAV]))
+        G2 = self._rows(Pn[:, NAV:], E_ss, M, Rc, dRt, out=out[:, NAV:])
+        self._rows(G1.permute(1, 0, 2), self._sens(G2), M, Rc, dRt, out=out[:, :NAV])
+        G2.mul_(self.phi[:, None])
         return out
 
     def _add_noise(self, Pn: torch.Tensor, Rl: torch.Tensor, B: int) -> torch.Tensor:
