@@ -7,9 +7,12 @@
                        [--max-tau-c S|recording|none] [--quiet]
     torchins tune CONFIG [--out DIR] [--iterations N] [--set KEY=VALUE ...]
     torchins bench [--quick] [--device D] [--out FILE.json]
+    torchins reference [--out FILE.md]
+    torchins info
 
 `run` validates the whole file first, then runs every cell (instance x filter) the output folder does not hold
-yet and writes the report; rerunning resumes. Bad input, and an output path that cannot be written, are
+yet and writes the report; rerunning resumes. Every command that writes files ends with one line naming them and
+their folder. Bad input, and an output path that cannot be written, are
 reported as one line `torchins: error: ...` on stderr with exit status 2, without a traceback.
 """
 from __future__ import annotations
@@ -43,15 +46,18 @@ def _run(args) -> int:
         from .study.executor import process_pool
 
         executor = FuturesExecutor(process_pool(args.workers))
+    written = []
     summary = run_scenario(args.config, out=args.out, n_runs=args.runs, seed=args.seed, device=args.device,
                            progress=not args.quiet, overrides=args.set, instances=args.instances,
-                           executor=executor, overwrite=args.overwrite, force=args.force)
+                           executor=executor, overwrite=args.overwrite, force=args.force, written=written.append)
     print(summary)
+    print(*written, file=sys.stderr)  # last, after the table, also with --quiet
     return 0
 
 
 def _report(args) -> int:
     from .study import report
+    from .study.run import report_files
 
     if pathlib.Path(args.dir).is_file():
         raise TorchinsError(f"{args.dir}: is a file: expected a study output folder (torchins run --out)")
@@ -62,7 +68,7 @@ def _report(args) -> int:
         raise TorchinsError(f"{args.dir}: cannot report ({type(e).__name__}: {e}): expected a study folder "
                             "written by torchins run (rerunning the study into it repairs it)") from None
     print(text)
-    print(f"wrote {args.dir}/report.md, {args.dir}/report.html and figures", file=sys.stderr)
+    print(f"wrote {args.dir.rstrip('/')}/: {', '.join(report_files(text))}", file=sys.stderr)
     return 0
 
 
@@ -99,9 +105,7 @@ def _tune(args) -> int:
 
 
 def _bench(args) -> int:
-    from .bench import format_table, run_bench
-
-    from .bench import planned_rows
+    from .bench import format_table, planned_rows, run_bench
     from .progress import Progress
 
     bar = Progress("bench", planned_rows(quick=args.quick))
@@ -113,8 +117,24 @@ def _bench(args) -> int:
     rows = run_bench(quick=args.quick, out=args.out, device=args.device, log=log)
     bar.close(f"{len(rows)} figures")
     print(format_table(rows))
-    if args.out:
-        print(f"wrote {args.out}", file=sys.stderr)
+    print(f"wrote {args.out}" if args.out else "wrote nothing (--out FILE.json saves the rows and the machine)",
+          file=sys.stderr)
+    return 0
+
+
+def _reference(args) -> int:
+    from .files import write_text
+    from .scenario import reference_markdown
+
+    text = reference_markdown()
+    if args.out is None:
+        print(text, end="")
+        return 0
+    _check_out(args.out, file=True)
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_text(out, text)
+    print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
 
@@ -222,6 +242,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--device", default="cpu", help="device of the torch computations (cpu, cuda); default cpu")
     b.add_argument("--out", default=None, metavar="FILE.json", help="also save the rows and the machine as JSON")
     b.set_defaults(func=_bench)
+
+    ref = sub.add_parser("reference", help="the reference of scenario files: every key of every section, its type, "
+                                           "default, unit and meaning (Markdown, generated from the schema)",
+                         description="Print the scenario file reference (Markdown), generated from the schema that "
+                                     "validates the files; --out writes it, e.g. --out docs/scenario_reference.md.")
+    ref.add_argument("--out", default=None, metavar="FILE.md", help="write the reference to this file instead of "
+                                                                    "printing it")
+    ref.set_defaults(func=_reference)
     return p
 
 

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import pathlib
+import re
 import sys
 
 from ..config import output_problem
@@ -21,11 +22,19 @@ def default_out(sc: Scenario) -> pathlib.Path:
     return pathlib.Path("torchins-out") / slug_of(sc.name)
 
 
+def report_files(text: str) -> list[str]:
+    """The files `torchins.study.report` wrote, as named in the folder, given the Markdown text it returned:
+    report.md, report.html, summary.csv and the figures the text shows."""
+    figures = re.findall(r"^!\[[^\]]*\]\(([^)]+)\)", text, flags=re.M)
+    return ["report.md", "report.html", "summary.csv", *dict.fromkeys(figures)]
+
+
 def run_scenario(config, out=None, n_runs=None, seed=None, device=None, progress=True, overrides=(),
-                 instances=None, executor=None, overwrite=False, force=False) -> str:
+                 instances=None, executor=None, overwrite=False, force=False, written=None) -> str:
     """Validate, run every cell not yet in `out` (default torchins-out/<name>), write the report; return its
     summary text. See `torchins.scenario.load_scenario` for n_runs, seed, device, overrides and instances, and
-    `torchins.study.run_study` for the output folder, `executor` and `force`."""
+    `torchins.study.run_study` for the output folder, `executor` and `force`. `written`: called with the line
+    naming the folder and the files written (default: that line goes to stderr when `progress`)."""
     with allow_large(force):
         sc = load_scenario(config, n_runs=n_runs, seed=seed, device=device, overrides=overrides, instances=instances)
     out = pathlib.Path(out) if out is not None else default_out(sc)
@@ -34,8 +43,11 @@ def run_scenario(config, out=None, n_runs=None, seed=None, device=None, progress
         raise TorchinsError(f"{out}: expected {problem}")
     summary = run_study(sc, out, executor=executor, progress=progress, overwrite=overwrite, force=force)
     text = report(out)
-    if progress:
-        sys.stderr.write(f"wrote {out}/: report.md, report.html, figures (*.png), cells/ ({summary.ran} cells run now, "
-                         f"{summary.skipped} found finished)\n")
+    line = (f"wrote {out}/: {', '.join(report_files(text))}, cells/ ({summary.ran} cells run now, {summary.skipped} "
+            "found finished)")
+    if written is not None:
+        written(line)
+    elif progress:
+        sys.stderr.write(line + "\n")
     raise_failures(summary)
     return text
