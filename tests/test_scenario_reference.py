@@ -119,11 +119,12 @@ def test_every_key_the_validation_accepts_is_documented_and_vice_versa(tmp_path,
         for name, model in (data.get("filters") or {}).items():
             if isinstance(model, dict):
                 parse_imu_model(root.section("filters").section(name), 10.0)
-    rec = Section({"static": {"file": "rec.npz", "columns": {"gyro": ["gyro_0", "gyro_1", "gyro_2"]},
-                              "units": {"gyro": "rad/s"}, "time_column": "t", "time_unit": "s", "freq": 10}},
+    x = np.column_stack([np.arange(100) / 10.0, 1e-3 * np.random.default_rng(0).standard_normal((100, 6))])
+    np.savetxt(tmp_path / "rec.csv", x, delimiter=",", header="time,wx,wy,wz,ax,ay,az", comments="")
+    rec = Section({"static": {"file": "rec.csv", "columns": {"gyro": ["wx", "wy", "wz"], "accel": ["ax", "ay", "az"]},
+                              "units": {"gyro": "deg/s"}, "time_column": "time", "time_unit": "s", "freq": 10}},
                   "f.yaml", "calibration")
-    with pytest.raises(Exception):  # a .npz has no time column: the keys were checked first
-        recordings.from_config(rec, "static", tmp_path, {})
+    assert recordings.from_config(rec, "static", tmp_path, {}).freq == 10
     matched = set()
     for path, allowed in calls:
         tables = [t for p in _normal(path) for t in TABLES if t.path == p]

@@ -1,6 +1,6 @@
 """The schema of scenario files: one frozen dataclass per YAML section, read from the file's data and checked
-with messages naming the file, the key and what was expected (the sections are described in
-`torchins.scenario`).
+with messages naming the file, the key and what was expected (every key is documented in
+`torchins.scenario.reference`, rendered as docs/scenario_reference.md).
 
 What needs the objects the file points at (the trajectory's IMU rate and time span, a recording's length and
 rate, model strings, which are read at the IMU rate) is checked where those objects are built
