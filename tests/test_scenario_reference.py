@@ -54,6 +54,13 @@ def test_key_tuples_of_the_validation_are_the_documented_keys():
         ("aiding.zupt", ("sigma", "rate", "speed_threshold"))}
 
 
+def test_aiding_tables_follow_the_aiding_parser_once_there_is_one():
+    config = pytest.importorskip("torchins.aiding.config", reason="the aiding section is passed through as given")
+    for kind, (_, keys) in config.KINDS.items():
+        assert documented_keys(f"aiding.{kind}") == [tuple(keys)], kind
+    assert not any(t.reserved for t in TABLES), "the aiding section is parsed: document it as such"
+
+
 def _normal(path: str) -> list[str]:
     """The reference paths a `Section.path` of the validation may stand for."""
     p = re.sub(r"^instances\.parameters\.\w+$", "instances.parameters.<name>", path)

@@ -124,6 +124,7 @@ TRAJECTORY_SMOOTH = Table(
         Key("attitude_cutoff", "number or `null`", "10", "Hz", "attitude smoothing cut-off"),
     ))
 
+
 def _gnss(name: str) -> str:
     """The default of a gnss key: that of `torchins.aiding.GNSS`, which the section is passed to, as YAML."""
     v = next(f.default for f in dataclasses.fields(GNSS_MODEL) if f.name == name)
@@ -203,8 +204,8 @@ CALIBRATION = Table(
     "AVLR) of a static recording: a synthetic one sampled from the true model, or a real one.", (
         Key("methods", f"{_alt(METHODS)} \\| `both`, a list of them, or [variants](#calibrationmethods)",
             "required", "", "the calibrated filters, named `GMWM` and `AVLR` (variants: their own `name`)"),
-        Key("duration", "number > 0", "required without `static`; with it: the whole recording", "s",
-            "length of each synthetic recording, or of the part of a real one kept from its start"),
+        Key("duration", "number > 0", "required without `static`; with it: the whole recording / `repeats`",
+            "s", "length of each synthetic recording, or of each part of a real one, kept from its start"),
         Key("static", _REC, "none: synthetic recordings sampled from the truth", "", "a real calibration recording"),
         Key("gmwm", "[mapping](#calibrationgmwm)", "required when `gmwm` is a method", "", "GMWM settings"),
         Key("avlr", "[mapping](#calibrationavlr)", "`{gyro: auto, accel: auto}`", "", "AVLR settings"),
@@ -291,34 +292,31 @@ WINDOWS = Table("outputs.windows", "", schema_filters.OutputsSection, "Summary w
 
 _AID = ("Reserved: the schema checks only that `aiding` is a mapping and keeps it as given in `Scenario.aiding`; "
         "the keys below are those its aiding models read.")
-AIDING = Table("aiding", "", schema.Settings, _AID, (
+
+
+def _reserved(path: str, *keys: Key) -> Table:
+    return Table(path, "", schema.Settings, _AID, keys, reserved=True)
+
+
+_RATE = Key("rate", "number > 0", "-", "Hz", "update rate")
+AIDING = _reserved(
+    "aiding",
     Key("nhc", "[mapping](#aidingnhc)", "none: off", "", "non-holonomic constraints (zero lateral and vertical "
         "body velocity)"),
     Key("odometer", "[mapping](#aidingodometer)", "none: off", "", "forward body speed from an odometer"),
     Key("heading", "[mapping](#aidingheading)", "none: off", "", "heading (yaw) fixes"),
-    Key("zupt", "[mapping](#aidingzupt)", "none: off", "", "zero-velocity updates when stationary"),
-), reserved=True)
-
-AIDING_NHC = Table("aiding.nhc", "", schema.Settings, _AID, (
-    Key("sigma", "number > 0", "-", "m/s", "standard deviation of the lateral and vertical body velocity"),
-    Key("rate", "number > 0", "-", "Hz", "update rate"),
-), reserved=True)
-
-AIDING_ODOMETER = Table("aiding.odometer", "", schema.Settings, _AID, (
-    Key("sigma", "number > 0", "-", "m/s", "standard deviation of the measured forward speed"),
-    Key("rate", "number > 0", "-", "Hz", "update rate"),
-), reserved=True)
-
-AIDING_HEADING = Table("aiding.heading", "", schema.Settings, _AID, (
-    Key("sigma_deg", "number > 0", "-", "deg", "standard deviation of the heading fix"),
-    Key("rate", "number > 0", "-", "Hz", "update rate"),
-), reserved=True)
-
-AIDING_ZUPT = Table("aiding.zupt", "", schema.Settings, _AID, (
-    Key("sigma", "number > 0", "-", "m/s", "standard deviation of the zero-velocity measurement"),
-    Key("rate", "number > 0", "-", "Hz", "update rate while stationary"),
-    Key("speed_threshold", "number > 0", "-", "m/s", "speed below which the vehicle counts as stationary"),
-), reserved=True)
+    Key("zupt", "[mapping](#aidingzupt)", "none: off", "", "zero-velocity updates when stationary"))
+AIDING_NHC = _reserved("aiding.nhc", Key("sigma", "number > 0", "-", "m/s", "standard deviation of the lateral "
+                                         "and vertical body velocity"), _RATE)
+AIDING_ODOMETER = _reserved("aiding.odometer", Key("sigma", "number > 0", "-", "m/s", "standard deviation of the "
+                                                   "measured forward speed"), _RATE)
+AIDING_HEADING = _reserved("aiding.heading", Key("sigma_deg", "number > 0", "-", "deg", "standard deviation of the "
+                                                 "heading fix"), _RATE)
+AIDING_ZUPT = _reserved("aiding.zupt", Key("sigma", "number > 0", "-", "m/s", "standard deviation of the "
+                                           "zero-velocity measurement"),
+                        Key("rate", "number > 0", "-", "Hz", "update rate while stationary"),
+                        Key("speed_threshold", "number > 0", "-", "m/s", "speed below which the vehicle counts "
+                            "as stationary"))
 
 TABLES = (TOP, TRAJECTORY_GENERATOR, TRAJECTORY_RECORDED, TRAJECTORY_SMOOTH, GNSS, INSTANCES, INSTANCE_RANGE,
           TRUTH_MODEL, TRUTH_STATIC, TRUTH_SENSOR, RECORDING, CALIBRATION, VARIANT, GMWM, AVLR, AVLR_REGIONS,
