@@ -46,16 +46,11 @@ def test_key_tuples_of_the_validation_are_the_documented_keys():
     assert documented_keys("calibration") == [schema_filters.CALIBRATION_KEYS]
     assert documented_keys("recording") == [recordings.RECORDING_KEYS]
     assert documented_keys("calibration.avlr.<sensor>") == [schema_filters._AVLR_REGIONS]
-    # the aiding section is passed through: its documented keys are those of the example the schema names
-    assert set(documented_keys("aiding")[0]) == set(re.findall(r"(\w+):", schema.AIDING_EXAMPLE))
-    assert {(t.path, t.names) for t in TABLES if t.reserved} == {
-        ("aiding", ("nhc", "odometer", "heading", "zupt")), ("aiding.nhc", ("sigma", "rate")),
-        ("aiding.odometer", ("sigma", "rate")), ("aiding.heading", ("sigma_deg", "rate")),
-        ("aiding.zupt", ("sigma", "rate", "speed_threshold"))}
+    assert not any(t.reserved for t in TABLES)
 
 
 def test_aiding_tables_follow_the_aiding_parser_once_there_is_one():
-    config = pytest.importorskip("torchins.aiding.config", reason="the aiding section is passed through as given")
+    from torchins.aiding import config
     for kind, (_, keys) in config.KINDS.items():
         assert documented_keys(f"aiding.{kind}") == [tuple(keys)], kind
     assert not any(t.reserved for t in TABLES), "the aiding section is parsed: document it as such"
@@ -141,7 +136,9 @@ def test_every_key_the_validation_accepts_is_documented_and_vice_versa(tmp_path,
     # every documented section but the open mappings (filters' names), variants' own keys (read before the
     # method's keys are checked) and the reserved aiding keys is one the validation checks
     unchecked = {(t.path, t.title) for t in TABLES} - matched
-    assert unchecked == {("filters", ""), (VARIANT.path, "")} | {(t.path, t.title) for t in TABLES if t.reserved}
+    # the aiding section is checked by torchins.aiding.config, not by Section.check_keys
+    aiding = {(t.path, t.title) for t in TABLES if t.path.split(".")[0] == "aiding"}
+    assert unchecked == {("filters", ""), (VARIANT.path, "")} | aiding
 
 
 def _literal(default: str):

@@ -15,6 +15,7 @@ import yaml
 
 from .. import recordings, trajectory_csv
 from ..aiding import GNSS as GNSS_MODEL
+from ..aiding import config as aiding_config
 from ..conventions import PRESETS, SENSOR_RULES, TRUTH_STARTS
 from . import schema, schema_filters, templates
 from .specs import METHODS
@@ -85,8 +86,8 @@ TOP = Table("", "", schema.Settings, "The top-level keys. Every key but `truth` 
     Key("threads", "integer >= 1 or `null`", "1", "", "intra-op torch threads per batch (`null`: torch's choice)"),
     Key("shared_gain", "boolean", "`false`", "", "covariance-analysis mode (`torchins.monte_carlo`): one reference "
         "covariance and gain per step for all runs; much faster"),
-    Key("aiding", "mapping", "none", "", "attitude-dependent aiding (NHC, odometer, heading, ZUPT): [`aiding`]"
-        "(#aiding), kept as given in `Scenario.aiding`"),
+    Key("aiding", "mapping", "none", "", "aiding sources besides GNSS (NHC, odometer, heading, ZUPT): "
+        "[`aiding`](#aiding)"),
 ))
 
 TRAJECTORY_GENERATOR = Table(
@@ -290,38 +291,47 @@ WINDOWS = Table("outputs.windows", "", schema_filters.OutputsSection, "Summary w
     Key("after", "number > 0", "60", "s", "length of the `after` window following each outage"),
 ))
 
-_AID = ("Reserved: the schema checks only that `aiding` is a mapping and keeps it as given in `Scenario.aiding`; "
-        "the keys below are those its aiding models read.")
+_AID_MEANING = {
+    "sigma": ("m/s", "standard deviation of the measurement noise"),
+    "nhc.sigma": ("m/s", "sets both sigma_lateral and sigma_vertical"),
+    "heading.sigma": ("rad", "standard deviation of the heading fix"),
+    "sigma_lateral": ("m/s", "standard deviation of the lateral body velocity (side slip)"),
+    "sigma_vertical": ("m/s", "standard deviation of the vertical body velocity"),
+    "min_speed": ("m/s", "apply only where the reference speed exceeds this (`null`: at every epoch)"),
+    "sigma_deg": ("deg", "standard deviation of the heading fix, in degrees (instead of `sigma`)"),
+    "speed_threshold": ("m/s", "reference speed below which the vehicle counts as stopped"),
+    "rate": ("Hz", "updates per s; must divide the IMU rate"),
+    "outages": ("s", "windows `[t_start, t_end]` without updates"),
+    "name": ("", "key of its noise streams (distinct among sources of one kind, given as a list)"),
+}
+_AID_TITLE = {"nhc": "non-holonomic constraints: zero lateral and vertical body velocity",
+              "odometer": "forward body speed from a wheel odometer", "heading": "heading (yaw) fixes",
+              "zupt": "zero-velocity updates at stops"}
 
 
-def _reserved(path: str, *keys: Key) -> Table:
-    return Table(path, "", schema.Settings, _AID, keys, reserved=True)
+def _aid_default(cls, key: str) -> str:
+    """The default of an aiding key: the field of its class (`heading.sigma`'s in rad), as YAML."""
+    fields = {f.name: f.default for f in dataclasses.fields(cls)}
+    if key not in fields:  # an alias of another field (sigma of nhc, sigma_deg of heading)
+        return "-"
+    v = fields[key]
+    return f"`{yaml.safe_dump(list(v) if isinstance(v, tuple) else v, default_flow_style=True).splitlines()[0]}`"
 
 
-_RATE = Key("rate", "number > 0", "-", "Hz", "update rate")
-AIDING = _reserved(
-    "aiding",
-    Key("nhc", "[mapping](#aidingnhc)", "none: off", "", "non-holonomic constraints (zero lateral and vertical "
-        "body velocity)"),
-    Key("odometer", "[mapping](#aidingodometer)", "none: off", "", "forward body speed from an odometer"),
-    Key("heading", "[mapping](#aidingheading)", "none: off", "", "heading (yaw) fixes"),
-    Key("zupt", "[mapping](#aidingzupt)", "none: off", "", "zero-velocity updates when stationary"))
-AIDING_NHC = _reserved("aiding.nhc", Key("sigma", "number > 0", "-", "m/s", "standard deviation of the lateral "
-                                         "and vertical body velocity"), _RATE)
-AIDING_ODOMETER = _reserved("aiding.odometer", Key("sigma", "number > 0", "-", "m/s", "standard deviation of the "
-                                                   "measured forward speed"), _RATE)
-AIDING_HEADING = _reserved("aiding.heading", Key("sigma_deg", "number > 0", "-", "deg", "standard deviation of the "
-                                                 "heading fix"), _RATE)
-AIDING_ZUPT = _reserved("aiding.zupt", Key("sigma", "number > 0", "-", "m/s", "standard deviation of the "
-                                           "zero-velocity measurement"),
-                        Key("rate", "number > 0", "-", "Hz", "update rate while stationary"),
-                        Key("speed_threshold", "number > 0", "-", "m/s", "speed below which the vehicle counts "
-                            "as stationary"))
+AIDING = Table("aiding", "", aiding_config.aiding_from_config, "Aiding sources applied after the GNSS fixes "
+               "(`torchins.aiding.config`); each kind is a mapping, or a list of them (each with its own `name`).",
+               tuple(Key(k, f"[mapping](#aiding{k}) or a list of them", "none: off", "", _AID_TITLE[k])
+                     for k in aiding_config.KINDS))
+AIDING_KINDS = tuple(
+    Table(f"aiding.{kind}", "", cls, f"{_AID_TITLE[kind].capitalize()}.",
+          tuple(Key(k, "string" if k == "name" else ("list of `[t_start, t_end]`" if k == "outages" else
+                                                     "number > 0" + (" or `null`" if k == "min_speed" else "")),
+                    _aid_default(cls, k), *_AID_MEANING.get(f"{kind}.{k}", _AID_MEANING[k])) for k in keys))
+    for kind, (cls, keys) in aiding_config.KINDS.items())
 
 TABLES = (TOP, TRAJECTORY_GENERATOR, TRAJECTORY_RECORDED, TRAJECTORY_SMOOTH, GNSS, INSTANCES, INSTANCE_RANGE,
           TRUTH_MODEL, TRUTH_STATIC, TRUTH_SENSOR, RECORDING, CALIBRATION, VARIANT, GMWM, AVLR, AVLR_REGIONS,
-          FILTERS, FILTER_MODEL, INITIAL, OUTPUTS, WINDOWS, AIDING, AIDING_NHC, AIDING_ODOMETER, AIDING_HEADING,
-          AIDING_ZUPT)
+          FILTERS, FILTER_MODEL, INITIAL, OUTPUTS, WINDOWS, AIDING, *AIDING_KINDS)
 """Every section of a scenario file, in the order of the reference."""
 
 _HEAD = """# Scenario file reference
