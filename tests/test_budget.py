@@ -271,3 +271,14 @@ def test_budget_refuses_what_it_cannot_analyse():
     b = error_budget(traj, truth=RICH, filter_model=RICH, gnss=GNSS())
     with pytest.raises(TorchinsError, match="no GNSS outage"):
         b.shares()
+
+
+def test_budget_command_line(tmp_path, capsys):
+    from torchins.cli import main
+
+    out = tmp_path / "b"
+    assert main(["budget", "quickstart", "--filter", "true model", "--out", str(out), "--set",
+                 "trajectory.duration=40", "--set", "gnss.outages=[[20, 30]]"]) == 0
+    cap = capsys.readouterr()
+    assert "| **total RMS [m]** |" in cap.out and f"wrote {out}/: budget_position.png" in cap.err
+    assert {p.name for p in out.iterdir()} >= {"budget_position.png", "budget.md", "budget.npz"}

@@ -6,6 +6,7 @@
                        [--columns SENSOR=COLS ...] [--units SENSOR=UNIT ...] [--time-column C] [--time-unit U]
                        [--max-tau-c S|recording|none] [--quiet]
     torchins tune CONFIG [--out DIR] [--iterations N] [--set KEY=VALUE ...]
+    torchins budget CONFIG [--out DIR] [--filter NAME] [--instance I] [--set KEY=VALUE ...]
     torchins bench [--quick] [--device D] [--out FILE.json]
     torchins reference [--out FILE.md]
     torchins info
@@ -119,6 +120,21 @@ def _bench(args) -> int:
     print(format_table(rows))
     print(f"wrote {args.out}" if args.out else "wrote nothing (--out FILE.json saves the rows and the machine)",
           file=sys.stderr)
+    return 0
+
+
+def _budget(args) -> int:
+    from .budget_command import budget_command
+
+    out = pathlib.Path("torchins-out") / "budget" / pathlib.Path(str(args.config)).stem if args.out is None else \
+        pathlib.Path(args.out)
+    _check_out(out)
+    budget, paths = budget_command(args.config, out, overrides=args.set, filter_name=args.filter,
+                                   instance=args.instance)
+    table = next((p for p in paths if p.suffix == ".md"), None)
+    if table is not None:
+        print(table.read_text(), end="")
+    print(f"wrote {out}/: {', '.join(p.name for p in paths)}", file=sys.stderr)
     return 0
 
 
@@ -242,6 +258,21 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--device", default="cpu", help="device of the torch computations (cpu, cuda); default cpu")
     b.add_argument("--out", default=None, metavar="FILE.json", help="also save the rows and the machine as JSON")
     b.set_defaults(func=_bench)
+
+    bu = sub.add_parser("budget", help="error budget: each noise source's share of the navigation error variance "
+                                       "over time, by linear covariance analysis (no replicates; seconds)",
+                        description="Split the covariance of the navigation errors of a scenario's filter into the "
+                                    "contributions of each error source (each process of each sensor axis, GNSS "
+                                    "noise, initial uncertainty) along the reference trajectory; write stacked-area "
+                                    "figures, a table of shares before, in and after the first outage, and arrays.")
+    bu.add_argument("config", help="scenario file or built-in scenario name")
+    bu.add_argument("--out", default=None, help="output folder (default: torchins-out/budget/<config name>)")
+    bu.add_argument("--filter", default=None, help="filter of the file (default the first; 'truth': the instance's "
+                                                   "true model)")
+    bu.add_argument("--instance", type=int, default=None, help="instance (default the first selected)")
+    bu.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a key of the file (value parsed as YAML; repeatable)")
+    bu.set_defaults(func=_budget)
 
     ref = sub.add_parser("reference", help="the reference of scenario files: every key of every section, its type, "
                                            "default, unit and meaning (Markdown, generated from the schema)",
