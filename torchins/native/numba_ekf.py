@@ -60,7 +60,7 @@ def _import_numba():
 
 
 _numba = _import_numba()
-njit = _numba.njit(cache=True, fastmath=False, nogil=True)
+njit = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")  # x / 0 is inf or nan, as in C
 
 
 @njit
