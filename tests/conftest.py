@@ -46,10 +46,10 @@ def backend(request) -> str:
     return request.param
 
 
-@pytest.fixture(params=["native", "fallback", "counter"])
+@pytest.fixture(params=["native", "fallback"])
 def random_path(request, monkeypatch) -> str:
-    """The compiled normals and sampler where available, then the numpy/torch fallback (both patched off), then
-    the torch sampler with the counter-based normals of the GPU path, on the CPU."""
+    """The compiled normals and sampler where available, then the torch sampler with the torch normals (the
+    path off the CPU), on the CPU."""
     import torchins.processes.sampling as processes
     import torchins.rng as rng
 
@@ -59,9 +59,6 @@ def random_path(request, monkeypatch) -> str:
     else:
         monkeypatch.setattr(processes, "native_library", lambda: None)
         monkeypatch.setattr(rng, "native_library", lambda: None)
-    if request.param == "counter":
-        monkeypatch.setattr(rng.NormalStream, "_normal_numpy",
-                            lambda self, ids, t0, T, dtype: self._normal_counter(ids, t0, T, dtype, "cpu").numpy())
     return request.param
 
 

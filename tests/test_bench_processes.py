@@ -65,8 +65,8 @@ def test_bench_sample_without_drawing_normals(benchmark):
 
 
 def test_bench_native_normals_vector_against_scalar(benchmark):
-    """The normals of the first benchmark (15 channels, 245 blocks, one thread) by the vector kernel; the
-    scalar reference kernel draws the same values, timed in the same process for the ratio."""
+    """The normals of the first benchmark (15 channels, 245 blocks, one thread) by the window kernel; the kernel
+    of single values draws the same values, timed in the same process for the ratio."""
     import torchins.rng as rng
     from torchins.native import pointer
 
@@ -86,7 +86,7 @@ def test_bench_native_normals_vector_against_scalar(benchmark):
 
     def scalar():
         for b in range(nb):
-            lib.tins_normals_ref(ctypes.c_uint64(int(keys[0, b])), i64(block * ch), pointer(ref[b]))
+            lib.tins_counter_normals(ctypes.c_uint64(int(keys[0, b])), i64(0), i64(block * ch), pointer(ref[b]))
 
     benchmark.pedantic(vector, rounds=3, iterations=1)
     scalar_s = []

@@ -1,4 +1,7 @@
 """Random streams are reproducible and independent of batch composition and chunking."""
+import json
+import pathlib
+
 import numpy as np
 import pytest
 import torch
@@ -50,7 +53,7 @@ def test_both_generators_are_chunk_invariant(random_path):
 
 
 def test_native_normals_are_standard_normal_in_bulk_and_in_the_tail():
-    """4e6 draws from the native ziggurat: binned frequencies (chi-square), moments and both tail regions."""
+    """4e6 draws from the native generator: binned frequencies (chi-square), moments and both tail regions."""
     import numpy as np
 
     import torchins.rng as rng
@@ -68,7 +71,7 @@ def test_native_normals_are_standard_normal_in_bulk_and_in_the_tail():
     assert abs(x.mean()) < 5 / n**0.5
     assert abs(x.var() - 1) < 5 * (2 / n) ** 0.5
     assert abs((x**4).mean() - 3) < 5 * (96 / n) ** 0.5
-    # the tail beyond the ziggurat's base r = 3.654 is drawn by a separate method; Poisson 5-sd bounds
+    # the tails, where the inverse CDF switches to its other approximations; Poisson 5-sd bounds
     for thr in (3.6541528853610088, 4.5):
         p = 2 * stats.norm.sf(thr)
         k = int((np.abs(x) > thr).sum())
@@ -85,7 +88,7 @@ def test_float32_native_values_are_rounded_float64_draws():
 
 
 # ----------------------------------------------------------------------- the native generator in detail
-M64 = (1 << 64) - 1
+VECTORS = pathlib.Path(__file__).with_name("rng_vectors.json")
 
 
 def _native():
@@ -97,99 +100,17 @@ def _native():
     return lib
 
 
-def _splitmix(x: int) -> tuple[int, int]:
-    x = (x + 0x9E3779B97F4A7C15) & M64
-    z = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & M64
-    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & M64
-    return x, z ^ (z >> 31)
-
-
-class _Xoshiro:
-    """xoshiro256++ in Python, seeded by splitmix64 started `skip` words on from `key`."""
-
-    def __init__(self, key: int, skip: int):
-        x, self.s = (key + skip * 0x9E3779B97F4A7C15) & M64, []
-        for _ in range(4):
-            x, w = _splitmix(x)
-            self.s.append(w)
-
-    def next(self) -> int:
-        s = self.s
-        rot = lambda v, k: ((v << k) | (v >> (64 - k))) & M64  # noqa: E731
-        r = (rot((s[0] + s[3]) & M64, 23) + s[0]) & M64
-        t = (s[1] << 17) & M64
-        s[2] ^= s[0]
-        s[3] ^= s[1]
-        s[1] ^= s[2]
-        s[0] ^= s[3]
-        s[2] ^= t
-        s[3] = rot(s[3], 45)
-        return r
-
-    def unit(self) -> float:
-        return ((self.next() >> 11) + 1) * 2.0**-53
-
-
-def _zig_tables():
-    import math
-
-    r, v, m = 3.6541528853610088, 4.92867323399e-3, 2.0**52
-    k, w, f = [0] * 256, [0.0] * 256, [0.0] * 256
-    dn = tn = r
-    q = v / math.exp(-0.5 * dn * dn)
-    k[0], k[1], w[0], w[255], f[0], f[255] = int((dn / q) * m), 0, q / m, dn / m, 1.0, math.exp(-0.5 * dn * dn)
-    for i in range(254, 0, -1):
-        dn = math.sqrt(-2.0 * math.log(v / dn + math.exp(-0.5 * dn * dn)))
-        k[i + 1], tn = int((dn / tn) * m), dn
-        f[i], w[i] = math.exp(-0.5 * dn * dn), dn / m
-    return r, k, w, f
-
-
-def _python_block(key: int, n: int) -> list[float]:
-    """Values 0..n-1 of a block, straight from the definition in sampler.c: value p is draw p // 8 of
-    sub-stream p % 8, whose first word comes from xoshiro256++ number j (splitmix64 words 4j..4j+3 of the key)
-    and whose rejections and tails use number 8 + j."""
-    import math
-
-    r0, zk, zw, zf = _zig_tables()
-    main = [_Xoshiro(key, 4 * j) for j in range(8)]
-    slow = [_Xoshiro(key, 4 * (8 + j)) for j in range(8)]
-    out = []
-    for p in range(n):
-        g, h = main[p % 8], slow[p % 8]
-        r = g.next()
-        while True:
-            i, u = r & 0xFF, r >> 12
-            x = -(u * zw[i]) if r >> 8 & 1 else u * zw[i]
-            if u < zk[i]:
-                break
-            if i == 0:
-                while True:
-                    a, b = -math.log(h.unit()) / r0, -math.log(h.unit())
-                    if b + b >= a * a:
-                        break
-                x = -(r0 + a) if r >> 8 & 1 else r0 + a
-                break
-            if zf[i] + h.unit() * (zf[i - 1] - zf[i]) < math.exp(-0.5 * x * x):
-                break
-            r = h.next()
-        out.append(x)
-    return out
-
-
 def _native_block(lib, key: int, n: int, reference: bool = False) -> "np.ndarray":
-    """Values 0..n-1 (n a multiple of 8) of the block of `key`: by the vector code (one channel of a block
-    of n samples) or by the scalar reference kernel."""
+    """Values 0..n-1 of the block of `key`: by the window kernel (one channel of a block of n samples) or by
+    the kernel of single values (`tins_counter_normals`)."""
     import ctypes
-
-    import numpy as np
 
     from torchins.native import pointer
 
     out = np.empty(n)
     i64 = ctypes.c_int64
     if reference:
-        lib.tins_normals_ref(ctypes.c_uint64(key), i64(n), pointer(out))
+        lib.tins_counter_normals(ctypes.c_uint64(key), i64(0), i64(n), pointer(out))
     else:
         keys = np.array([key], dtype=np.uint64)
         assert lib.tins_normals(i64(1), i64(1), i64(n), i64(0), i64(n), pointer(keys), i64(1), i64(1),
@@ -197,18 +118,68 @@ def _native_block(lib, key: int, n: int, reference: bool = False) -> "np.ndarray
     return out
 
 
-def test_native_values_follow_their_definition_bit_for_bit():
-    """The vector kernel, the scalar reference kernel and a pure-Python implementation of the definition
-    give the same values, tails and rejections included."""
-    import numpy as np
+def _vectors() -> list[tuple[int, int, float]]:
+    return [(int(k), int(j), float(v)) for k, j, v in json.loads(VECTORS.read_text())["values"]]
 
-    lib = _native()
-    keys, n = [0, 1, 2**63 + 12345], 8 * 1024
-    py = np.array([v for k in keys for v in _python_block(k, n)])
-    vec = np.concatenate([_native_block(lib, k, n) for k in keys])
-    ref = np.concatenate([_native_block(lib, k, n, reference=True) for k in keys])
-    assert np.array_equal(vec, ref) and np.array_equal(vec, py)
-    assert (np.abs(vec) > 3.6541528853610088).any()  # the tail method was exercised
+
+def test_shared_vectors_are_the_definition():
+    """The table of (key, draw index) -> value was computed once from the definition (`counter_normals`: exact
+    integer hashing, scipy's inverse CDF); it still is, and it reaches both tails and both sides of 1/2."""
+    from torchins.rng import counter_normals
+
+    vec = _vectors()
+    got = np.array([counter_normals(k, j, 1)[0] for k, j, _ in vec])
+    want = np.array([v for _, _, v in vec])
+    np.testing.assert_allclose(got, want, rtol=1e-15, atol=0)
+    assert want.min() < -3 and want.max() > 3 and len(vec) >= 20
+
+
+def _devices() -> list[str]:
+    devs = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    mps = getattr(torch.backends, "mps", None)
+    return devs + (["mps"] if mps is not None and mps.is_available() else [])
+
+
+@pytest.mark.parametrize("device", _devices())
+def test_torch_definition_draws_the_shared_vectors_on_every_device(device):
+    """The torch implementation (the path off the CPU and on a CPU without the kernels), on each device that
+    exists here, against the shared table: one block per key, each value at its index in the block."""
+    import torchins.rng as rng
+
+    vec = _vectors()
+    keys = torch.tensor([rng._as_int64(k) for k, _, _ in vec], dtype=torch.int64, device=device)[:, None]
+    step = (torch.tensor([j for _, j, _ in vec], device=device)[:, None] + 1) * rng._as_int64(rng._GAMMA)
+    z = torch.special.ndtri(rng._uniforms_for(torch.device(device))(keys, step)).cpu().numpy().ravel()
+    np.testing.assert_allclose(z, [v for _, _, v in vec], rtol=1e-15, atol=1e-15)
+
+
+def test_native_kernel_draws_the_shared_vectors():
+    import ctypes
+
+    from torchins.native import pointer
+
+    lib, out = _native(), np.empty(1)
+    for k, j, v in _vectors():
+        lib.tins_counter_normals(ctypes.c_uint64(k), ctypes.c_int64(j), ctypes.c_int64(1), pointer(out))
+        np.testing.assert_allclose(out[0], v, rtol=1e-15, atol=1e-15)
+
+
+def test_same_seed_same_draws_with_and_without_the_kernels(monkeypatch):
+    """The compiled path and the torch path on the CPU draw the same window, to rounding."""
+    import torchins.rng as rng
+
+    _native()
+    s = NormalStream(11, "both", 5, block=300)
+    native = s.normal([0, 3, 8], 250, 700)
+    monkeypatch.setattr(rng, "native_library", lambda: None)
+    torch.testing.assert_close(s.normal([0, 3, 8], 250, 700), native, rtol=1e-15, atol=1e-15)
+
+
+def test_meta_device_draws_the_cpu_definition_shapes():
+    """On the meta device (no values exist) the torch path builds the same computation: its result has the
+    window's shape and dtype; the values of that computation are checked on every real device above."""
+    z = NormalStream(1, "m", 2).normal([0, 1], 10, 20, device="meta")
+    assert z.shape == (2, 20, 2) and z.device.type == "meta" and z.dtype == torch.float64
 
 
 def test_native_windows_of_a_block_are_its_values_whatever_the_channel_count():
@@ -263,7 +234,7 @@ def test_native_values_do_not_depend_on_the_vector_width(tmp_path):
 
 def _native_bulk():
     """4e6 native draws: 250 replicates x 4000 samples x 4 channels, one block each, as (250, 16000) in block
-    order (position p = 4 t + c; sub-stream p % 8)."""
+    order (position p = 4 t + c)."""
     _native()
     return NormalStream(12, "bulk", 4).normal(list(range(250)), 0, 4000).numpy().reshape(250, 16000)
 
@@ -277,18 +248,18 @@ def _chi2_normal(x, bins: int) -> float:
     return float(((counts - e) ** 2 / e).sum())
 
 
-def test_native_sub_streams_are_each_standard_normal():
+def test_native_strided_positions_are_each_standard_normal():
     x = _native_bulk()
-    for j in range(8):  # 500 000 values each; 50 equiprobable bins: chi-square(49), its 1 - 1e-6 quantile
+    for j in range(8):  # positions j mod 8, 500 000 values each; 50 equiprobable bins: chi-square(49), its 1 - 1e-6 quantile
         lane = x[:, j::8]
         assert _chi2_normal(lane, 50) < stats.chi2.ppf(1 - 1e-6, 49), j
         n = lane.size
         assert abs(lane.mean()) < 5 / n**0.5 and abs(lane.var() - 1) < 5 * (2 / n) ** 0.5, j
 
 
-def test_native_draws_are_uncorrelated_across_positions_and_sub_streams():
-    """Correlations of values and of squares: adjacent positions (different sub-streams), the same draw of
-    two sub-streams, consecutive draws of one sub-stream. Each estimate of independent pairs has sd about
+def test_native_draws_are_uncorrelated_across_positions():
+    """Correlations of values and of squares: adjacent positions, positions j and k mod 8 side by side, and
+    positions 8 apart. Each estimate of independent pairs has sd about
     1/sqrt(n); 5 sd bounds."""
     import numpy as np
 
@@ -298,8 +269,8 @@ def test_native_draws_are_uncorrelated_across_positions_and_sub_streams():
         return float(np.corrcoef(a.ravel(), b.ravel())[0, 1])
 
     pairs = [(x[:, :-1], x[:, 1:])]  # neighbours p, p + 1
-    pairs += [(x[:, j::8], x[:, k::8]) for j, k in ((0, 1), (0, 7), (3, 4), (2, 6))]  # same draw, two lanes
-    pairs += [(x[:, j::8][:, :-1], x[:, j::8][:, 1:]) for j in (0, 5)]  # draws m, m + 1 of a lane
+    pairs += [(x[:, j::8], x[:, k::8]) for j, k in ((0, 1), (0, 7), (3, 4), (2, 6))]
+    pairs += [(x[:, j::8][:, :-1], x[:, j::8][:, 1:]) for j in (0, 5)]
     for a, b in pairs:
         bound = 5 / a.size**0.5
         assert abs(corr(a, b)) < bound and abs(corr(a**2, b**2)) < bound
@@ -457,3 +428,30 @@ def test_counter_uniforms_compiled_off_the_cpu_are_the_eager_bits(monkeypatch):
         assert torch.equal(fused(keys[:, block, None], step), eager)
     assert rng._FUSED["meta"] is fused
     assert bool(((eager > 0) & (eager < 1)).all())
+
+
+def test_monte_carlo_results_do_not_depend_on_the_kernels(tmp_path):
+    """A small Monte-Carlo run with the compiled kernels and with TORCHINS_NATIVE=0 (torch filter, torch
+    normals): the same errors to rounding."""
+    import os
+    import subprocess
+    import sys
+
+    _native()
+    code = ("import numpy as np, sys\n"
+            "from torchins.aiding import GNSS\nfrom torchins.generators import figure_eight\n"
+            "from torchins.montecarlo import monte_carlo\nfrom torchins.noise import ModelNoise\n"
+            "from torchins.processes import AR1, RW, WN\nfrom torchins.statespace import ImuModel\n"
+            "m = ImuModel(gyro=WN(1e-6) + AR1(0.99, 1e-9), accel=WN(1e-4) + RW(1e-10))\n"
+            "r = monte_carlo(figure_eight(duration=3.0, freq=100.0), ModelNoise(gyro=m.gyro, accel=m.accel), m,\n"
+            "                GNSS(rate=1.0), n_runs=3, seed=5, output_rate=10.0)\n"
+            "np.save(sys.argv[1], r.position_error.numpy())\n")
+    out = {}
+    for flag in ("1", "0"):
+        env = dict(os.environ, TORCHINS_NATIVE=flag, PYTHONPATH=os.pathsep.join(sys.path))
+        res = subprocess.run([sys.executable, "-c", code, str(tmp_path / f"{flag}.npy")], env=env,
+                             capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
+        out[flag] = np.load(tmp_path / f"{flag}.npy")
+    assert float(np.abs(out["1"]).max()) > 1e-3
+    np.testing.assert_allclose(out["0"], out["1"], rtol=1e-8, atol=1e-8 * float(np.abs(out["1"]).max()))

@@ -274,16 +274,31 @@ def test_digest_tracks_what_changes_results(tmp_path):
     assert load_scenario(q).digest != d1
 
 
-def test_digest_names_the_random_generator(tmp_path, monkeypatch):
-    """The compiled and the numpy generators draw different numbers: a study never mixes them."""
+def test_digest_does_not_depend_on_the_backend(tmp_path, monkeypatch):
+    """One random generator with or without the compiled kernels, on every device: one digest."""
     import torchins.rng
 
     p = write(tmp_path, sweep())
     d0 = load_scenario(p).digest
-    native = torchins.rng.native_library() is not None
     monkeypatch.setattr(torchins.rng, "native_library", lambda: None)
-    assert (load_scenario(p).digest != d0) == native
-    assert random_generator("cuda:0") == random_generator("mps") == "counter"  # one generator off the CPU
+    assert load_scenario(p).digest == d0
+    assert random_generator("cpu") == random_generator("cuda:0") == random_generator("mps") == "counter"
+
+
+def test_a_folder_of_the_earlier_generator_is_refused_for_that_reason(tmp_path):
+    import json
+
+    from torchins.study.runner import run_study, study_description
+    from torchins.study.store import STUDY_FORMAT
+
+    sc = load_scenario(write(tmp_path, sweep()))
+    out = tmp_path / "out"
+    out.mkdir()
+    old = dict(study_description(sc), format=STUDY_FORMAT, digest=sc.earlier_digests[0])
+    (out / "study.json").write_text(json.dumps(old, default=str))
+    with pytest.raises(TorchinsError, match=r"random generator of an earlier torchins version: the random generator "
+                                            r"changed, not the configuration.*--overwrite"):
+        run_study(sc, out, progress=False)
 
 
 def test_overrides():

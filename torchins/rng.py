@@ -6,16 +6,16 @@ that (a draw's values depend on everything drawn before it), so time is cut into
 samples and each (tag, replicate, block) gets its own generator, seeded by a 64-bit hash of the key. Any window
 [t0, t0 + T) is then assembled from its blocks, identically for every chunking.
 
-On CPU each block comes from the compiled generator of `torchins.native` (sampler.c: 8 interleaved
-xoshiro256++ sub-streams per block with exact ziggurat normals, drawn 8 at a time in SIMD vectors; the same
-values on every vector width; float32 values are the float64 draws rounded), or, where those kernels cannot be
-built, from numpy's SFC64 generator (ziggurat normals). On other devices (CUDA) a block is the SplitMix64
-sequence of its key, which is counter-based (draw j of a block is a hash of key + j), so a whole window of
-every replicate is computed at once by a few elementwise kernels; a normal is the inverse normal CDF of a
-53-bit uniform (|z| < 8.3), computed in float64. Values depend on the generator (native, numpy or counter)
-and on the dtype; within one of them they are bit-for-bit reproducible, whatever the thread count. Large CPU
-windows are filled by torch's intra-op thread count (`torch.get_num_threads()`): by replicates, or by time
-blocks when there are fewer replicates than threads.
+Every device draws the same numbers, from one counter-based definition: draw j of a block (j = sample in the
+block x channels + channel) is a hash of its key and j, u = ((mix64(key + (j + 1) gamma) >> 11) + 1/2) 2^-53
+(mix64 and gamma those of SplitMix64: a 53-bit uniform on (0, 1)), and the normal is the inverse normal CDF of u
+(|z| < 8.3), computed in float64 (`counter_normals` is that definition for single values). On the CPU the
+compiled generator of `torchins.native` (sampler.c) computes it; elsewhere, and on a CPU without those kernels,
+a few elementwise torch kernels compute a whole window of every replicate at once. They agree to rounding
+(the inverse CDF is Cephes' algorithm in both; tests/rng_vectors.json holds values of the definition that both
+are checked against); float32 values are the float64 draws rounded. Large CPU windows are filled by torch's
+intra-op thread count (`torch.get_num_threads()`): by replicates, or by time blocks when there are fewer
+replicates than threads; the values do not depend on it.
 """
 from __future__ import annotations
 
@@ -38,11 +38,15 @@ _SEED0 = 0x243F6A8885A308D3
 PARALLEL_MIN = 1 << 18  # values per call from which the work is split across threads
 
 
-def _splitmix64(x: int) -> int:
-    x = (x + _GAMMA) & _MASK64
+def _mix64_int(x: int) -> int:
+    """SplitMix64's output function of a uint64 Python int."""
     x = ((x ^ (x >> 30)) * _M1) & _MASK64
     x = ((x ^ (x >> 27)) * _M2) & _MASK64
     return x ^ (x >> 31)
+
+
+def _splitmix64(x: int) -> int:
+    return _mix64_int((x + _GAMMA) & _MASK64)
 
 
 _COUNTER_PIECE = 1 << 22  # values per piece of a counter-generator window (CPU)
@@ -108,6 +112,18 @@ def _chain(h: int, keys) -> int:
     for k in keys:
         h = _splitmix64(h ^ _key_int(k))
     return h
+
+
+GENERATOR = "counter"  # the name of the definition above, recorded with results that depend on it
+
+
+def counter_normals(key: int, j0: int, n: int) -> np.ndarray:
+    """Values j0 .. j0 + n - 1 (float64 (n,)) of the block of `key` (a uint64 block seed, `NormalStream.block_keys`)
+    by the definition in the module docstring: exact integer hashing, then the inverse CDF of scipy (Cephes)."""
+    from scipy.special import ndtri
+
+    u = [(((_mix64_int((int(key) + (j + 1) * _GAMMA) & _MASK64)) >> 11) + 0.5) * 2.0**-53 for j in range(j0, j0 + n)]
+    return ndtri(np.array(u, dtype=np.float64))
 
 
 def derive_seed(*keys: int | str) -> int:
@@ -219,7 +235,6 @@ class NormalStream:
         if device.type == "cpu":
             if native_library() is not None:
                 return torch.from_numpy(self._normal_native(ids, t0, T, dtype))
-            return torch.from_numpy(self._normal_numpy(ids, t0, T, dtype))
         return self._normal_counter(ids, t0, T, dtype, device)
 
     def block_keys(self, ids: Sequence[int], t0: int, T: int) -> np.ndarray:
@@ -252,33 +267,6 @@ class NormalStream:
 
         parallel_tiles(fill, B, nb, out.size)
         return out if dtype == torch.float64 else out.astype(np.float32)
-
-    def _blocks(self, t0: int, T: int):
-        """(block index, slice in the block, slice in the window) of each block overlapping [t0, t0 + T)."""
-        out = []
-        for b in range(t0 // self.block, (t0 + T - 1) // self.block + 1 if T else t0 // self.block):
-            lo, hi = max(t0, b * self.block), min(t0 + T, (b + 1) * self.block)
-            out.append((b, slice(lo - b * self.block, hi - b * self.block), slice(lo - t0, hi - t0)))
-        return out
-
-    def _normal_numpy(self, ids: list, t0: int, T: int, dtype: torch.dtype) -> np.ndarray:
-        # numpy's ziggurat sampler on SFC64 is several times faster than torch.randn on CPU, and it releases
-        # the GIL, so large windows are filled by one thread per core (each (replicate, block) has its own
-        # generator, so the values do not depend on the thread count).
-        np_dtype = {torch.float64: np.float64, torch.float32: np.float32}.get(dtype)
-        if np_dtype is None:
-            raise bad_input("NormalStream", "dtype", dtype, "torch.float64 or torch.float32")
-        out = np.empty((len(ids), T, self.channels), dtype=np_dtype)
-        blocks = self._blocks(t0, T)
-
-        def fill(rows: range):
-            for r in rows:
-                for b, src, dst in blocks:
-                    g = np.random.Generator(np.random.SFC64(derive_seed(self.seed, self.tag, ids[r], b)))
-                    out[r, dst] = g.standard_normal((self.block, self.channels), dtype=np_dtype)[src]
-
-        parallel_tiles(lambda rows, _: fill(rows), len(ids), 1, out.size)
-        return out
 
     def _normal_counter(self, ids: list, t0: int, T: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
         """(B, T, channels) normals of the counter-based generator (module docstring), on any device."""

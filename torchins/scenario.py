@@ -244,6 +244,7 @@ class Scenario:
     source: str
     config: dict
     digest: str
+    earlier_digests: tuple = ()  # this study's digests under the random generators of earlier versions
 
     @property
     def is_sweep(self) -> bool:
@@ -938,14 +939,16 @@ def _outputs(sec: Section, filters: dict) -> dict:
 
 
 def random_generator(device: str) -> str:
-    """Which generator draws the random numbers on `device` ("native" or "numpy" on the CPU, "counter"
-    elsewhere; see `torchins.rng`): results depend on it, so it is part of a study's digest and a study never
-    mixes two generators' draws."""
-    if torch.device(device).type != "cpu":
-        return "counter"
-    from .rng import native_library
+    """Which generator draws the random numbers on `device`: one definition everywhere (`torchins.rng`), with or
+    without the compiled kernels; results depend on it, so it is part of a study's digest."""
+    from .rng import GENERATOR
 
-    return "native" if native_library() is not None else "numpy"
+    return GENERATOR
+
+
+# the CPU generators of earlier versions (compiled xoshiro/ziggurat, numpy SFC64): a folder they wrote is refused
+# with that reason, not as another configuration
+EARLIER_GENERATORS = ("native", "numpy")
 
 
 def _digest(config: dict, hashes: dict, generator: str) -> str:
@@ -1056,6 +1059,7 @@ def build_scenario(data: dict, path: str | pathlib.Path) -> Scenario:
         device=device_, dtype=dtype, chunk_size=chunk, threads=threads, shared_gain=shared_gain, outputs=outputs,
         source=str(path), config=data,
         digest=_digest(data, hashes, random_generator(device_)),
+        earlier_digests=tuple(_digest(data, hashes, g) for g in EARLIER_GENERATORS),
     )
 
 

@@ -9,8 +9,8 @@ The library is compiled once per source version, compiler and CPU with the syste
 command line, default `cc`) and cached in a private folder, checked before anything is loaded from it
 (`torchins.native.cache`: owner, mode, checksum). No compiler, a failed build, or `TORCHINS_NATIVE=0` leave
 `library()` returning None and the torch code in charge; `unavailable()` says why. A cache another user could
-write raises `cache.UnsafeCache` (a `TorchinsError`) instead: running without the kernels would silently
-change the random numbers, and loading from it would run that user's code.
+write raises `cache.UnsafeCache` (a `TorchinsError`) instead: running without the kernels would hide the
+problem behind a slower run, and loading from it would run that user's code.
 """
 from __future__ import annotations
 
@@ -87,7 +87,7 @@ DISABLED = "disabled by TORCHINS_NATIVE"
 
 def note_fallback(stream=None) -> None:
     """Say once per process, on stderr, that the compiled kernels cannot be used here, why, and the fix: the
-    torch filter and numpy generator that take over are several times slower and draw other random numbers.
+    torch filter and sampler that take over are several times slower (they draw the same random numbers).
     Silent when the kernels work or `TORCHINS_NATIVE=0` asked for the portable path."""
     why = unavailable()
     if why is None or why == DISABLED or _state.get("noted"):

@@ -1,22 +1,10 @@
 /* Keyed standard normals and the per-sample recursions of torchins.processes, for the CPU.
  *
  * Normals. Each (seed, tag, replicate, time block) key (a 64-bit hash computed in Python) names a block: a
- * fixed sequence of standard normals. The sequence interleaves ZL = 8 sub-streams: value p of the block is the
- * (p / 8)-th draw of sub-stream p % 8. A draw is a 256-layer ziggurat (Marsaglia and Tsang, 2000), exact:
- * rejection makes the draws standard normal, with the tail beyond r sampled by Marsaglia's exponential method.
- * Its first 64-bit word (8 bits choose the layer, 1 the sign and 52 the magnitude, so no bit is used twice)
- * comes from the main generator of the sub-stream, and the words of its rare rejections and tails from the
- * sub-stream's slow-path generator. Both are xoshiro256++ generators whose states are splitmix64 words of the
- * sequence started at the key (as the generator's authors recommend for seeding): words 4j .. 4j + 3 for the
- * main generator of sub-stream j, 4 (8 + j) .. 4 (8 + j) + 3 for its slow-path generator.
- *
- * The 8 main generators advance in lockstep in one vector (GCC vector extensions: AVX-512 where the CPU has
- * it, narrower vectors or scalar code elsewhere): the fast path of the ziggurat (98.5 % of the draws) is a few
- * integer operations, two table lookups and one multiplication per lane. The draws whose candidate falls
- * outside its layer's rectangle are finished afterwards, in order, in scalar code on their sub-stream's
- * slow-path generator, so the main generators never wait. Each sub-stream's sequence is thus exactly that of
- * the scalar algorithm (`tins_normals_ref` computes it sub-stream by sub-stream), the values do not depend on
- * the vector width, and any window of a block equals the same window of the whole block.
+ * fixed sequence of standard normals, value j of the block a function of (key, j) alone (counter-based), the
+ * definition of `torchins.rng` on every device: u = ((mix64(key + (j + 1) gamma) >> 11) + 1/2) 2^-53, with
+ * mix64 and gamma those of SplitMix64, and the normal is ndtri(u), the inverse normal CDF (Cephes' algorithm,
+ * as torch.special.ndtri computes it). Any window of a block is computed directly, in any order.
  *
  * Sampler. Innovations are laid out (time, channel) per block, channels in the order of the Python plan
  * (`torchins.processes._Plan`), recursive channels first; `tins_sample` draws them chunk by chunk (ZCH rows,
@@ -32,227 +20,72 @@
 #include <immintrin.h>
 #endif
 
-/* ---------------------------------------------------------------- xoshiro256++ */
-typedef struct {
-    uint64_t s[4];
-} tins_rng;
+/* ---------------------------------------------------------------- counter-based normals */
+#define TINS_GAMMA 0x9E3779B97F4A7C15ULL
+#define ZL 8   /* lanes of the recursions' vectors */
+#define ZCH 64 /* rows per chunk of drawn normals (in the L1 cache) */
+typedef double zvd __attribute__((vector_size(8 * ZL)));
 
-static inline uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
-
-static inline uint64_t splitmix64(uint64_t *x) {
-    uint64_t z = (*x += 0x9E3779B97F4A7C15ULL);
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
-    return z ^ (z >> 31);
+static inline uint64_t mix64(uint64_t x) { /* SplitMix64's output function */
+    x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ULL;
+    x = (x ^ (x >> 27)) * 0x94D049BB133111EBULL;
+    return x ^ (x >> 31);
 }
 
-static inline uint64_t rng_next(tins_rng *g) {
-    uint64_t *s = g->s;
-    uint64_t r = rotl(s[0] + s[3], 23) + s[0];
-    uint64_t t = s[1] << 17;
-    s[2] ^= s[0];
-    s[3] ^= s[1];
-    s[1] ^= s[2];
-    s[0] ^= s[3];
-    s[2] ^= t;
-    s[3] = rotl(s[3], 45);
+static inline double polevl(double x, const double *A, int len) {
+    double r = 0.0;
+    for (int i = 0; i <= len; i++) r = r * x + A[i];
     return r;
 }
 
-/* uniform in (0, 1] */
-static inline double rng_unit(tins_rng *g) { return ((rng_next(g) >> 11) + 1) * 0x1.0p-53; }
-
-#define ZL 8 /* sub-streams per block */
-
-/* Sub-stream j of block `key`: splitmix64 is a counter generator, so its words 4j .. 4j + 3 are reached by
- * starting it 4j steps on. */
-static void lane_seed(tins_rng *g, uint64_t key, int j) {
-    uint64_t x = key + (uint64_t)(4 * j) * 0x9E3779B97F4A7C15ULL;
-    for (int i = 0; i < 4; i++) g->s[i] = splitmix64(&x);
-}
-
-/* ---------------------------------------------------------------- ziggurat */
-#define ZN 256
-static const double ZR = 3.6541528853610088; /* start of the tail */
-static const double ZV = 4.92867323399e-3;   /* area of each layer */
-static uint64_t zk[ZN];
-static double zw[ZN], zf[ZN];
-
-__attribute__((constructor)) static void zig_tables(void) {
-    const double m = 0x1.0p52;
-    double dn = ZR, tn = dn;
-    double q = ZV / exp(-0.5 * dn * dn);
-    zk[0] = (uint64_t)((dn / q) * m);
-    zk[1] = 0;
-    zw[0] = q / m;
-    zw[ZN - 1] = dn / m;
-    zf[0] = 1.0;
-    zf[ZN - 1] = exp(-0.5 * dn * dn);
-    for (int i = ZN - 2; i >= 1; i--) {
-        dn = sqrt(-2.0 * log(ZV / dn + exp(-0.5 * dn * dn)));
-        zk[i + 1] = (uint64_t)((dn / tn) * m);
-        tn = dn;
-        zf[i] = exp(-0.5 * dn * dn);
-        zw[i] = dn / m;
+/* Inverse of the standard normal CDF at y in (0, 1): Cephes ndtri, the operations of torch's calc_ndtri. */
+static double ndtri(double y0) {
+    static const double s2pi = 2.50662827463100050242E0;
+    static const double P0[5] = {-5.99633501014107895267E1, 9.80010754185999661536E1, -5.66762857469070293439E1,
+                                 1.39312609387279679503E1, -1.23916583867381258016E0};
+    static const double Q0[9] = {1.0, 1.95448858338141759834E0, 4.67627912898881538453E0, 8.63602421390890590575E1,
+                                 -2.25462687854119370527E2, 2.00260212380060660359E2, -8.20372256168333339912E1,
+                                 1.59056225126211695515E1, -1.18331621121330003142E0};
+    static const double P1[9] = {4.05544892305962419923E0, 3.15251094599893866154E1, 5.71628192246421288162E1,
+                                 4.40805073893200834700E1, 1.46849561928858024014E1, 2.18663306850790267539E0,
+                                 -1.40256079171354495875E-1, -3.50424626827848203418E-2, -8.57456785154685413611E-4};
+    static const double Q1[9] = {1.0, 1.57799883256466749731E1, 4.53907635128879210584E1, 4.13172038254672030440E1,
+                                 1.50425385692907503408E1, 2.50464946208309415979E0, -1.42182922854787788574E-1,
+                                 -3.80806407691578277194E-2, -9.33259480895457427372E-4};
+    static const double P2[9] = {3.23774891776946035970E0, 6.91522889068984211695E0, 3.93881025292474443415E0,
+                                 1.33303460815807542389E0, 2.01485389549179081538E-1, 1.23716634817820021358E-2,
+                                 3.01581553508235416007E-4, 2.65806974686737550832E-6, 6.23974539184983293730E-9};
+    static const double Q2[9] = {1.0, 6.02427039364742014255E0, 3.67983563856160859403E0, 1.37702099489081330271E0,
+                                 2.16236993594496635890E-1, 1.34204006088543189037E-2, 3.28014464682127739104E-4,
+                                 2.89247864745380683936E-6, 6.79019408009981274425E-9};
+    int code = 1;
+    double y = y0;
+    if (y > 1.0 - 0.13533528323661269189) { /* exp(-2) */
+        y = 1.0 - y;
+        code = 0;
     }
-}
-
-/* The candidate of word r in its layer (sign applied) and whether it lies in the layer's rectangle. */
-static inline double zig_candidate(uint64_t r, int *inside) {
-    int i = (int)(r & 0xff);
-    uint64_t u = r >> 12; /* 52 bits */
-    double x = u * zw[i];
-    *inside = u < zk[i];
-    return (r >> 8) & 1 ? -x : x;
-}
-
-/* Finish a draw whose first candidate x (from word r) fell outside its rectangle. */
-static double zig_slow(tins_rng *g, uint64_t r, double x) {
-    for (;;) {
-        int i = (int)(r & 0xff), inside;
-        if (i == 0) { /* tail: x > r with density ~ exp(-x^2 / 2) */
-            double a, b;
-            do {
-                a = -log(rng_unit(g)) / ZR;
-                b = -log(rng_unit(g));
-            } while (b + b < a * a);
-            return (r >> 8) & 1 ? -(ZR + a) : ZR + a;
-        }
-        if (zf[i] + rng_unit(g) * (zf[i - 1] - zf[i]) < exp(-0.5 * x * x)) return x;
-        /* rejected: draw again */
-        r = rng_next(g);
-        x = zig_candidate(r, &inside);
-        if (inside) return x;
+    if (y > 0.13533528323661269189) {
+        y = y - 0.5;
+        const double y2 = y * y;
+        const double x = y + y * (y2 * polevl(y2, P0, 4) / polevl(y2, Q0, 8));
+        return x * s2pi;
     }
+    const double x = sqrt(-2.0 * log(y));
+    const double x0 = x - log(x) / x;
+    const double z = 1.0 / x;
+    const double x1 = x < 8.0 ? z * polevl(z, P1, 8) / polevl(z, Q1, 8) : z * polevl(z, P2, 8) / polevl(z, Q2, 8);
+    return code ? -(x0 - x1) : x0 - x1;
 }
 
-/* ---------------------------------------------------------------- the 8 sub-streams in lockstep */
-typedef uint64_t zvu __attribute__((vector_size(8 * ZL)));
-typedef double zvd __attribute__((vector_size(8 * ZL)));
-
-typedef struct {
-    zvu s0, s1, s2, s3;   /* lane j: the main generator of sub-stream j (first word of each draw) */
-    tins_rng slow[ZL];    /* lane j: its slow-path generator (words of the rare rejections and tails) */
-} zig8;
-
-static void zig8_seed(zig8 *g, uint64_t key) {
-    for (int j = 0; j < ZL; j++) {
-        tins_rng l;
-        lane_seed(&l, key, j);
-        g->s0[j] = l.s[0];
-        g->s1[j] = l.s[1];
-        g->s2[j] = l.s[2];
-        g->s3[j] = l.s[3];
-        lane_seed(&g->slow[j], key, ZL + j);
-    }
+/* Value j of the block of `key` (header). The uniform is never 0 or 1, so the normal is finite (|z| < 8.3). */
+static inline double counter_normal(uint64_t key, uint64_t j) {
+    return ndtri(((double)(mix64(key + (j + 1) * TINS_GAMMA) >> 11) + 0.5) * 0x1.0p-53);
 }
 
-static inline __attribute__((always_inline)) zvu vrotl(zvu x, int k) { return (x << k) | (x >> (64 - k)); }
-
-/* w[l] = zw[ix[l]]; returns the bit mask of the lanes l whose u[l] < zk[ix[l]] (both below 2^52). */
-static inline __attribute__((always_inline)) unsigned zig8_lookup(zvu ix, zvu u, zvd *w) {
-#if defined(__AVX512F__) && ZL == 8
-    __m512i i = (__m512i)ix;
-    *w = (zvd)_mm512_i64gather_pd(i, zw, 8);
-    return _mm512_cmplt_epu64_mask((__m512i)u, _mm512_i64gather_epi64(i, (const void *)zk, 8));
-#elif defined(__AVX2__) && ZL == 8
-    __m256i i[2], uh[2];
-    __m256d wh[2];
-    memcpy(i, &ix, sizeof i);
-    memcpy(uh, &u, sizeof uh);
-    unsigned m = 0;
-    for (int h = 0; h < 2; h++) {
-        wh[h] = _mm256_i64gather_pd(zw, i[h], 8);
-        __m256i k = _mm256_i64gather_epi64((const long long *)zk, i[h], 8);
-        m |= (unsigned)_mm256_movemask_pd(_mm256_castsi256_pd(_mm256_cmpgt_epi64(k, uh[h]))) << (4 * h);
-    }
-    memcpy(w, wh, sizeof wh);
-    return m;
-#else
-    unsigned m = 0;
-    for (int l = 0; l < ZL; l++) {
-        (*w)[l] = zw[ix[l]];
-        m |= (unsigned)(u[l] < zk[ix[l]]) << l;
-    }
-    return m;
-#endif
-}
-
-#define ZBATCH 256 /* steps between two passes of the slow path */
-
-/* The next n draws of every lane: out[8 m + j] = draw m of lane j (8 n values). The fast path runs for all
- * lanes in lockstep; the steps where some lane's candidate fell outside its rectangle are recorded and
- * finished afterwards, in order, each lane on its own slow-path generator, so the main generators never wait
- * for the slow path. */
-static void zig8_fill(zig8 *restrict g, double *restrict out, int64_t n) {
-    const zvu exp52 = (zvu){0} + 0x4330000000000000ULL; /* bits of 2^52 */
-    zvu rr[ZBATCH];
-    int64_t rm[ZBATCH];
-    unsigned rout[ZBATCH];
-    zvu s0 = g->s0, s1 = g->s1, s2 = g->s2, s3 = g->s3;
-    for (int64_t m0 = 0; m0 < n; m0 += ZBATCH) {
-        int64_t m1 = n - m0 < ZBATCH ? n : m0 + ZBATCH, nr = 0;
-        for (int64_t m = m0; m < m1; m++) {
-            zvu r = vrotl(s0 + s3, 23) + s0;
-            zvu t = s1 << 17;
-            s2 ^= s0;
-            s3 ^= s1;
-            s1 ^= s2;
-            s0 ^= s3;
-            s2 ^= t;
-            s3 = vrotl(s3, 45);
-
-            zvu u = r >> 12;
-            zvd w;
-            unsigned inside = zig8_lookup(r & 0xff, u, &w);
-            /* u < 2^52 converts exactly through the bits of 2^52 + u, as the scalar path's (double)u */
-            zvd x = ((zvd)(u | exp52) - 0x1.0p52) * w;
-            x = (zvd)((zvu)x ^ ((r & 0x100) << 55));
-            memcpy(out + ZL * m, &x, sizeof x);
-            /* recorded always, kept where some lane was rejected: no branch to mispredict */
-            rr[nr] = r;
-            rm[nr] = m;
-            rout[nr] = ~inside & ((1u << ZL) - 1);
-            nr += rout[nr] != 0;
-        }
-        for (int64_t q = 0; q < nr; q++) {
-            double *o = out + ZL * rm[q];
-            for (unsigned b = rout[q]; b; b &= b - 1) {
-                int l = __builtin_ctz(b);
-                o[l] = zig_slow(&g->slow[l], rr[q][l], o[l]);
-            }
-        }
-    }
-    g->s0 = s0, g->s1 = s1, g->s2 = s2, g->s3 = s3;
-}
-
-#define ZCH 64 /* rows per chunk: a chunk starts at a multiple of 8 values whatever the channel count */
-
-/* The values of the next chunk of `len` values (len <= ZCH * ch; rounded up to a multiple of 8) into buf. */
-static void zig8_chunk(zig8 *g, int64_t len, double *buf) { zig8_fill(g, buf, (len + ZL - 1) / ZL); }
-
-/* Draw and drop the first `rows` rows (a multiple of ZCH) of g's block, through buf. */
-static void zig8_skip_rows(zig8 *g, int64_t rows, int64_t ch, double *buf) {
-    for (int64_t r = 0; r < rows; r += ZCH) zig8_chunk(g, ZCH * ch, buf);
-}
-
-/* Rows [lo, hi) of the normal block of `key` (rows of `ch` values) into out (hi - lo, ch) with row stride
- * `ostride`; buf holds ZCH * ch values. */
-static void block_rows(uint64_t key, int64_t ch, int64_t lo, int64_t hi, double *out, int64_t ostride,
-                       double *buf) {
-    zig8 g;
-    zig8_seed(&g, key);
-    int64_t c0 = lo - lo % ZCH;
-    zig8_skip_rows(&g, c0, ch, buf);
-    for (; c0 < hi; c0 += ZCH) {
-        int64_t a = lo > c0 ? lo : c0, b = hi < c0 + ZCH ? hi : c0 + ZCH;
-        if (a == c0 && b == c0 + ZCH && ostride == ch) { /* a whole chunk, in place */
-            zig8_chunk(&g, ZCH * ch, out + (c0 - lo) * ch);
-            continue;
-        }
-        zig8_chunk(&g, (b - c0) * ch, buf);
-        for (int64_t t = a; t < b; t++) memcpy(out + (t - lo) * ostride, buf + (t - c0) * ch, ch * sizeof(double));
-    }
+/* Rows [lo, hi) of the normal block of `key` (rows of `ch` values) into out (hi - lo, ch), row stride ostride. */
+static void block_rows(uint64_t key, int64_t ch, int64_t lo, int64_t hi, double *out, int64_t ostride) {
+    for (int64_t t = lo; t < hi; t++)
+        for (int64_t c = 0; c < ch; c++) out[(t - lo) * ostride + c] = counter_normal(key, (uint64_t)(t * ch + c));
 }
 
 /* Row range [lo, hi) of block k (first sample s) inside the window [t0, t0 + T). */
@@ -263,36 +96,22 @@ static inline int64_t window_rows(int64_t s, int64_t bl, int64_t t0, int64_t T, 
 }
 
 /* Normals of samples [t0, t0 + T): out (B, T, ch) with replicate stride `ostride` values (row stride ch);
- * keys (B, nb) with replicate stride `kstride`, of blocks t0 / block ... (t0 + T - 1) / block. */
+ * keys (B, nb) with replicate stride `kstride`, of blocks t0 / block ... (t0 + T - 1) / block. Returns 0. */
 int tins_normals(int64_t B, int64_t ch, int64_t block, int64_t t0, int64_t T, const uint64_t *keys, int64_t nb,
                  int64_t kstride, double *out, int64_t ostride) {
-    double *buf = malloc((size_t)(ZCH * ch + ZL) * sizeof(double));
-    if (!buf) return -1;
     int64_t b0 = t0 / block, lo, hi;
     for (int64_t r = 0; r < B; r++)
         for (int64_t k = 0; k < nb; k++) {
             int64_t s = (b0 + k) * block;
             if (window_rows(s, block, t0, T, &lo, &hi))
-                block_rows(keys[r * kstride + k], ch, lo, hi, out + r * ostride + (s + lo - t0) * ch, ch, buf);
+                block_rows(keys[r * kstride + k], ch, lo, hi, out + r * ostride + (s + lo - t0) * ch, ch);
         }
-    free(buf);
     return 0;
 }
 
-/* Values [0, n) of the block of `key` by the scalar generator, lane by lane: the definition of the sequence
- * that the vector code reproduces. */
-void tins_normals_ref(uint64_t key, int64_t n, double *out) {
-    for (int j = 0; j < ZL; j++) {
-        tins_rng g, slow;
-        lane_seed(&g, key, j);
-        lane_seed(&slow, key, ZL + j);
-        for (int64_t p = j; p < n; p += ZL) {
-            int inside;
-            uint64_t r = rng_next(&g);
-            double x = zig_candidate(r, &inside);
-            out[p] = inside ? x : zig_slow(&slow, r, x);
-        }
-    }
+/* Values j0 .. j0 + n - 1 of the block of `key` into out (n): the generator itself, for tests. */
+void tins_counter_normals(uint64_t key, int64_t j0, int64_t n, double *out) {
+    for (int64_t i = 0; i < n; i++) out[i] = counter_normal(key, (uint64_t)(j0 + i));
 }
 
 /* ---------------------------------------------------------------- sampler */
@@ -486,16 +305,10 @@ int tins_sample(const tins_sampler *sp, int64_t B, int64_t t0, int64_t T, const 
         for (int64_t k = 0; k < nb; k++) {
             int64_t s = (b0 + k) * bl;
             if (!window_rows(s, bl, t0, T, &lo, &hi)) continue;
-            zig8 g;
-            int64_t c0 = lo - lo % ZCH;
-            if (C) {
-                zig8_seed(&g, keys[r * nb + k]);
-                zig8_skip_rows(&g, c0, C, buf);
-            }
-            for (; c0 < hi; c0 += ZCH) {
-                int64_t a = lo > c0 ? lo : c0, b = hi < c0 + ZCH ? hi : c0 + ZCH;
-                if (C) zig8_chunk(&g, (b - c0) * C, buf);
-                recur(&f, sp, buf + (a - c0) * C, b - a, s + a, xr, qp, cr, out + (r * T + s + a - t0) * A, v);
+            for (int64_t a = lo; a < hi; a += ZCH) {
+                int64_t b = hi < a + ZCH ? hi : a + ZCH;
+                block_rows(keys[r * nb + k], C, a, b, buf, C);
+                recur(&f, sp, buf, b - a, s + a, xr, qp, cr, out + (r * T + s + a - t0) * A, v);
             }
         }
     }

@@ -113,12 +113,12 @@ def run_study(sc, out, executor=None, progress: bool | Callable | None = True, o
     """
     t0 = time.perf_counter()
     store = Store(out)
-    store.check(sc.digest, sc.name, overwrite=overwrite)  # before the lock: a foreign folder is left as it is
+    store.check(sc.digest, sc.name, overwrite=overwrite, earlier=sc.earlier_digests)  # before the lock: a foreign folder is left as it is
     with allow_large(force):  # and a run beyond the machine is refused before anything is written
         check_run(sc, None if overwrite else sum(not store.finished(sc.cell_id(i, f, d), sc.digest)
                                                   for i, f, d in sc.cells()))
     with study_lock(store.root):
-        store.check(sc.digest, sc.name, overwrite=overwrite)  # again: another run may have begun meanwhile
+        store.check(sc.digest, sc.name, overwrite=overwrite, earlier=sc.earlier_digests)  # again: another run may have begun meanwhile
         return _run_locked(sc, store, executor, progress, overwrite, t0)
 
 

@@ -118,8 +118,9 @@ class Store:
         """Digests of the studies whose cells the folder holds."""
         return {m.get("digest") for m in self.cells()}
 
-    def check(self, digest: str, name: str, overwrite: bool = False) -> None:
-        """Raise before any work when the folder holds another study's results (or other files)."""
+    def check(self, digest: str, name: str, overwrite: bool = False, earlier: tuple = ()) -> None:
+        """Raise before any work when the folder holds another study's results (or other files); `earlier`: the
+        digests this study had under the random generators of earlier versions."""
         if overwrite or not self.root.exists():
             return
         if not self.root.is_dir():
@@ -139,6 +140,11 @@ class Store:
                 raise TorchinsError(f"{self.root}: not empty and holds no study (no study.json): expected a new or "
                                     "empty folder, or one written by a previous run of this study")
             return
+        if old.get("digest") in earlier:
+            raise TorchinsError(
+                f"{self.root}: holds results of this study ({old.get('name')!r}) drawn by the random generator of an "
+                "earlier torchins version: the random generator changed, not the configuration, so they cannot be "
+                "resumed. Expected a new folder (--out DIR) or --overwrite to recompute them")
         if old.get("digest") != digest:
             raise TorchinsError(
                 f"{self.root}: holds the results of another study ({old.get('name')!r}, digest {old.get('digest')}, "
