@@ -17,7 +17,7 @@ from ..ekf import InitialError
 from ..errors import TorchinsError, describe
 from ..montecarlo import monte_carlo
 from ..options import RunOptions
-from .digest import random_generator, study_digest
+from .digest import EARLIER_GENERATORS, random_generator, study_digest
 from .files import resolve
 from .schema import (
     GnssSection,
@@ -151,6 +151,7 @@ def build_scenario(data: dict, path: str | pathlib.Path, cache: ScenarioCache | 
         shared_gain=s.shared_gain, outputs=f.outputs.as_dict(), source=str(path), config=data,
         digest=study_digest(data, hashes, random_generator(s.device)), aiding=s.aiding,
         measurements=tuple(aiding_from_config(s.aiding, f"{path}: aiding")),
+        earlier_digests=tuple(study_digest(data, hashes, g) for g in EARLIER_GENERATORS),
     )
 
 

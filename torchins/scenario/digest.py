@@ -12,8 +12,6 @@ import copy
 import hashlib
 import json
 
-import torch
-
 from .. import rng
 
 # keys that change neither the numbers nor which cells exist: left out of the study's digest
@@ -21,12 +19,14 @@ UNHASHED = (("device",), ("chunk_size",), ("threads",), ("name",), ("outputs", "
 
 
 def random_generator(device: str) -> str:
-    """Which generator draws the random numbers on `device` ("native" or "numpy" on the CPU, "counter"
-    elsewhere; see `torchins.rng`): results depend on it, so it is part of a study's digest and a study never
-    mixes two generators' draws."""
-    if torch.device(device).type != "cpu":
-        return "counter"
-    return "native" if rng.native_library() is not None else "numpy"
+    """Which generator draws the random numbers on `device`: one definition everywhere (`torchins.rng`), with or
+    without the compiled kernels; results depend on it, so it is part of a study's digest."""
+    return rng.GENERATOR
+
+
+# the CPU generators of earlier versions (compiled xoshiro/ziggurat, numpy SFC64): a folder they wrote is refused
+# with that reason, not as another configuration
+EARLIER_GENERATORS = ("native", "numpy")
 
 
 def study_digest(config: dict, hashes: dict, generator: str) -> str:

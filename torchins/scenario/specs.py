@@ -100,6 +100,7 @@ class Scenario:
     digest: str
     aiding: dict | None = None
     measurements: tuple = ()
+    earlier_digests: tuple = ()  # this study's digests under the random generators of earlier versions
 
     @property
     def is_sweep(self) -> bool:
