@@ -30,7 +30,7 @@ from .schema import (
 )
 from .schema_filters import CalibrationSection, FiltersSection, OutputsSection, Variant
 from .sources import ScenarioCache, calibration_recording, trajectory, truth_sources
-from .specs import METHODS, CalibrationSpec, FilterSpec, Scenario
+from .specs import CALIBRATED, CalibrationSpec, FilterSpec, Scenario
 from .templates import apply_overrides, parse_imu_model, parse_sensor_model
 
 
@@ -112,7 +112,7 @@ def filter_specs(fs: FiltersSection, calib: CalibrationSpec | None, freq: float)
     """Filter name -> `FilterSpec`, fixed models read at the IMU rate `freq` (Hz)."""
     out = {}
     for name, kind in fs.kinds.items():
-        if kind in METHODS:
+        if kind in CALIBRATED:
             out[name] = FilterSpec(name, kind, options=calib.variants[name][1])
         elif kind == "truth":
             out[name] = FilterSpec(name, "truth")

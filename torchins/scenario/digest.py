@@ -1,7 +1,7 @@
 """The study digest: a hash of everything that determines a study's numbers and which cells it has.
 
 It is the file's data after overrides, less the keys that change neither (device, chunk size, threads, name,
-which pairs the report compares, which instances run), with the SHA-256 of each data file the file names in
+which pairs the report compares or against which reference, which instances run), with the SHA-256 of each data file the file names in
 place of their paths, and the random generator. Every cell carries it, and a rerun into a folder holding the
 same digest resumes there, so the same inputs must give the same digest, byte for byte, from one version of
 torchins to the next.
@@ -17,7 +17,8 @@ import torch
 from .. import rng
 
 # keys that change neither the numbers nor which cells exist: left out of the study's digest
-UNHASHED = (("device",), ("chunk_size",), ("threads",), ("name",), ("outputs", "compare"), ("instances", "select"))
+UNHASHED = (("device",), ("chunk_size",), ("threads",), ("name",), ("outputs", "compare"), ("outputs", "reference"),
+           ("instances", "select"))
 
 
 def random_generator(device: str) -> str:

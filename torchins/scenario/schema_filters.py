@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 
 from ..config import Section
 from ..errors import describe
 from ..paths import component_problem, file_clash
 from ..rng import check_seed
-from .specs import METHOD_LABELS, METHODS, slug_of
+from .specs import CALIBRATED, METHOD_LABELS, METHODS, PLUGIN, PLUGIN_LABELS, slug_of
 
 CALIBRATION_KEYS = ("methods", "duration", "static", "gmwm", "avlr", "seed", "max_tau_c", "repeats")
 
@@ -45,6 +46,7 @@ def _avlr_setting(sec: Section, key: str):
 
 
 AVLR_RULES = ("short", "long")
+_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
 
@@ -76,14 +78,54 @@ def _avlr_settings(a: Section) -> dict:
     return out
 
 
+def _plugin_variant(sec: Section, where: str, method: str, own: dict) -> tuple[str, "Variant"]:
+    """(default label, `Variant`) of a calibrator named by a registered name or "package.module:function"; its
+    keyword options come from the entry's `options` (for "mle" without structures, those of `calibration.gmwm`).
+    The calibrator is imported only when a cell runs it, so a plug-in that fails fails its own cells."""
+    from ..calibration.plugins import calibrators
+
+    extra = sorted(set(own) - {"options"})
+    if extra:
+        raise sec.error(where, f"unknown key(s) {', '.join(map(str, extra))} for calibrator {method!r}: expected "
+                               "method, name and options")
+    options = own.get("options", {})
+    if not isinstance(options, dict) or not all(isinstance(k, str) for k in options):
+        raise sec.error(f"{where}.options", f"got {describe(options)}: expected a mapping of the calibrator's "
+                                            "keyword arguments")
+    options = dict(options)
+    if ":" in method:
+        module, _, attr = method.partition(":")
+        if not (all(_IDENT.fullmatch(p) for p in module.split(".")) and all(_IDENT.fullmatch(p)
+                                                                             for p in attr.split("."))):
+            raise sec.error(where, f"got method {method!r}: expected 'package.module:function'")
+        label = attr.split(".")[-1]
+    else:
+        if method not in calibrators():
+            names = sorted(set(METHODS) | set(calibrators()))
+            close = difflib.get_close_matches(method, names, n=1)
+            raise sec.error(where, f"got method {method!r}{f' (did you mean {close[0]!r}?)' if close else ''}: "
+                                   f"expected {', '.join(names)} or 'package.module:function'")
+        label = PLUGIN_LABELS.get(method, method)
+    if method == "mle" and not {"model", "gyro", "accel"} & set(options):
+        g = sec.get("gmwm") or {}
+        if not (isinstance(g, dict) and "gyro" in g and "accel" in g):
+            raise sec.error(f"{where}.options", "mle needs the structures to fit: expected options {gyro: 'WN + "
+                                                "AR1', accel: 'WN'} (or those of calibration.gmwm)")
+        options.update(gyro=g["gyro"], accel=g["accel"])
+    return label, Variant(PLUGIN, {"calibrator": method, "options": options}, sec)
+
+
 def _variants(sec: Section) -> dict:
     """label -> `Variant` of `calibration.methods`: names of methods (the sections' settings) or mappings
-    {method: gmwm | avlr, name: label, ...settings replacing the section's}."""
+    {method: gmwm | avlr, name: label, ...settings replacing the section's}, or calibrators run through the
+    plug-in protocol (`torchins.calibration.plugins`): a registered name such as "mle", or
+    {method: "package.module:function", name: label, options: {...}}."""
     m = sec.get("methods")
     entries = list(METHODS) if m == "both" else ([m] if isinstance(m, (str, dict)) else m)
     if not (isinstance(entries, list) and entries and all(isinstance(x, (str, dict)) for x in entries)):
         raise sec.error("methods", f"got {describe(m)}: expected gmwm, avlr, both or a list of them (or of "
-                                   "{method: avlr, name: AVLR-long, rule: long} variants)")
+                                   "{method: avlr, name: AVLR-long, rule: long} variants, or of calibrators "
+                                   "{method: 'package.module:function', name: label, options: {...}})")
     base = {k: dict(sec.get(k) or {}) for k in METHODS}
     for k in METHODS:
         if not isinstance(sec.get(k) or {}, dict):
@@ -98,15 +140,19 @@ def _variants(sec: Section) -> dict:
             method, label = own.pop("method", None), own.pop("name", None)
             if label is not None and (not isinstance(label, str) or not label.strip()):
                 raise sec.error(where, f"name {label!r}: expected a non-empty filter name")
-        if method not in METHODS:
-            close = difflib.get_close_matches(str(method), METHODS, n=1)
-            raise sec.error(where, f"got method {method!r}{f' (did you mean {close[0]!r}?)' if close else ''}: "
-                                   "expected gmwm or avlr")
-        label = label or METHOD_LABELS[method]
+        if not isinstance(method, str) or not method:
+            raise sec.error(where, f"got method {describe(method)}: expected gmwm, avlr, a registered calibrator "
+                                   "or 'package.module:function'")
+        if method in METHODS:
+            s = Section({**base[method], **own}, sec.where, f"{sec.path}.{where}" if own else f"{sec.path}.{method}")
+            variant = Variant(method, _gmwm_settings(s) if method == "gmwm" else _avlr_settings(s), s)
+            default = METHOD_LABELS[method]
+        else:
+            default, variant = _plugin_variant(sec, where, method, own)
+        label = label or default
         if label in out:
             raise sec.error(where, f"filter name {label!r} is given twice: expected distinct names (name: ...)")
-        s = Section({**base[method], **own}, sec.where, f"{sec.path}.{where}" if own else f"{sec.path}.{method}")
-        out[label] = Variant(method, _gmwm_settings(s) if method == "gmwm" else _avlr_settings(s), s)
+        out[label] = variant
     return out
 
 
@@ -205,7 +251,7 @@ class FiltersSection:
 
     @property
     def calibrated(self) -> list:
-        return [n for n, k in self.kinds.items() if k in METHODS]
+        return [n for n, k in self.kinds.items() if k in CALIBRATED]
 
 
 # ------------------------------------------------------------------------------------------------ outputs
@@ -226,7 +272,8 @@ def _pair(sec: Section, c, names: list) -> list:
 
 @_frozen
 class OutputsSection:
-    """compare: the first pair [A, B] (relative error A / B) or None; pairs: all of them; level: coverage level;
+    """compare: the first pair [A, B] (relative error A / B) or None; pairs: all of them (`outputs.compare`, or
+    every filter against `outputs.reference`, or by default the calibrated filters against GMWM); level: coverage level;
     alpha: NEES bounds level 1 - alpha; runs: keep every cell's full result; windows: {converge, after} s."""
 
     compare: list | None
@@ -238,10 +285,20 @@ class OutputsSection:
 
     @classmethod
     def read(cls, sec: Section, filters: FiltersSection) -> "OutputsSection":
-        sec.check_keys(["compare", "level", "alpha", "runs", "windows"])
+        sec.check_keys(["compare", "reference", "level", "alpha", "runs", "windows"])
         names = list(filters.kinds)
         c = sec.get("compare")
-        if c is None:
+        ref = sec.get("reference")
+        if ref is not None:
+            if c is not None:
+                raise sec.error("reference", "given with compare: expected one of them (reference R compares "
+                                             "every other filter with R)")
+            if not isinstance(ref, str) or ref not in names:
+                close = difflib.get_close_matches(str(ref), names, n=1)
+                raise sec.error("reference", f"{ref!r} is not a filter{f' (did you mean {close[0]!r}?)' if close else ''}"
+                                             f": expected one of {', '.join(names)}")
+            pairs = [[f, ref] for f in names if f != ref]
+        elif c is None:
             calibrated = filters.calibrated
             pairs = [[f, "GMWM"] for f in names if f != "GMWM" and f in calibrated] if "GMWM" in names else []
             pairs.sort(key=lambda p: p != ["AVLR", "GMWM"])  # the paper's pair first

@@ -12,13 +12,18 @@ from ..rng import derive_seed
 
 METHODS = ("gmwm", "avlr")
 METHOD_LABELS = {"gmwm": "GMWM", "avlr": "AVLR"}
+# a calibrated filter whose method runs through the calibrator protocol (`torchins.calibration.plugins`)
+PLUGIN = "plugin"
+PLUGIN_LABELS = {"mle": "MLE"}
+CALIBRATED = METHODS + (PLUGIN,)
 
 
 @dataclasses.dataclass(frozen=True)
 class CalibrationSpec:
     """How calibrated filters get their data and fits.
 
-    methods: the methods used, among ("gmwm", "avlr"). n_samples: samples of the synthetic recording (or of
+    methods: the built-in methods used, among ("gmwm", "avlr") (calibrators of the plug-in protocol are
+    variants of method "plugin"). n_samples: samples of the synthetic recording (or of
     each window of the `static` one). static: a `torchins.data.StaticRecording` (real calibration data) or None.
     gmwm: {"gyro": structure, "accel": structure, "n_starts", "weights", "robust"}; avlr: {"gyro": "auto" or
     regions, "accel": ..., "rule": "short" | "long", "turn_on_bias": bool} (the sections' settings).
@@ -46,7 +51,9 @@ class CalibrationSpec:
 @dataclasses.dataclass(frozen=True)
 class FilterSpec:
     """A filter of the study: `kind` "model" (fixed `model`), "truth" (the instance's true model),
-    "gmwm" or "avlr" (fitted per instance and calibration draw, with the method's settings `options`)."""
+    "gmwm" or "avlr" (fitted per instance and calibration draw, with the method's settings `options`), or
+    "plugin" (likewise, `options` = {"calibrator": registered name or "package.module:function", "options":
+    its keyword arguments})."""
 
     name: str
     kind: str
@@ -55,7 +62,7 @@ class FilterSpec:
 
     @property
     def calibrated(self) -> bool:
-        return self.kind in METHODS
+        return self.kind in CALIBRATED
 
 
 @dataclasses.dataclass

@@ -129,7 +129,33 @@ def fit_avlr(sc, data: CalibrationData, a: dict, seed: int):
     return model, info
 
 
-FITS = {"gmwm": fit_gmwm, "avlr": fit_avlr}
+# calibrators of the plug-in protocol that take a `seed` keyword: a study gives them the draw's seed, as it
+# gives GMWM's multi-start, unless the options set one
+SEEDED_CALIBRATORS = ("gmwm", "mle")
+
+
+def fit_plugin(sc, data: CalibrationData, p: dict, seed: int):
+    """Fit of the calibrator `p["calibrator"]` (a registered name or "package.module:function", run through
+    `torchins.calibration.run_calibrator`) with keyword options `p["options"]` to the 6 channels -> (ImuModel,
+    info). Whatever goes wrong in it (import, exception, what it returns, a model the filter cannot take) is
+    one TorchinsError naming the calibrator, which fails this cell only."""
+    from ..calibration.plugins import Recording, run_calibrator
+    from ..plausibility import model_problem
+
+    name = p["calibrator"]
+    options = dict(p["options"])
+    if name in SEEDED_CALIBRATORS:
+        options.setdefault("seed", seed)
+    out = run_calibrator(name, Recording(data.x.T, float(sc.trajectory.freq)), options)
+    model = out.imu_model
+    for sensor in ("gyro", "accel"):
+        problem = model_problem(getattr(model, sensor), float(sc.trajectory.freq))
+        if problem:
+            raise TorchinsError(f"calibrator {name!r} returned an invalid {sensor} model: {problem}")
+    return model, dict(method=name, options=options, diagnostics=out.diagnostics)
+
+
+FITS = {"gmwm": fit_gmwm, "avlr": fit_avlr, "plugin": fit_plugin}
 
 
 def bound_correlation_times(model, max_tau_c: float, freq: float):

@@ -340,13 +340,19 @@ def _conventions_text(st: dict) -> str:
             f"{ini.get('velocity', 0):g} m/s, {ini.get('attitude', 0):g} rad).")
 
 
-def _calibration_text(st: dict) -> str:
+def _calibration_text(st: dict, cells: dict) -> str:
+    """The calibrated filters and their methods; a calibrator of the plug-in protocol is named as its cells
+    recorded it (`cells`: cell -> metadata)."""
     cal = st.get("calibration") or {}
     parts = []
     for name, v in (cal.get("variants") or {}).items():
         if v.get("method") == "avlr":
             parts.append(f"{name}: AVLR, {v.get('rule')} white-noise rule"
                          + (", with a turn-on bias term" if v.get("turn_on_bias") else ""))
+        elif v.get("method") == "plugin":
+            used = next(((m.get("calibration") or {}).get("method") for m in cells.values()
+                         if m.get("filter") == name), None)
+            parts.append(f"{name}: calibrator {used or 'plug-in'}" + ("" if used else " (no finished cell)"))
         else:
             parts.append(f"{name}: {str(v.get('method')).upper()}")
     k = st.get("repeats", 1)
@@ -653,7 +659,7 @@ def report(out) -> str:
           f"{outs} s. Cells finished: {len(data.cells)} of {n_cells} planned"
           + (f", {len(data.failed)} failed" if data.failed else "") + f". Study digest {st['digest']}, "
           f"from {st['source']}.")
-    setup = " ".join(x for x in (_conventions_text(st), _calibration_text(st)) if x)
+    setup = " ".join(x for x in (_conventions_text(st), _calibration_text(st, data.cells)) if x)
     if setup:
         doc.p(setup)
     if not data.cells:
