@@ -16,6 +16,12 @@ itself. `run_calibrator` runs one and checks what it returns: an import failure,
 wrong return type or an invalid model all become one `TorchinsError` naming the calibrator and what was
 expected, and nothing half-made is returned.
 
+In a study file, `calibration.methods` names a calibrator beside the built-in methods: "mle" (with the
+structures of `calibration.gmwm` unless its options give them), another registered name, or
+`{method: "package.module:function", name: MyCal, options: {...}}`; it is fitted to every calibration
+recording the built-in methods fit, and a failure fails that calibrated filter's cells only, with the
+message of `run_calibrator` in their status.
+
 Built-in options (`gmwm`, `mle`): `model` (one structure for every channel, or one per channel), or `gyro` /
 `accel` (a structure, a `SensorModel` or three, for the channels named "gyro.*" / "accel.*"), then the
 method's own keywords (`gmwm`: n_starts, weights, seed, robust; `fit_mle`: mean, n_starts, n_polish,
