@@ -43,17 +43,17 @@ DEG = 180.0 / np.pi
 
 
 def overrides(gyro: str, accel: str, runs: int, duration: float) -> list[str]:
-    """The study file's settings for one sensor: its truth, the flight length (outage in the middle), full
-    results kept (the per-axis errors of every run)."""
+    """The study file's settings for one sensor: its truth, the flight length (a 60 s outage from its middle,
+    as in the file for 600 s), full results kept (the per-axis errors of every run)."""
     mid = duration / 2
     return [f"truth.gyro=sensor:{gyro}", f"truth.accel=sensor:{accel}", f"n_runs={runs}",
-            f"trajectory.duration={duration:g}", f"gnss.outages=[[{mid - 30:g}, {mid + 30:g}]]", "outputs.runs=true"]
+            f"trajectory.duration={duration:g}", f"gnss.outages=[[{mid:g}, {mid + 60:g}]]", "outputs.runs=true"]
 
 
 def windows(duration: float, converge: float = 60.0) -> dict:
     """{name: (t0, t1)} s: after convergence up to the outage, the 60 s outage, the 60 s after it."""
     mid = duration / 2
-    return {"before": (converge, mid - 30), "outage": (mid - 30, mid + 30), "after": (mid + 30, mid + 90)}
+    return {"before": (converge, mid), "outage": (mid, mid + 60), "after": (mid + 60, mid + 120)}
 
 
 def monte_carlo_stats(res: MonteCarloResult, arrays: dict, wins: dict) -> dict:
@@ -129,7 +129,8 @@ def figure(rows: dict, wins: dict, path: pathlib.Path) -> None:
         ax.set_xlabel("time [s]")
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
-    axes[0, 0].legend(fontsize=8, title="solid: Monte Carlo; dashed: error budget", title_fontsize=8)
+    axes[0, 0].legend(fontsize=8, title="solid: Monte Carlo; dashed: error budget", title_fontsize=8,
+                      loc="upper left")
     ax = axes[1, 1]
     groups = sorted({g for r in rows.values() for g, s in r["shares"]["outage"].items() if s >= 0.02})
     bottom = np.zeros(len(rows))

@@ -22,7 +22,7 @@ def test_every_built_in_sensor_is_flown_as_truth_and_filter():
         true = sensor_model(gyro, 100.0, accel=None if gyro == accel else accel)
         assert sc.truth_text[0] == {"gyro": true.gyro.to_string(), "accel": true.accel.to_string()}
         assert sc.filters[imu_comparison.FILTER].kind == "truth" and sc.n_runs == 3
-        assert [(o.start, o.end) for o in sc.gnss.outages] == [(70.0, 130.0)]
+        assert [(o.start, o.end) for o in sc.gnss.outages] == [(100.0, 160.0)]
         assert sc.outputs["runs"]
 
 
@@ -30,10 +30,10 @@ def test_budget_source_groups_add_up(tmp_path):
     from torchins.budget import error_budget
     from torchins.budget_command import scenario_inputs
 
-    ov = imu_comparison.overrides("navchip", "navchip", 3, 120.0)
+    ov = imu_comparison.overrides("navchip", "navchip", 3, 200.0)
     kw, _ = scenario_inputs(imu_comparison.CONFIG, ov, imu_comparison.FILTER)
     budget = error_budget(**kw)
-    wins = imu_comparison.windows(120.0, converge=10.0)
+    wins = imu_comparison.windows(200.0, converge=10.0)
     shares = imu_comparison.grouped_shares(budget, wins, "position horizontal")
     assert list(shares) == list(wins)
     for w, groups in shares.items():

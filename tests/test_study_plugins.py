@@ -61,6 +61,10 @@ def unset(recording):
     return [Sum([WN()])] * 6
 
 
+def seeded(recording, seed, scale=1.0):
+    return [Sum([WN(sigma2=scale * (1 + seed % 7) * 1e-6)])] * 3 + [TRUE_ACCEL] * 3
+
+
 def no_decorrelation(recording):
     return [Sum([WN(sigma2=1e-6), AR1(phi=1 - 1e-13, sigma2=1e-12)])] * 3 + [TRUE_ACCEL] * 3
 '''
@@ -79,9 +83,10 @@ def plugins(tmp_path, monkeypatch):
     yield study_plugins_demo
 
 
-def study(tmp_path, methods, **outputs):
+def study(tmp_path, methods, repeats=1, **outputs):
     data = copy.deepcopy(TINY)
     data["calibration"]["methods"] = methods
+    data["calibration"]["repeats"] = repeats
     if outputs:
         data["outputs"] = outputs
     path = tmp_path / "study.yaml"
@@ -89,34 +94,38 @@ def study(tmp_path, methods, **outputs):
     return load_scenario(path)
 
 
-def test_plugins_run_on_the_recording_and_noise_of_the_built_in_methods(tmp_path, plugins):
+def test_plugins_run_on_the_recordings_and_noise_of_the_built_in_methods(tmp_path, plugins):
     same_as_gmwm = {"method": "torchins.calibration.plugins:calibrate_gmwm", "name": "GMWM-again",
                     "options": dict(GMWM_OPTIONS, seed=TINY["seed"])}
     sc = study(tmp_path, ["gmwm", {"method": "study_plugins_demo:truth", "name": "Oracle"}, same_as_gmwm],
-               reference="GMWM")
+               reference="GMWM", repeats=2)
     assert [sc.filters[f].kind for f in ("GMWM", "Oracle", "GMWM-again", "true")] == ["gmwm", "plugin", "plugin",
                                                                                    "truth"]
     assert sc.outputs["pairs"] == [["Oracle", "GMWM"], ["GMWM-again", "GMWM"], ["true", "GMWM"]]
     out = tmp_path / "out"
     summary = run_study(sc, out, progress=False)
-    assert summary.failed == {}
-    # the plug-in was given the calibration recording of the built-in methods, as (N, 6) samples
-    (seen,) = plugins.SEEN
-    np.testing.assert_array_equal(seen, pipeline.calibration_data(sc, 0).x.T)
+    assert summary.failed == {} and summary.ran == 7
+    # the plug-in was given each draw's calibration recording, that of the built-in methods, as (N, 6) samples
+    assert len(plugins.SEEN) == 2
+    for d, seen in enumerate(plugins.SEEN):
+        np.testing.assert_array_equal(seen, pipeline.calibration_data(sc, 0, d).x.T)
     data = load_study(out)
-    arrays = {f: data.arrays(data.cell(0, f, 0 if f != "true" else None)) for f in ("GMWM", "Oracle", "GMWM-again",
-                                                                                    "true")}
-    # the true model through the protocol is the `truth` filter, run by run (same Monte-Carlo noise) ...
-    for k in ("position_mean", "orientation_mean", "nees_mean", "win_position"):
-        np.testing.assert_array_equal(arrays["Oracle"][k], arrays["true"][k], err_msg=k)
-        # ... and the built-in GMWM through the protocol is the built-in GMWM cell
-        np.testing.assert_array_equal(arrays["GMWM-again"][k], arrays["GMWM"][k], err_msg=k)
-    meta = data.cells[data.cell(0, "Oracle", 0)]
-    assert meta["calibration"]["method"] == "study_plugins_demo:truth"
+    true = data.arrays(data.cell(0, "true", None))
+    for d in range(2):
+        arrays = {f: data.arrays(data.cell(0, f, d)) for f in ("GMWM", "Oracle", "GMWM-again")}
+        for k in ("position_mean", "orientation_mean", "nees_mean", "win_position"):
+            # the true model through the protocol is the `truth` filter, run by run (same Monte-Carlo noise) ...
+            np.testing.assert_array_equal(arrays["Oracle"][k], true[k], err_msg=k)
+            # ... and the built-in GMWM through the protocol is the built-in GMWM cell (its options give the
+            # seed of draw 0, the file's seed: the multi-starts are the same there)
+            if d == 0:
+                np.testing.assert_array_equal(arrays["GMWM-again"][k], arrays["GMWM"][k], err_msg=k)
+    meta = data.cells[data.cell(0, "Oracle", 1)]
+    assert meta["calibration"]["method"] == "study_plugins_demo:truth" and meta["calibration"]["draw"] == 1
     assert meta["calibration"]["diagnostics"] == {"note": "the true model"}
     text = report(out)
     assert "Oracle: calibrator study_plugins_demo:truth" in text
-    assert "Mean error of GMWM-again relative to GMWM" in text and "Mean error of Oracle relative to GMWM" in text
+    assert "GMWM-again / GMWM" in text and "Oracle / GMWM" in text
 
 
 FAILURES = {
@@ -157,11 +166,19 @@ def test_each_broken_plugin_fails_its_cell_only_and_a_rerun_retries_it(tmp_path,
     assert Store(out).meta("P0")["status"] == "ok" and not Store(out).temporaries()
 
 
-def test_mle_is_a_built_in_method_with_the_gmwm_structures(tmp_path):
+def test_mle_is_a_built_in_method_with_the_gmwm_structures(tmp_path, plugins):
     sc = study(tmp_path, ["gmwm", "mle", {"method": "mle", "name": "MLE-WN", "options": {"model": "WN"}}])
     assert sc.filters["MLE"].options == {"calibrator": "mle", "options": {"gyro": "WN + AR1", "accel": "WN"}}
     assert sc.filters["MLE-WN"].options == {"calibrator": "mle", "options": {"model": "WN"}}
     model, info, _ = pipeline.filter_model(sc, 0, "MLE", 0)
+    # a plug-in with a seed parameter gets the draw's seed too, unless its options give one
+    seeded = study(tmp_path, ["gmwm", {"method": "study_plugins_demo:seeded", "options": {"scale": 2.0}},
+                              {"method": "study_plugins_demo:seeded", "name": "fixed", "options": {"seed": 1}}],
+                   repeats=2)
+    for d in range(2):
+        _, info_d, _ = pipeline.filter_model(seeded, 0, "seeded", d)
+        assert info_d["options"] == {"scale": 2.0, "seed": seeded.calibration.seed_of(d)}
+        assert pipeline.filter_model(seeded, 0, "fixed", d)[1]["options"] == {"seed": 1}
     assert info["options"]["seed"] == TINY["seed"]  # the draw's seed, as GMWM's multi-start gets
     assert [t.name for t in model.gyro.axes[0]] == ["WN", "AR1"]
     # the accelerometer white noise (1e-4 per sample) from 20000 samples: relative sd sqrt(2 / 20000) = 1%

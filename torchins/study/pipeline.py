@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import inspect
 import math
 import platform
 import time
@@ -129,23 +130,34 @@ def fit_avlr(sc, data: CalibrationData, a: dict, seed: int):
     return model, info
 
 
-# calibrators of the plug-in protocol that take a `seed` keyword: a study gives them the draw's seed, as it
-# gives GMWM's multi-start, unless the options set one
+# built-in calibrators whose options forward a `seed` to their multi-start
 SEEDED_CALIBRATORS = ("gmwm", "mle")
+
+
+def _takes_seed(name: str, fn) -> bool:
+    """Whether the study gives calibrator `fn` the draw's seed: a built-in multi-start one, or one with a
+    `seed` parameter (as GMWM's multi-start gets the draw's seed, so that every draw is reproducible)."""
+    if name in SEEDED_CALIBRATORS:
+        return True
+    try:
+        return "seed" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):  # no signature to read (some builtins): no seed
+        return False
 
 
 def fit_plugin(sc, data: CalibrationData, p: dict, seed: int):
     """Fit of the calibrator `p["calibrator"]` (a registered name or "package.module:function", run through
-    `torchins.calibration.run_calibrator`) with keyword options `p["options"]` to the 6 channels -> (ImuModel,
-    info). Whatever goes wrong in it (import, exception, what it returns, a model the filter cannot take) is
-    one TorchinsError naming the calibrator, which fails this cell only."""
-    from ..calibration.plugins import Recording, run_calibrator
+    `torchins.calibration.run_calibrator`) with keyword options `p["options"]` (and `seed`, see `_takes_seed`)
+    to the 6 channels -> (ImuModel, info). Whatever goes wrong in it (import, exception, what it returns, a
+    model the filter cannot take) is one TorchinsError naming the calibrator, which fails this cell only."""
+    from ..calibration.plugins import Recording, resolve_calibrator, run_calibrator
     from ..plausibility import model_problem
 
     name = p["calibrator"]
     options = dict(p["options"])
-    if name in SEEDED_CALIBRATORS:
-        options.setdefault("seed", seed)
+    fn = resolve_calibrator(name)
+    if "seed" not in options and _takes_seed(name, fn):
+        options["seed"] = seed
     out = run_calibrator(name, Recording(data.x.T, float(sc.trajectory.freq)), options)
     model = out.imu_model
     for sensor in ("gyro", "accel"):

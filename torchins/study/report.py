@@ -30,6 +30,7 @@ import numpy as np
 from .. import divergence, navigation_errors
 from ..errors import TorchinsError
 from ..files import write_text
+from ..scenario.specs import CALIBRATED
 from .integrity import usable_cell
 from .store import Store
 from .uncertainty import WINDOWS as WINDOW_ORDER
@@ -712,7 +713,7 @@ def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
     filters = data.filters
     doc.h(2, "Figures")
     # wavelet variances of the true models (and fitted ones) on the gyro x channel
-    fitted_cells = [f for f in filters if st["filters"][f] in ("gmwm", "avlr")]
+    fitted_cells = [f for f in filters if st["filters"][f] in CALIBRATED]
     if fitted_cells:
         tau = data.arrays(data.cell(inst[0], fitted_cells[0]) or next(iter(data.cells)))["wv_tau"]
         truth = data.stack(fitted_cells[0], "wv_truth")[:, 0]
@@ -811,7 +812,7 @@ def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
                                     title=f"{st['name']}: error of {a} relative to {b}")
         doc.fig(figdir / "relative_error.png", f"Mean absolute position and orientation error of {a} relative to {b} "
                 "(100% = equal), orientation also per body axis, as in the paper's Fig. 13.")
-    fitted = [f for f in filters if st["filters"][f] in ("gmwm", "avlr")]
+    fitted = [f for f in filters if st["filters"][f] in CALIBRATED]
     if fitted:
         a0 = sums[fitted[0]]
         models = {f: sums[f]["wv_filter"] for f in fitted}
