@@ -30,6 +30,7 @@ import numpy as np
 from .. import divergence, navigation_errors
 from ..errors import TorchinsError
 from ..files import write_text
+from ..scenario.specs import CALIBRATED
 from .integrity import usable_cell
 from .store import Store
 from .uncertainty import WINDOWS as WINDOW_ORDER
@@ -340,13 +341,19 @@ def _conventions_text(st: dict) -> str:
             f"{ini.get('velocity', 0):g} m/s, {ini.get('attitude', 0):g} rad).")
 
 
-def _calibration_text(st: dict) -> str:
+def _calibration_text(st: dict, cells: dict) -> str:
+    """The calibrated filters and their methods; a calibrator of the plug-in protocol is named as its cells
+    recorded it (`cells`: cell -> metadata)."""
     cal = st.get("calibration") or {}
     parts = []
     for name, v in (cal.get("variants") or {}).items():
         if v.get("method") == "avlr":
             parts.append(f"{name}: AVLR, {v.get('rule')} white-noise rule"
                          + (", with a turn-on bias term" if v.get("turn_on_bias") else ""))
+        elif v.get("method") == "plugin":
+            used = next(((m.get("calibration") or {}).get("method") for m in cells.values()
+                         if m.get("filter") == name), None)
+            parts.append(f"{name}: calibrator {used or 'plug-in'}" + ("" if used else " (no finished cell)"))
         else:
             parts.append(f"{name}: {str(v.get('method')).upper()}")
     k = st.get("repeats", 1)
@@ -653,7 +660,7 @@ def report(out) -> str:
           f"{outs} s. Cells finished: {len(data.cells)} of {n_cells} planned"
           + (f", {len(data.failed)} failed" if data.failed else "") + f". Study digest {st['digest']}, "
           f"from {st['source']}.")
-    setup = " ".join(x for x in (_conventions_text(st), _calibration_text(st)) if x)
+    setup = " ".join(x for x in (_conventions_text(st), _calibration_text(st, data.cells)) if x)
     if setup:
         doc.p(setup)
     if not data.cells:
@@ -706,7 +713,7 @@ def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
     filters = data.filters
     doc.h(2, "Figures")
     # wavelet variances of the true models (and fitted ones) on the gyro x channel
-    fitted_cells = [f for f in filters if st["filters"][f] in ("gmwm", "avlr")]
+    fitted_cells = [f for f in filters if st["filters"][f] in CALIBRATED]
     if fitted_cells:
         tau = data.arrays(data.cell(inst[0], fitted_cells[0]) or next(iter(data.cells)))["wv_tau"]
         truth = data.stack(fitted_cells[0], "wv_truth")[:, 0]
@@ -805,7 +812,7 @@ def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
                                     title=f"{st['name']}: error of {a} relative to {b}")
         doc.fig(figdir / "relative_error.png", f"Mean absolute position and orientation error of {a} relative to {b} "
                 "(100% = equal), orientation also per body axis, as in the paper's Fig. 13.")
-    fitted = [f for f in filters if st["filters"][f] in ("gmwm", "avlr")]
+    fitted = [f for f in filters if st["filters"][f] in CALIBRATED]
     if fitted:
         a0 = sums[fitted[0]]
         models = {f: sums[f]["wv_filter"] for f in fitted}
