@@ -75,16 +75,23 @@ def test_noise_free_run_reproduces_the_trajectory(traj):
     assert r.times.tolist() == [float(t) for t in range(12)]
 
 
+def _same_to_rounding(a: torch.Tensor, b: torch.Tensor, msg: str) -> None:
+    """Equal to 1e-12 of the array's scale: the torch filter propagates the samples between two events at once
+    for small batches (`ErrorStateEKF.propagate_many`), summing in an order that depends on where a batch or
+    time chunk ends, so near-zero elements differ by rounding of the array's larger values."""
+    torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12 * float(b.abs().max()) + 1e-300, msg=msg)
+
+
 def test_results_do_not_depend_on_batching_or_chunking(backend):
     traj = figure_eight(duration=4.5, freq=100.0, altitude_amplitude=3.0)
     ref = run(traj, n_runs=9, chunk_size=500, backend=backend)
     for chunk_size, time_chunk in ((1, 1000), (7, 333), (4, 97)):
         r = run(traj, n_runs=9, chunk_size=chunk_size, time_chunk=time_chunk, backend=backend)
         for k in ARRAYS:
-            torch.testing.assert_close(getattr(r, k), getattr(ref, k), rtol=1e-12, atol=1e-14, msg=k)
+            _same_to_rounding(getattr(r, k), getattr(ref, k), k)
     tail = run(traj, n_runs=3, first_run=6, backend=backend)
     for k in ARRAYS:
-        torch.testing.assert_close(getattr(tail, k), getattr(ref, k)[6:], rtol=1e-12, atol=1e-14, msg=k)
+        _same_to_rounding(getattr(tail, k), getattr(ref, k)[6:], k)
     assert tail.run_ids.tolist() == [6, 7, 8]
 
 

@@ -69,23 +69,35 @@ class TorchFilter:
             # measured IMU samples (T, B, 6), time first so that each step reads one contiguous block
             imu = self.problem.imu[chunk.t0 : chunk.t0 + chunk.T, None]
             meas = (torch.cat([gn, an], 2).transpose(0, 1) + imu).contiguous()
-        for i in range(-1, chunk.T):
-            k = chunk.t0 + i + 1
-            if i >= 0:
-                state = self.step(state, meas[i, :, :3], meas[i, :, 3:], k)
-            if k < chunk.k_lo:
-                continue
+        # the samples between two events (a fix or an output) propagate in one call
+        t0, done = chunk.t0, 0
+        for k in sorted(k for k in set(due) | set(outs) if chunk.k_lo <= k <= t0 + chunk.T):
+            if k > t0 + done:
+                state = self.steps(state, meas[done : k - t0], t0 + done)
+                done = k - t0
             for mi, jj in due.get(k, ()):
                 f = chunk.fixes[mi]
                 state = self.update(state, mi, f.truth[jj] + f.noise[:, jj], k, observers, f.first + jj)
             if k in outs:
                 for ob in observers:
                     ob.output(self, state, k, outs[k])
+        if done < chunk.T:
+            state = self.steps(state, meas[done:], t0 + done)
         return state
 
     # --- the steps ------------------------------------------------------------------------------------
     def step(self, state, gyro: torch.Tensor, accel: torch.Tensor, k: int):
         return self.propagate(state, gyro, accel)
+
+    def steps(self, state, meas: torch.Tensor, k0: int):
+        """Measured IMU samples meas (T, B, 6) = samples k0 .. k0 + T - 1, taking epoch k0 to k0 + T: in one
+        `ErrorStateEKF.propagate_many` (batched over time where that pays), or sample by sample through a
+        custom propagation (e.g. a compiled one)."""
+        if self.propagate == self.ekf.propagate:
+            return self.ekf.propagate_many(state, meas[:, :, :3], meas[:, :, 3:])
+        for i in range(meas.shape[0]):
+            state = self.step(state, meas[i, :, :3], meas[i, :, 3:], k0 + i + 1)
+        return state
 
     def prediction(self, i: int, st: FilterState) -> tuple:
         """Measurement i's prediction h (B, m) at the nominal states of `st` and H: (m, n) when constant, else
@@ -143,6 +155,11 @@ class SharedGainFilter(TorchFilter):
         imu = self.problem.imu[k - 1 : k]
         ref = self.ekf.propagate(state.ref, imu[:, :3], imu[:, 3:])
         return SharedState(self.ekf.propagate_nominal(state.st, gyro, accel), ref)
+
+    def steps(self, state, meas: torch.Tensor, k0: int):
+        imu = self.problem.imu[k0 : k0 + meas.shape[0], None]  # (T, 1, 6) noise-free samples of the reference
+        ref = self.ekf.propagate_many(state.ref, imu[:, :, :3], imu[:, :, 3:])
+        return SharedState(self.ekf.propagate_nominal_many(state.st, meas[:, :, :3], meas[:, :, 3:]), ref)
 
     def update(self, state, i: int, y, k: int, observers=(), j: int | None = None):
         m = self.problem.aiding[i]
