@@ -11,8 +11,8 @@ from __future__ import annotations
 import time
 
 import torch
-
 from tuning_common import OUT, evaluate, save
+
 from torchins.aiding import GNSS
 from torchins.calibration import allan_variance, avlr_auto, gmwm, wavelet_variance
 from torchins.data import load_static, load_trajectory

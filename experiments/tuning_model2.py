@@ -13,8 +13,8 @@ import sys
 import time
 
 import torch
-
 from tuning_common import OUT, evaluate, save
+
 from torchins.aiding import GNSS
 from torchins.calibration import allan_variance, avlr_auto, gmwm, wavelet_variance
 from torchins.data import load_trajectory

@@ -5,11 +5,11 @@ import sys
 
 import pytest
 import torch
-
 from test_calibration_gmwm import simulate
+
 from torchins.calibration import gmwm, rank_models, select_model, submodels, wavelet_variance, wic
-from torchins.errors import TorchinsError
 from torchins.calibration.gmwm import Structure
+from torchins.errors import TorchinsError
 from torchins.processes import Sum, parse_model
 
 S = sys.modules["torchins.calibration.selection"]

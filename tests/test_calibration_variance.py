@@ -118,7 +118,6 @@ def predicted_coverage(cov: np.ndarray, tau: int, alpha: float = 0.05) -> tuple[
     lam = np.linalg.eigvalsh(G @ G.T) / M  # nu_hat = z^T (G^T G / M) z, z standard normal
     nu = lam.sum()
     eta = max(M / tau, 1.0)
-    lo_q, hi_q = nu * eta / chi2.ppf(1 - alpha / 2, eta), nu * eta / chi2.ppf(alpha / 2, eta)
     # nu in [eta nu_hat / q_hi, eta nu_hat / q_lo]  <=>  nu_hat in [nu q_lo / eta, nu q_hi / eta]
     return imhof_cdf(lam, nu * chi2.ppf(1 - alpha / 2, eta) / eta) - imhof_cdf(lam, nu * chi2.ppf(alpha / 2, eta) / eta), nu
 

@@ -28,7 +28,7 @@ def test_peak_memory_of_a_600_s_run_of_1024_replicates_is_under_2_gb():
 def test_paper_verdicts_follow_their_rules():
     """The verdict rules of the paper studies' results (fixed before the runs): a claimed size agrees within a
     third of its excess when significant in every draw; similarity within [90, 110]%; signs in every draw."""
-    from paper_common import similar_verdict, sign_verdict, size_verdict
+    from paper_common import sign_verdict, similar_verdict, size_verdict
 
     from torchins.study.uncertainty import Estimate
 

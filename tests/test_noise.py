@@ -114,6 +114,7 @@ def test_from_npz(tmp_path):
 
 def test_damaged_npz_reads_as_in_load_static(tmp_path):
     from test_data import _damaged
+
     from torchins.data import load_static
 
     for fault, path in _damaged(tmp_path).items():

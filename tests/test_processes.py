@@ -147,7 +147,7 @@ def test_gradients_flow_through_tensor_parameters(phi):
     assert torch.autograd.gradcheck(lambda p, s: AR1(p, s).haar_wv(tau), (ph, s2))
     for cls in (WN, QN, RW, DR):
         v = torch.tensor(0.3, requires_grad=True)
-        assert torch.autograd.gradcheck(lambda x: cls(x).haar_wv(tau), (v,))
+        assert torch.autograd.gradcheck(lambda x, cls=cls: cls(x).haar_wv(tau), (v,))
 
 
 def test_branches_of_ar1_formula_meet_at_one_half():

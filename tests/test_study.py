@@ -15,8 +15,7 @@ from scipy.stats import chi2
 from torchins.calibration import wavelet_variance
 from torchins.errors import TorchinsError
 from torchins.scenario import load_scenario
-from torchins.study import FuturesExecutor, Store, load_study, raise_failures, report, run_study
-from torchins.study import pipeline
+from torchins.study import FuturesExecutor, Store, load_study, pipeline, raise_failures, report, run_study
 
 SWEEP = {
     "name": "tiny",

@@ -2,8 +2,8 @@
 documents, gives the serial results. Skipped where `distributed` is not installed (pip install torchins[dask])."""
 import numpy as np
 import pytest
-
 from test_study import SWEEP as BASE
+
 from torchins.scenario import load_scenario
 from torchins.study import FuturesExecutor, load_study, run_study
 

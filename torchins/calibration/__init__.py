@@ -9,11 +9,9 @@ from .avlr import AVLRResult, avlr, avlr_auto, turn_on_bias
 from .gmwm import BootstrapResult, GMWMResult, gmwm, gmwm_bootstrap, objective_at
 from .likelihood import log_likelihood
 from .mle import MLEResult, fit_mle
-from .plugins import (CalibrationOutput, Recording, calibrators, register_calibrator, resolve_calibrator,
-                      run_calibrator)
+from .plugins import CalibrationOutput, Recording, calibrators, register_calibrator, resolve_calibrator, run_calibrator
 from .selection import ModelRanking, rank_models, select_model, submodels, wic
-from .variance import (AllanVariance, WaveletVariance, allan_variance, load_av_json, load_wv_json,
-                       wavelet_variance)
+from .variance import AllanVariance, WaveletVariance, allan_variance, load_av_json, load_wv_json, wavelet_variance
 
 __all__ = ["AVLRResult", "AllanVariance", "BootstrapResult", "CalibrationOutput", "GMWMResult", "MLEResult",
            "ModelRanking", "Recording", "WaveletVariance", "allan_variance", "avlr", "avlr_auto", "calibrate_command",

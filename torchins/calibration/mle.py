@@ -17,8 +17,8 @@ Search (as `gmwm`, whose local minima the likelihood shares: sums of AR1 are wea
 
 Standard errors come from the observed information: the exact Hessian of the negative log-likelihood at the
 optimum with respect to theta (mean and drift profiled out, which gives the same block of the inverse as the
-full information) is inverted over the parameters not at a numerical bound (`cov_theta`) and mapped to the natural per-sample parameters by the delta
-method (`stderr`); the drift omega and the mean take their GLS standard errors at the optimum.
+full information) is inverted over the parameters not at a numerical bound (`cov_theta`) and mapped to the
+natural per-sample parameters by the delta method (`stderr`); the drift omega and the mean take their GLS standard errors at the optimum.
 """
 from __future__ import annotations
 
