@@ -50,8 +50,8 @@ from .aiding import as_gnss, integer_ratio
 from .conventions import initial_sensor_covariance
 from .ekf import initial_covariance
 from .errors import TorchinsError, bad_input
-from .montecarlo import intra_op_threads
 from .statespace import CHANNELS, StateSpace, as_imu_model, build_state_space
+from .threads import intra_op
 
 __all__ = ["QUANTITIES", "Budget", "Shares", "error_budget", "outage_windows"]
 
@@ -253,7 +253,7 @@ def error_budget(trajectory, *, truth, filter_model, gnss, p0=None, gravity=None
     segments_per_chunk bounds memory only. Returns a `Budget` (float64, CPU). Runs on one intra-op thread: its
     operations are small, and several threads only synchronise.
     """
-    with intra_op_threads(1):
+    with intra_op():
         return _error_budget(trajectory, truth, filter_model, gnss, p0, gravity, output_rate, sensor_p0, truth_start,
                              segments_per_chunk)
 

@@ -19,8 +19,10 @@ from scipy.stats import chi2
 
 from .errors import TorchinsError, bad_input
 from .results import MonteCarloResult
+from .threads import library_call
 
 
+@library_call  # batched 6x6 Cholesky solves: tiny matrices, one thread
 def nees(result: MonteCarloResult) -> torch.Tensor:
     """NEES (N, E) of each run at each output epoch (Cholesky solves; differentiable).
 

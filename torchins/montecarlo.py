@@ -10,7 +10,6 @@ noise values are ever in memory.
 from __future__ import annotations
 
 import concurrent.futures
-import contextlib
 import os
 import platform
 import sys
@@ -34,6 +33,7 @@ from .problem import build_problem
 from .results import MonteCarloResult
 from .rng import check_seed
 from .statespace import StateSpace, as_imu_model, build_state_space
+from .threads import intra_op, policy
 
 __all__ = ["BACKENDS", "INITIAL_ERROR_TAG", "Progress", "RunOptions", "as_noise_source", "initial_errors",
            "intra_op_threads", "monte_carlo", "perturbed_start"]
@@ -232,15 +232,9 @@ def _use_native(backend: str, ss: StateSpace, problem) -> bool:
     return False
 
 
-@contextlib.contextmanager
-def intra_op_threads(n: int):
-    """Run the block with `n` intra-op CPU threads (torch.set_num_threads), restoring the setting after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(_count("threads", n, 1))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
+def intra_op_threads(n: int) -> intra_op:
+    """Run the block with `n` intra-op CPU threads, restoring the setting after (`torchins.threads.intra_op`)."""
+    return intra_op(_count("threads", n, 1), "monte_carlo")
 
 
 def _run_all(problem, filt, source, seed: int, ids_all: list, opt: RunOptions, workers, bar: "Progress") -> list:
@@ -249,7 +243,7 @@ def _run_all(problem, filt, source, seed: int, ids_all: list, opt: RunOptions, w
     cpu = problem.device.type == "cpu"
     if workers is None:
         workers = (os.cpu_count() or 1) if cpu else 1
-    threads = (1 if cpu else torch.get_num_threads()) if opt.threads is None else opt.threads
+    threads = policy(opt.threads, "monte_carlo")
     n = len(ids_all)
     size = min(opt.chunk_size, -(-n // workers))
     batches = [ids_all[i : i + size] for i in range(0, n, size)]
@@ -257,6 +251,10 @@ def _run_all(problem, filt, source, seed: int, ids_all: list, opt: RunOptions, w
     lock = threading.Lock()
 
     def one(j):
+        with intra_op(threads):  # each worker thread sets its own count (torch keeps one per thread)
+            return batch(j)
+
+    def batch(j):
         ids = batches[j]
 
         def report(frac):
@@ -283,7 +281,7 @@ def _run_all(problem, filt, source, seed: int, ids_all: list, opt: RunOptions, w
                        check=check, report=report)
         return None if native else rec.result()
 
-    with intra_op_threads(threads):
+    with intra_op(threads):
         if workers == 1 or len(batches) == 1:
             return [one(j) for j in range(len(batches))]
         with concurrent.futures.ThreadPoolExecutor(max_workers=min(workers, len(batches))) as pool:

@@ -45,6 +45,7 @@ from scipy.stats import binom, norm
 
 from . import so3
 from .errors import TorchinsError, bad_input
+from .threads import library_call
 
 __all__ = ["QUANTITIES", "STATISTICS", "COLUMNS", "components", "rms_interval", "mean_interval",
            "percentile_interval", "epoch_statistics", "window_statistics", "summary_rows", "write_csv",
@@ -81,6 +82,7 @@ def _np(x) -> np.ndarray:
     return (x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)).astype(np.float64)
 
 
+@library_call
 def components(result, attitude=None) -> dict:
     """{quantity: (N, E) float64 array} of a `MonteCarloResult` (module docstring; m, m/s, rad).
 
@@ -283,6 +285,7 @@ def write_csv(rows: Sequence[Mapping], path=None) -> str:
 
 
 # ------------------------------------------------------------------------------------------ studies
+@library_call
 def study_arrays(result, masks: Mapping[str, np.ndarray], attitude=None, diverged=None) -> dict:
     """Arrays for a study cell's store (plain numpy; Q quantities, W windows in the order of `masks`, N runs,
     E epochs), from which `rows_from_study_arrays` and the report's figures come:

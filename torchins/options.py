@@ -38,8 +38,8 @@ class RunOptions:
     workers: batches stepped concurrently (threads) on the CPU; None: one per CPU core. Runs are split into at
         least that many batches (at most chunk_size each). Workers never wait for each other, unlike intra-op
         threads, whose per-operation synchronisation is costly on these tiny per-replicate matrices.
-    threads: intra-op threads per worker; None: 1 on the CPU (torch's setting on other devices). The global
-        torch setting is restored on return.
+    threads: intra-op threads per worker; None: `torchins.threads.policy()` (1, unless an enclosing
+        `torchins.threads.intra_op` block asks for more). The caller's setting is restored on return.
     backend: "torch" (batched torch filter: any device and dtype, differentiable), "native" (the compiled CPU
         filter of `torchins.native`, float64; an error where it cannot run) or "auto" (native where it can run,
         else torch). Both give the same results up to rounding (about 1e-12 relative).

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 
 from .errors import TorchinsError
+from .threads import library_call
 
 # Below this angle (rad) the series branches are used; their truncation error is below 1e-20 there.
 _SMALL = 1e-4
@@ -46,6 +47,7 @@ def exp(w: torch.Tensor) -> torch.Tensor:
     return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
+@library_call  # many tiny element-wise operations: one thread, no barriers
 def log(R: torch.Tensor) -> torch.Tensor:
     """Rotation vector `(..., 3)` in rad with norm in [0, pi] such that `exp(log(R)) = R`.
 

@@ -31,6 +31,7 @@ import torch
 
 from ..errors import TorchinsError, bad_input
 from ..processes import PROCESS_TYPES, SensorModel, Sum, as_sum
+from ..threads import intra_op
 from .structure import Structure, _unconstrained
 from .variance import WaveletVariance, wavelet_variance
 
@@ -319,19 +320,6 @@ def _drift_signs(x, B: int, needed: bool) -> list[float]:
     return [1.0 if float(s) >= 0 else -1.0 for s in slope]
 
 
-class _single_thread:
-    """Run a block with one intra-op thread: the fit works on tensors of a few thousand elements, where
-    thread hand-offs cost more than they save (and, on a busy machine, ten times the arithmetic)."""
-
-    def __enter__(self):
-        self.n = torch.get_num_threads()
-        torch.set_num_threads(1)
-
-    def __exit__(self, *exc):
-        torch.set_num_threads(self.n)
-        return False
-
-
 def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish: int = 6, seed: int = 0,
          optimizer: str = "lbfgs", max_iter: int = 100, robust: bool = False, max_scale: int | None = None,
          start=None) -> GMWMResult:
@@ -359,7 +347,7 @@ def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish:
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise bad_input(_WHERE, name, v, f"an integer >= {lo}")
     wv, x = _as_wv(x_or_wv, freq, robust, max_scale)
-    with _single_thread():
+    with intra_op():  # tensors of a few thousand elements: thread hand-offs cost more than they save
         return _fit(wv, x, model, weights, n_starts, n_polish, seed, optimizer, max_iter, start)
 
 

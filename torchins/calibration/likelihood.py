@@ -37,7 +37,7 @@ import torch
 from ..errors import bad_input
 from ..processes import AR1, DR, QN, RW, WN, Sum, as_sum
 from ..statespace import ImuModel, build_state_space
-from .gmwm import _single_thread
+from ..threads import intra_op
 
 NOISE = {"WN": WN, "QN": QN, "RW": RW, "AR1": AR1}
 _BLOCK = 64  # block length of the Toeplitz products (flops per sample grow with it, the number of levels falls)
@@ -282,7 +282,7 @@ def log_likelihood(x, model, mean: float = 0.0) -> torch.Tensor:
     flat = y.reshape(-1, T) - float(mean)
     if dr is not None:
         flat = flat - float(dr.omega) * torch.arange(1, T + 1, dtype=torch.float64)
-    with _single_thread():
+    with intra_op():
         mats = matrices([noise] * flat.shape[0])
         logdet, q = gaussian_terms(mats, flat.unsqueeze(1))
     out = -0.5 * (T * math.log(2 * math.pi) + logdet + q[:, 0, 0])

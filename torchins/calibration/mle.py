@@ -29,12 +29,12 @@ import torch
 
 from ..errors import bad_input
 from ..processes import AR1, DR, Sum
+from ..threads import intra_op
 from .gmwm import (
     Structure,
     _diverse,
     _natural,
     _parse_models,
-    _single_thread,
     _starts,
     gmwm,
     objective,
@@ -365,7 +365,7 @@ def fit_mle(series, model, freq=None, mean: bool = True, n_starts: int = 100, n_
     models = _parse_models(model, flat.shape[0])
     for m in models:
         check_structure(m, _WHERE)
-    with _single_thread():
+    with intra_op():
         if gmwm_result is None:
             gmwm_result = gmwm(flat, models, freq=freq, n_starts=n_starts, seed=seed)
         elif len(gmwm_result.models) != flat.shape[0]:

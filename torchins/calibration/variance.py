@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from ..errors import TorchinsError, bad_input
+from ..threads import intra_op, policy
 
 _WHERE_WV = "wavelet_variance"
 _WHERE_AV = "allan_variance"
@@ -98,14 +99,21 @@ def _check_alpha(alpha, where: str) -> float:
 _CHUNK = 1 << 22
 
 
-def _haar_reduce(x: torch.Tensor, halves: Sequence[int], reduce: Callable) -> torch.Tensor:
+def _haar_reduce(x: torch.Tensor, halves: Sequence[int], reduce: Callable, threads: int) -> torch.Tensor:
     """Apply `reduce(h, D) -> (rows,)` to the differences of adjacent block sums for each half-width h.
 
     `x (..., T)`; `D[r, t] = B_h[r, t + h] - B_h[r, t]`, shape `(rows, T - 2h + 1)`, where `B_h[r, t]` is the sum
     of the h samples of row r starting at t; `halves` increasing. Powers of two use the pyramid
     ``B_2h[t] = B_h[t] + B_h[t + h]``, other sizes a cumulative sum. Returns `(..., len(halves))`.
     The series are de-meaned first: constants cancel in D, and small values keep the block sums exact.
+    Runs on `threads` intra-op threads: each operation is one pass over memory, and more threads mostly wait
+    for each other at the barriers (on a busy machine, for the slowest core).
     """
+    with intra_op(threads):
+        return _haar_blocks(x, halves, reduce)
+
+
+def _haar_blocks(x: torch.Tensor, halves: Sequence[int], reduce: Callable) -> torch.Tensor:
     T = x.shape[-1]
     flat = x.reshape(-1, T)
     out = torch.empty(flat.shape[0], len(halves), dtype=torch.float64)
@@ -324,7 +332,7 @@ class AllanVariance(_Batched):
 # ------------------------------------------------------------------------------------------ estimators
 
 def wavelet_variance(x, freq, robust: bool = False, eff: float = 0.6, alpha: float = 0.05,
-                     max_scale: int | None = None) -> WaveletVariance:
+                     max_scale: int | None = None, threads: int | None = None) -> WaveletVariance:
     """Haar MODWT wavelet variance of series `x (..., T)` sampled at `freq` Hz (see the module docstring).
 
     Args:
@@ -337,12 +345,14 @@ def wavelet_variance(x, freq, robust: bool = False, eff: float = 0.6, alpha: flo
         eff: efficiency of the robust estimator, 0.6 as in wv.
         alpha: 1 - confidence level of the intervals.
         max_scale: largest scale to keep, in samples (default ``2^(floor(log2 T) - 1)``).
+        threads: intra-op CPU threads (None: `torchins.threads.policy()`, 1 unless a block asks for more).
     Returns:
         `WaveletVariance`.
     """
     x = as_series(x, _WHERE_WV)
     freq = check_freq(freq, _WHERE_WV)
     alpha = _check_alpha(alpha, _WHERE_WV)
+    threads = policy(threads, _WHERE_WV)
     T = x.shape[-1]
     J = int(math.floor(math.log2(T))) - 1
     if max_scale is not None:
@@ -355,9 +365,9 @@ def wavelet_variance(x, freq, robust: bool = False, eff: float = 0.6, alpha: flo
     M = T - tau + 1
     halves = [int(t) // 2 for t in tau]
     if robust:
-        nu = _haar_reduce(x, halves, lambda h, D: robust_scale(D, eff)) / torch.as_tensor(tau, dtype=torch.float64) ** 2
+        nu = _haar_reduce(x, halves, lambda h, D: robust_scale(D, eff), threads) / torch.as_tensor(tau, dtype=torch.float64) ** 2
     else:
-        nu = _haar_reduce(x, halves, _sum_squares) / torch.as_tensor(M * tau.astype(np.float64) ** 2)
+        nu = _haar_reduce(x, halves, _sum_squares, threads) / torch.as_tensor(M * tau.astype(np.float64) ** 2)
     dof = np.maximum(M / tau, 1.0) * (float(eff) if robust else 1.0)
     lo, hi = _chi2_interval(nu, dof, alpha)
     return WaveletVariance(tau=torch.as_tensor(tau, dtype=torch.int64), scales=torch.as_tensor(tau / freq),
@@ -366,7 +376,7 @@ def wavelet_variance(x, freq, robust: bool = False, eff: float = 0.6, alpha: flo
                            alpha=alpha)
 
 
-def allan_variance(x, freq, taus=None, alpha: float = 0.05) -> AllanVariance:
+def allan_variance(x, freq, taus=None, alpha: float = 0.05, threads: int | None = None) -> AllanVariance:
     """Maximal-overlap Allan variance of series `x (..., T)` sampled at `freq` Hz.
 
     Args:
@@ -375,12 +385,14 @@ def allan_variance(x, freq, taus=None, alpha: float = 0.05) -> AllanVariance:
         taus: cluster durations in seconds, each an integer number m >= 1 of samples with 2m <= T; by default
             the octaves m = 2, 4, ..., 2^J, J = floor(log2 T) - 1 (as avar).
         alpha: 1 - confidence level of the chi-square intervals (see `AllanVariance`).
+        threads: intra-op CPU threads, as in `wavelet_variance`.
     Returns:
         `AllanVariance`.
     """
     x = as_series(x, _WHERE_AV)
     freq = check_freq(freq, _WHERE_AV)
     alpha = _check_alpha(alpha, _WHERE_AV)
+    threads = policy(threads, _WHERE_AV)
     T = x.shape[-1]
     if taus is None:
         m = 2 ** np.arange(1, int(math.floor(math.log2(T))))
@@ -398,7 +410,7 @@ def allan_variance(x, freq, taus=None, alpha: float = 0.05) -> AllanVariance:
             raise bad_input(_WHERE_AV, "taus", float(tt[i]), f"at most {T // 2 / freq:g} s (2m <= T = {T} samples)")
         m = np.unique(m)
     n_pairs = T - 2 * m + 1
-    av = _haar_reduce(x, [int(v) for v in m], _sum_squares) / torch.as_tensor(2.0 * n_pairs * m.astype(np.float64) ** 2)
+    av = _haar_reduce(x, [int(v) for v in m], _sum_squares, threads) / torch.as_tensor(2.0 * n_pairs * m.astype(np.float64) ** 2)
     dof = np.maximum(n_pairs / (2 * m), 1.0)
     lo, hi = _chi2_interval(av, dof, alpha)
     rel = 1 / np.sqrt(2 * np.maximum(T / m - 1, 1e-300))

@@ -25,6 +25,7 @@ import torch
 
 from ..errors import TorchinsError, bad_input
 from ..rng import NormalStream, check_seed, native_library
+from ..threads import current
 from .base import SAMPLER_PRIMITIVES
 from .sum import Sum
 
@@ -127,7 +128,7 @@ _NUMPY_OPS, _TORCH_OPS = _Ops(True), _Ops(False)
 def _ops_for(device: torch.device) -> _Ops:
     # single-threaded torch is a little faster than numpy on these strided ops; with several intra-op threads
     # it is much slower as soon as other processes compete for the cores
-    return _NUMPY_OPS if device.type == "cpu" and torch.get_num_threads() > 1 else _TORCH_OPS
+    return _NUMPY_OPS if device.type == "cpu" and current() > 1 else _TORCH_OPS
 
 
 def _ar_scan(z, R: int, p1, psub, xi, scale):
@@ -380,7 +381,7 @@ class ProcessStream:
         keys = self._innov.block_keys(ids, t0, nS) if self._innov is not None else np.zeros((len(ids), 1), np.uint64)
         parts = [np.ascontiguousarray(a[rows].numpy()) for a in (self._xi, self._qn_prev, self._rc)]
         # (the kernels' pointer() checks that every array, the output buffer included, is C-contiguous)
-        self._native.add(keys, t0, nS, *parts, out.numpy(), threads=torch.get_num_threads())
+        self._native.add(keys, t0, nS, *parts, out.numpy(), threads=current())
         self._xi[rows] = torch.from_numpy(parts[0])
         self._qn_prev[rows] = torch.from_numpy(parts[1])
 

@@ -19,7 +19,9 @@ Scaling out with Dask distributed uses the same adapter; torchins does not depen
                                                                        # or Client(dask_jobqueue.SLURMCluster(...))
     run_study(scenario, "out/study", executor=FuturesExecutor(client, as_completed))
 
-Give each worker one thread (cells are already batched over replicates) and, on GPUs, one GPU per worker.
+Give each worker one thread (cells are already batched over replicates; with Dask also
+``client.run(torchins.threads.worker_init)``, one intra-op thread per worker process) and, on GPUs, one GPU per
+worker.
 A killed worker loses only its running cell; rerunning the study skips every finished cell.
 """
 from __future__ import annotations
@@ -28,6 +30,8 @@ import os
 import threading
 import time
 from typing import Callable, Iterable, Iterator
+
+from ..threads import worker_init
 
 
 def exit_with_parent(parent_pid: int, period_s: float = 1.0) -> None:
@@ -42,14 +46,22 @@ def exit_with_parent(parent_pid: int, period_s: float = 1.0) -> None:
     threading.Thread(target=watch, name="torchins-exit-with-parent", daemon=True).start()
 
 
+def pool_worker_init(parent_pid: int) -> None:
+    """Initializer of `process_pool`'s workers: one intra-op thread each (`torchins.threads.worker_init`: the
+    workers are the parallelism) and `exit_with_parent`."""
+    worker_init()
+    exit_with_parent(parent_pid)
+
+
 def process_pool(workers: int):
-    """A spawn-based process pool of `workers` whose workers exit with this process (see `exit_with_parent`).
-    spawn, not fork: forking a process whose torch thread pool is running can deadlock the child."""
+    """A spawn-based process pool of `workers` whose workers run one intra-op thread each and exit with this
+    process (see `pool_worker_init`). spawn, not fork: forking a process whose torch thread pool is running can
+    deadlock the child."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=exit_with_parent, initargs=(os.getpid(),))
+                               initializer=pool_worker_init, initargs=(os.getpid(),))
 
 
 class SerialExecutor:

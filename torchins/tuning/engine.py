@@ -29,10 +29,11 @@ from ..ekf import ErrorStateEKF, FilterState
 from ..errors import bad_input
 from ..filters import TorchFilter
 from ..loop import initial_errors, make_chunk, perturbed_start
-from ..montecarlo import as_noise_source, intra_op_threads
+from ..montecarlo import as_noise_source
 from ..problem import Problem, build_problem
 from ..rng import check_seed
 from ..statespace import StateSpace, as_imu_model, build_state_space
+from ..threads import current, intra_op
 from .losses import LossObserver, as_losses, objective_value
 
 THREADED_BATCH = 128
@@ -119,8 +120,8 @@ def run_losses(problem: TuningProblem, model, ids, seed: int, losses=("nll",), b
     """
     n = len(ids) if hasattr(ids, "__len__") else None
     if threads is None:
-        threads = torch.get_num_threads() if (n or 0) >= THREADED_BATCH or problem.problem.device.type != "cpu" else 1
-    with intra_op_threads(threads):
+        threads = current() if (n or 0) >= THREADED_BATCH or problem.problem.device.type != "cpu" else None
+    with intra_op(threads, "run_losses"):
         return _run_losses(problem, model, ids, seed, losses, backward, start, window, checkpoint, collect)
 
 
