@@ -27,6 +27,7 @@ from ..divergence import summarise_kept
 from ..errors import TorchinsError
 from ..navigation_errors import reference_attitude, study_arrays
 from ..scenario import ScenarioCache, build_scenario, run_monte_carlo
+from ..threads import intra_op
 from .store import Store
 from .uncertainty import window_masks
 
@@ -351,8 +352,9 @@ class CellRunner:
         t0 = time.perf_counter()
         try:
             sc = self.scenario(task)
-            arrays, meta, res = run_cell(sc, task.instance, task.filter, progress, task.draw,
-                                         calibration=self.calibration)
+            with intra_op():  # a cell's own work is small tensors: one intra-op thread per cell worker
+                arrays, meta, res = run_cell(sc, task.instance, task.filter, progress, task.draw,
+                                             calibration=self.calibration)
             store.write_cell(task.cell, arrays, meta, result=res if sc.outputs["runs"] else None)
             return meta
         except (TorchinsError, RuntimeError, ValueError, FloatingPointError, torch.linalg.LinAlgError) as e:
