@@ -4,13 +4,18 @@ Run with `python -m pytest tests/test_bench_native.py --benchmark-enable`; each 
 per second in `extra_info`. Without --benchmark-enable every case runs once, short, as a plain test that the
 two kernels agree. The table of the comparison: experiments/bench_native_kernels.py.
 """
+import pathlib
+import sys
+
 import numpy as np
 import pytest
 
 from torchins.native import unavailable
-from torchins.native.kernel_bench import case, runner
 
 pytest.importorskip("numba")
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
+from kernel_bench import case, runner  # noqa: E402
+
 pytestmark = pytest.mark.skipif(unavailable() is not None, reason=f"C kernels unavailable: {unavailable()}")
 
 

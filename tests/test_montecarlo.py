@@ -245,7 +245,9 @@ def test_a_step_that_reuses_its_output_buffers_gives_the_same_results(monkeypatc
     # 10 Hz outputs, 2 Hz fixes, an outage; one worker as `compile` takes, so that both runs step the same
     # batch (batched kernels may round differently by batch size on some CPUs)
     kw = dict(n_runs=3, backend="torch", output_rate=10.0, workers=1)
-    eager = run(traj, **kw)
+    # the eager filter stepped sample by sample, as a compiled step is (not batched over time)
+    monkeypatch.setattr(mc, "_compiled_step", lambda ekf, device: lambda st, gyro, accel: ekf.propagate(st, gyro, accel))
+    eager = run(traj, compile=True, **kw)
     monkeypatch.setattr(mc, "_compiled_step", buffered_step)
     reused = run(traj, compile=True, **kw)
     for k in ARRAYS:

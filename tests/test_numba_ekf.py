@@ -1,5 +1,7 @@
-"""The numba port of the compiled filter (torchins.native.numba_ekf) against the C kernel, on the same inputs."""
+"""The numba port of the compiled filter (experiments/numba_ekf.py: numba evaluated as the fast path, kept with its
+benchmark) against the C kernel, on the same inputs."""
 import os
+import pathlib
 import stat
 import subprocess
 import sys
@@ -9,6 +11,9 @@ import pytest
 import torch
 
 pytest.importorskip("numba")
+
+EXPERIMENTS = pathlib.Path(__file__).resolve().parent.parent / "experiments"
+sys.path.insert(0, str(EXPERIMENTS))
 
 from torchins import so3  # noqa: E402
 from torchins.ekf import ErrorStateEKF  # noqa: E402
@@ -69,7 +74,7 @@ def run_split(runner, nf, start, a, bounds):
 
 @pytest.mark.skipif(unavailable() is not None, reason=f"C kernels unavailable: {unavailable()}")
 def test_numba_kernel_equals_c_kernel():
-    from torchins.native import numba_ekf
+    import numba_ekf
 
     nf, start, a = problem()
     c_out, c_state = run_split(nf.run, nf, start, a, [0, 400])
@@ -83,7 +88,7 @@ def test_numba_kernel_equals_c_kernel():
 def test_numba_cache_folder_is_private(tmp_path):
     """numba's cache is made 0700 inside TORCHINS_CACHE; a planted folder others may write is refused."""
     env = dict(os.environ, TORCHINS_CACHE=str(tmp_path / "c"), PYTHONPATH=os.pathsep.join(sys.path))
-    code = "import numba, torchins.native.numba_ekf as m; print(numba.config.CACHE_DIR)"
+    code = f"import sys; sys.path.insert(0, {str(EXPERIMENTS)!r}); import numba, numba_ekf as m; print(numba.config.CACHE_DIR)"
     res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     folder = tmp_path / "c" / "numba"

@@ -443,8 +443,8 @@ def test_monte_carlo_results_do_not_depend_on_the_kernels(tmp_path):
             "from torchins.montecarlo import monte_carlo\nfrom torchins.noise import ModelNoise\n"
             "from torchins.processes import AR1, RW, WN\nfrom torchins.statespace import ImuModel\n"
             "m = ImuModel(gyro=WN(1e-6) + AR1(0.99, 1e-9), accel=WN(1e-4) + RW(1e-10))\n"
-            "r = monte_carlo(figure_eight(duration=3.0, freq=100.0), ModelNoise(gyro=m.gyro, accel=m.accel), m,\n"
-            "                GNSS(rate=1.0), n_runs=3, seed=5, output_rate=10.0)\n"
+            "r = monte_carlo(figure_eight(duration=3.0, freq=100.0), truth=ModelNoise(gyro=m.gyro, accel=m.accel),\n"
+            "                filter_model=m, aiding=GNSS(rate=1.0), n_runs=3, seed=5, output_rate=10.0)\n"
             "np.save(sys.argv[1], r.position_error.numpy())\n")
     out = {}
     for flag in ("1", "0"):

@@ -301,12 +301,16 @@ def study_arrays(result, masks: Mapping[str, np.ndarray], attitude=None, diverge
     W = len(masks)
     mean = np.stack([v[:, :, m].mean(-1) for m in masks.values()], 1) if W else np.zeros((len(comps), 0, keep.size))
     ms = np.stack([(v[:, :, m] ** 2).mean(-1) for m in masks.values()], 1) if W else mean.copy()
+    var = torch.diagonal(result.covariance.detach(), dim1=-2, dim2=-1).cpu().numpy()
+    if not keep.any():  # every run diverged: no statistic over runs exists
+        nan = np.full(v.shape[::2], np.nan)
+        return dict(err_quantities=np.array(list(comps)), err_window_mean=mean, err_window_ms=ms,
+                    err_epoch_rms=nan, err_epoch_p95=nan.copy(), predicted_var=np.full(var.shape[1:], np.nan))
     kept = v[:, keep]
-    var = torch.diagonal(result.covariance.detach(), dim1=-2, dim2=-1).cpu().numpy()[keep]
     with np.errstate(invalid="ignore"):
         return dict(err_quantities=np.array(list(comps)), err_window_mean=mean, err_window_ms=ms,
                     err_epoch_rms=np.sqrt((kept**2).mean(1)), err_epoch_p95=np.quantile(np.abs(kept), 0.95, axis=1),
-                    predicted_var=var.mean(0))
+                    predicted_var=var[keep].mean(0))
 
 
 def rows_from_study_arrays(arrays: Mapping, windows: Sequence[str], level: float = 0.95, angle_unit: str = "deg",

@@ -279,6 +279,8 @@ INITIAL = Table("initial", "", schema.InitialSection, "Initial conditions; each 
 OUTPUTS = Table("outputs", "", schema_filters.OutputsSection, "What the report compares and how.", (
     Key("compare", "`[A, B]` or a list of such pairs", "every calibrated filter vs GMWM, else the first two "
         "filters", "", "relative errors A / B in the report"),
+    Key("reference", "a filter's name", "none", "", "compare every other filter with this one (instead of "
+        "`compare`)"),
     Key("level", "number in (0, 1)", "0.7", "", "coverage level"),
     Key("alpha", "number in (0, 1)", "0.05", "", "NEES bounds at level 1 - alpha"),
     Key("runs", "boolean", "`false`", "", "also keep every cell's full Monte-Carlo result (large)"),

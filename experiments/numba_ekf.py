@@ -17,8 +17,8 @@ import os
 
 import numpy as np
 
-from . import LANES
-from .cache import UnsafeCache, cache_dir, check_folder
+from torchins.native import LANES
+from torchins.native.cache import UnsafeCache, cache_dir, check_folder
 
 L = LANES
 

@@ -5,7 +5,7 @@ The workload is that of `torchins.bench` (`filter_model`: 15 or 24 error states)
 at 100 Hz of a smooth signal with per-replicate IMU noise, a GNSS position fix every 100 steps (1 Hz), the
 outputs recorded every 10 steps. Every kernel gets the same inputs (`case`), as `NativeFilter.run` takes them.
 
-    from torchins.native.kernel_bench import case, measure, table
+    from kernel_bench import case, measure, table     # with experiments/ on sys.path
     rows = [measure(k, case(states, B, T)) for ...]
 """
 from __future__ import annotations
@@ -23,10 +23,10 @@ DT, G = 0.01, 9.80665
 def case(states: int, B: int, T: int, seed: int = 0) -> dict:
     """The inputs of one run (module docstring): 'nf' the NativeFilter, 'start' its `start` arguments, 'args'
     those of `run` after the state, 'ekf' the torch filter, 'B', 'T', 'states'."""
-    from ..bench import filter_model
-    from ..ekf import ErrorStateEKF
-    from ..statespace import build_state_space
-    from .filter import NativeFilter, as_c
+    from torchins.bench import filter_model
+    from torchins.ekf import ErrorStateEKF
+    from torchins.native.filter import NativeFilter, as_c
+    from torchins.statespace import build_state_space
 
     ss = build_state_space(filter_model(states))
     gen = torch.Generator().manual_seed(seed)
@@ -58,7 +58,7 @@ def runner(kernel: str, c: dict):
     if kernel == "c":
         return lambda: nf.run(nf.start(*start), *args)
     if kernel == "numba":
-        from . import numba_ekf
+        import numba_ekf
 
         return lambda: numba_ekf.run(nf, nf.start(*start), *args)
     if kernel == "torch":
