@@ -2,7 +2,7 @@
 
     python experiments/bench_native_kernels.py [--steps 2000] [--torch]
 
-15 and 24 error states, B = 1, 64, 1024 (`torchins.native.kernel_bench`); replicate-steps per wall second and
+15 and 24 error states, B = 1, 64, 1024 (`experiments/kernel_bench.py`); replicate-steps per wall second and
 per CPU second (best of 3 after a warm-up run), one thread; the load average of the machine printed before and
 after, since the figures are only comparable at equal load. --torch adds the torch filter (slow at B = 1).
 """
@@ -16,8 +16,7 @@ import sys
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 import torch  # noqa: E402
-
-from torchins.native.kernel_bench import case, measure, table  # noqa: E402
+from kernel_bench import case, measure, table  # noqa: E402
 
 
 def main(argv=None) -> None:
