@@ -1,21 +1,29 @@
-"""Compiled CPU kernels, built from the C sources beside this file on first use.
+"""Compiled CPU kernels (the C sources beside this file), loaded with ctypes.
 
 The batched torch code runs everywhere (any device, differentiable), but on a CPU its per-replicate matrices are
 so small that every torch operation costs more in dispatch and memory traffic than in arithmetic. These kernels
 run the same computations replicate by replicate in C, eight replicates per SIMD lane group, so that a
 replicate's state stays in the L1 cache for a whole time chunk.
 
-The library is compiled once per source version, compiler and CPU with the system C compiler (`$CC`, a
-command line, default `cc`) and cached in a private folder, checked before anything is loaded from it
-(`torchins.native.cache`: owner, mode, checksum). No compiler, a failed build, or `TORCHINS_NATIVE=0` leave
-`library()` returning None and the torch code in charge; `unavailable()` says why. A cache another user could
-write raises `cache.UnsafeCache` (a `TorchinsError`) instead: running without the kernels would hide the
-problem behind a slower run, and loading from it would run that user's code.
+Where the library comes from, in order of preference:
+
+1. the install-time build (`build.py`, run by setup.py): `_kernels<suffix>` in this folder, one binary with a
+   variant per x86-64 level chosen at load time; used when it loads, was built from the sources beside it
+   (`tins_source_id`) and agrees with the Python side (`abi.check`); nothing is written anywhere;
+2. else a build made now with the system C compiler (`$CC`, a command line, default `cc`, `-march=native`),
+   once per source version, compiler and CPU, cached in a private folder checked before anything is loaded
+   from it (`torchins.native.cache`: owner, mode, checksum), and checked like the first;
+3. else none: `library()` returns None and the torch code is in charge, `unavailable()` says why and
+   `note_fallback` says it once on stderr. `TORCHINS_NATIVE=0` chooses this path.
+
+A cache another user could write raises `cache.UnsafeCache` (a `TorchinsError`) instead: running without the
+kernels would hide the problem behind a slower run, and loading from it would run that user's code.
 """
 from __future__ import annotations
 
 import ctypes
 import hashlib
+import importlib.machinery
 import os
 import pathlib
 import platform
@@ -23,18 +31,14 @@ import subprocess
 import sys
 import threading
 
-from . import cache
+from . import abi, build, cache
 
 _HERE = pathlib.Path(__file__).resolve().parent
 FLAGS = ["-O3", "-march=native", "-std=c11", "-fPIC", "-shared", "-fno-math-errno", "-fno-trapping-math"]
-LANES = 8  # replicates per SIMD group; must match TINS_L in the sources
+LANES = 8  # replicates per SIMD group: TINS_L of tins.h (checked at load, `abi.check`)
 
 _lock = threading.Lock()
 _state: dict = {}
-
-
-def _sources() -> list[pathlib.Path]:
-    return sorted(_HERE.glob("*.c")) + sorted(_HERE.glob("*.h"))
 
 
 def _cpu_id() -> str:
@@ -50,14 +54,42 @@ def _cpu_id() -> str:
 
 def _build() -> ctypes.CDLL:
     cc = cache.compiler()
-    srcs = _sources()
-    h = hashlib.sha256()
-    for s in srcs:
-        h.update(s.name.encode() + b"\0" + s.read_bytes())
+    srcs = build.sources()
+    h = hashlib.sha256(build.source_id().encode())
     version = subprocess.run([*cc, "--version"], capture_output=True, text=True).stdout
     h.update(" ".join(cc + FLAGS).encode() + version.encode() + _cpu_id().encode() + platform.machine().encode())
     lib = cache.cache_dir() / f"torchins-native-{h.hexdigest()[:20]}.so"
-    return cache.load(lib, lambda: cache.build(cc, FLAGS, srcs, lib))
+    loaded = abi.declare(cache.load(lib, lambda: cache.build(cc, FLAGS, srcs, lib)))
+    abi.check(loaded, lib)
+    _state["origin"] = f"built at run time with {' '.join(cc)} -march=native, cached in {lib}"
+    return loaded
+
+
+def installed_path() -> pathlib.Path | None:
+    """The install-time build's library in this folder, or None when there is none."""
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        p = _HERE / f"{build.NAME}{suffix}"
+        if p.is_file():
+            return p
+    return None
+
+
+def _installed() -> tuple[ctypes.CDLL | None, str | None]:
+    """(the install-time build, None) when it is usable, else (None, why not); `abi.AbiMismatch` when it
+    disagrees with the Python side."""
+    path = installed_path()
+    if path is None:
+        return None, "no install-time build"
+    try:
+        lib = abi.declare(ctypes.CDLL(str(path)))
+    except (OSError, AttributeError) as e:
+        return None, f"the install-time build {path} is unusable ({e})"
+    if lib.tins_source_id().decode() != build.source_id():
+        return None, f"the install-time build {path} was made from other sources than those beside it"
+    abi.check(lib, path)
+    variant = lib.tins_variant().decode() if hasattr(lib, "tins_variant") else "?"
+    _state["origin"] = f"install-time build {path}, {variant} variant"
+    return lib, None
 
 
 def library() -> ctypes.CDLL | None:
@@ -65,15 +97,29 @@ def library() -> ctypes.CDLL | None:
     with _lock:
         if "lib" not in _state:
             if os.environ.get("TORCHINS_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
-                _state.update(lib=None, why=DISABLED)
+                _state.update(lib=None, why=DISABLED, origin=None)
             elif sys.byteorder != "little":
-                _state.update(lib=None, why="native kernels assume a little-endian CPU")
+                _state.update(lib=None, why="native kernels assume a little-endian CPU", origin=None)
             else:
+                _state.update(lib=None, why=None, origin=None)
                 try:
-                    _state.update(lib=_build(), why=None)
-                except (OSError, RuntimeError, subprocess.SubprocessError) as e:
-                    _state.update(lib=None, why=str(e))
+                    lib, first = _installed()
+                except abi.AbiMismatch as e:
+                    lib, first = None, str(e)
+                if lib is None:
+                    try:
+                        lib = _build()
+                    except (OSError, RuntimeError, subprocess.SubprocessError, abi.AbiMismatch) as e:
+                        _state.update(why=f"{first}; {e}")
+                _state["lib"] = lib
         return _state["lib"]
+
+
+def origin() -> str | None:
+    """Where the kernels in use come from (the install-time build and its variant, or the run-time build and
+    its cache file); None when they are unavailable."""
+    library()
+    return _state["origin"]
 
 
 def unavailable() -> str | None:
@@ -94,8 +140,8 @@ def note_fallback(stream=None) -> None:
         return
     _state["noted"] = True
     (stream or sys.stderr).write(f"torchins: compiled CPU kernels unavailable ({why}); running the slower torch "
-                                 "filter: install a C compiler (or set CC), or set TORCHINS_NATIVE=0 to choose "
-                                 "this path and silence this line\n")
+                                 "filter: reinstall torchins with a C compiler, or install one (or set CC), or set "
+                                 "TORCHINS_NATIVE=0 to choose this path and silence this line\n")
 
 
 _SPARE: list = []  # one float64, allocated on first use

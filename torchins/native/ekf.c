@@ -24,19 +24,9 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define TINS_L 8
-typedef double vd __attribute__((vector_size(8 * TINS_L), aligned(8)));
+#include "tins.h"
 
-typedef struct {
-    int64_t S, n, m, has_drift, has_cross;
-    double dt, g;
-    const double *phi, *q, *c, *drift, *xq; /* (S,): transition, innovation variance, coefficient, drift,
-                                                Cov(eta_j, w of its channel) */
-    const int64_t *chan;                      /* (S,) channel 0..5 of each state */
-    const double *white;                      /* (6,) white-noise variance per channel */
-    const int64_t *hidx;                      /* (m,) measured error-state row (< 6) */
-    const double *hsign, *rdiag;              /* (m,) sign of h and measurement noise variance */
-} tins_model;
+typedef double vd __attribute__((vector_size(8 * TINS_L), aligned(8)));
 
 static inline vd splat(double a) {
     vd r;
@@ -332,7 +322,7 @@ static void feedback(const tins_model *md, vd *p, vd *v, vd *R, vd *x, const vd 
 /* dx = K (y - h(nominal)) (K: n x m) into scratch dx (n), fed back into the nominal state. */
 static void apply_gain(const tins_model *md, vd *p, vd *v, vd *R, vd *x, const vd *K, const vd *y, vd *dx) {
     const int64_t n = md->n, m = md->m;
-    vd innov[8];
+    vd innov[TINS_MAX_ROWS];
     innovation(md, p, v, y, innov);
     for (int64_t i = 0; i < n; i++) {
         vd s = splat(0.0);
@@ -372,7 +362,7 @@ static void update(const tins_model *md, const tins_group *g, const vd *y, vd *W
     }
     /* K = PH Sm^-1, row by row: Sm k = ph */
     for (int64_t i = 0; i < n; i++) {
-        vd z[8];
+        vd z[TINS_MAX_ROWS];
         for (int64_t r = 0; r < m; r++) {
             vd s = PH[i * m + r];
             for (int64_t k = 0; k < r; k++) s = s - Lc[r * m + k] * z[k];
@@ -419,11 +409,6 @@ static void cov_out(const tins_model *md, const tins_group *g, int l, double *co
             cov[6 * a + c] = OUT_SIGN[a] * OUT_SIGN[c] * 0.5 * (P[ia * n + ic][l] + P[ic * n + ia][l]);
         }
 }
-
-typedef struct { /* IMU noise: sample t of replicate b, axis a at gyro[b * gyro_row + 3 t + a] (accel alike) */
-    const double *gyro, *accel;
-    int64_t gyro_row, accel_row;
-} tins_noise;
 
 /* Measured gyro w (rad/s) and accel f (m/s^2) of sample i for the replicates rb of the lanes: the noise-free
  * reading im (6) plus each replicate's noise (none when noise is NULL). Each vector is assembled in registers
@@ -494,7 +479,7 @@ static void run_group(const tins_model *md, vd *st, int64_t b0, int64_t nl, int6
     int64_t rb[TINS_L];
     for (int l = 0; l < TINS_L; l++) rb[l] = b0 + (l < nl ? l : nl - 1);
     int64_t jf = 0, je = 0;
-    vd y[8];
+    vd y[TINS_MAX_ROWS];
     for (int64_t i = -1; i < T; i++) {
         if (i >= 0) {
             vd w[3], f[3];

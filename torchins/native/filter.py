@@ -42,7 +42,7 @@ def _noise_view(x: torch.Tensor) -> tuple:
     return x, ctypes.c_void_p(x.data_ptr()), x.stride(0)
 
 
-MAX_ROWS = 8  # measurement rows per fix handled by the kernel
+MAX_ROWS = 8  # measurement rows per fix handled by the kernel: TINS_MAX_ROWS of tins.h (checked at load)
 
 
 SUPPORTED = "the compiled filter supports GNSS position/velocity and barometer rows"
@@ -109,10 +109,6 @@ class NativeFilter:
         if why:
             raise TorchinsError(f"monte_carlo: backend 'native' is unavailable: {why}")
         self.lib = library()
-        self.lib.tins_ekf_stride.restype = _c_i64
-        self.lib.tins_lanes.restype = _c_i64
-        if int(self.lib.tins_lanes()) != LANES:
-            raise TorchinsError("torchins native kernels: lane count mismatch (stale build)")
         f64 = lambda t: np.ascontiguousarray(np.asarray(torch.as_tensor(t).detach().cpu(), dtype=np.float64))  # noqa: E731
         self.S = ss.n
         self.n = 9 + self.S

@@ -16,6 +16,8 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "tins.h"
 #if defined(__AVX2__) || defined(__AVX512F__)
 #include <immintrin.h>
 #endif
@@ -115,19 +117,6 @@ void tins_counter_normals(uint64_t key, int64_t j0, int64_t n, double *out) {
 }
 
 /* ---------------------------------------------------------------- sampler */
-typedef struct {
-    int64_t n_axes, n_innov, block, n_rec, n_qn, n_dr, n_rc;
-    int64_t depth;        /* most terms of an axis */
-    const int64_t *src;   /* (depth, n_axes) index in a row's values v (below) of term k of each axis; an axis
-                             with fewer terms adds the -0.0 of slot n_innov + n_dr + n_rc (x + -0.0 = x) */
-    const double *phi;    /* (n_rec,) recursion coefficient of recursion r (innovation channel r) */
-    const double *sig;    /* (n_rec,) sd of its innovation */
-    const double *scale;  /* (n_innov,) channels n_rec..: sigma (WN) or sqrt(q2) (QN) */
-    const double *keep;   /* (n_innov,) 1 on QN channels (their previous normal is kept), 0 on WN channels */
-    const int64_t *qslot; /* (n_innov,) QN channels: index in qn_prev */
-    const double *omega;  /* (n_dr,) drift rates */
-} tins_sampler;
-
 #define RG 4     /* rows summed side by side: independent chains of additions */
 #define NG_MAX 2 /* recursions held in registers: up to NG_MAX vectors of 8 */
 #define ZPAD (8 * NG_MAX) /* readable values after the last row of z */
