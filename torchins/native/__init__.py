@@ -119,7 +119,7 @@ def origin() -> str | None:
     """Where the kernels in use come from (the install-time build and its variant, or the run-time build and
     its cache file); None when they are unavailable."""
     library()
-    return _state["origin"]
+    return _state.get("origin")
 
 
 def unavailable() -> str | None:

@@ -47,8 +47,19 @@ def declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     return lib
 
 
+# the fields of each struct of tins.h, in the order tins_abi reports their offsets
+FIELDS = {
+    "tins_model": ("S", "n", "m", "has_drift", "has_cross", "dt", "g", "phi", "q", "c", "drift", "xq", "chan",
+                   "white", "hidx", "hsign", "rdiag"),
+    "tins_noise": ("gyro", "accel", "gyro_row", "accel_row"),
+    "tins_sampler": ("n_axes", "n_innov", "block", "n_rec", "n_qn", "n_dr", "n_rc", "depth", "src", "phi", "sig",
+                     "scale", "keep", "qslot", "omega"),
+}
+
+
 def expected() -> list[tuple[str, int]]:
-    """(name, value) of each constant and layout entry in the order of `tins_abi`, from the Python side."""
+    """(name, value) of each constant and layout entry in the order of `tins_abi`, from the Python side (-1 for
+    a field the ctypes structure lacks)."""
     from . import LANES
     from .filter import MAX_ROWS, _Model, _Noise
     from .sampling import _Sampler
@@ -56,7 +67,7 @@ def expected() -> list[tuple[str, int]]:
     out = [("ABI version", ABI_VERSION), ("LANES", LANES), ("MAX_ROWS", MAX_ROWS)]
     for cname, st in (("tins_model", _Model), ("tins_noise", _Noise), ("tins_sampler", _Sampler)):
         out.append((f"sizeof({cname})", ctypes.sizeof(st)))
-        out += [(f"offset of {cname}.{f}", getattr(st, f).offset) for f, _ in st._fields_]
+        out += [(f"offset of {cname}.{f}", getattr(st, f).offset if hasattr(st, f) else -1) for f in FIELDS[cname]]
     return out
 
 
