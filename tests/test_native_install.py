@@ -80,6 +80,28 @@ def test_setup_build_is_loaded_in_preference_and_equals_the_torch_filter(built, 
     assert float(b.position_error.abs().max()) > 1e-3
 
 
+def test_the_baseline_variant_equals_the_torch_filter(built, tmp_path):
+    """The variant that CPUs without AVX2 run (forced by TORCHINS_KERNEL_LEVEL=baseline): no fused
+    multiply-adds, the same results to rounding."""
+    code = ("import sys, pathlib, torch, torchins.native as n\n"
+            "n.installed_path = lambda: pathlib.Path(sys.argv[1])\n"
+            "from torchins.aiding import GNSS\nfrom torchins.generators import figure_eight\n"
+            "from torchins.montecarlo import monte_carlo\nfrom torchins.options import RunOptions\n"
+            "from torchins.processes import AR1, QN, WN\nfrom torchins.statespace import ImuModel\n"
+            "m = ImuModel(gyro=WN(1e-6) + AR1(0.99, 1e-9), accel=WN(1e-4) + QN(1e-7))\n"
+            "kw = dict(truth=m, filter_model=m, aiding=GNSS(rate=2.0), n_runs=9, seed=2, output_rate=5.0)\n"
+            "a, b = (monte_carlo(figure_eight(duration=3.0, freq=100.0), options=RunOptions(backend=k), **kw)\n"
+            "        for k in ('torch', 'native'))\n"
+            "assert n.library().tins_variant() == b'baseline', n.origin()\n"
+            "for k in ('position_error', 'orientation_error', 'covariance', 'sensor_states'):\n"
+            "    x, y = getattr(a, k), getattr(b, k)\n"
+            "    torch.testing.assert_close(y, x, rtol=1e-9, atol=1e-9 * float(x.abs().max()), msg=k)\n"
+            "assert float(b.position_error.abs().max()) > 1e-3\n")
+    res = subprocess.run([sys.executable, "-c", code, str(built)], env=_env(tmp_path, TORCHINS_KERNEL_LEVEL="baseline"),
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-3000:]
+
+
 def test_every_kernel_function_is_declared():
     lib = native.library()
     if lib is None:

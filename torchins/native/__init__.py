@@ -9,7 +9,8 @@ Where the library comes from, in order of preference:
 
 1. the install-time build (`build.py`, run by setup.py): `_kernels<suffix>` in this folder, one binary with a
    variant per x86-64 level chosen at load time; used when it loads, was built from the sources beside it
-   (`tins_source_id`) and agrees with the Python side (`abi.check`); nothing is written anywhere;
+   (`tins_source_id`) and agrees with the Python side (`abi.check`); nothing is written anywhere
+   (`TORCHINS_KERNEL_LEVEL=baseline` makes it run its baseline variant, for comparisons);
 2. else a build made now with the system C compiler (`$CC`, a command line, default `cc`, `-march=native`),
    once per source version, compiler and CPU, cached in a private folder checked before anything is loaded
    from it (`torchins.native.cache`: owner, mode, checksum), and checked like the first;

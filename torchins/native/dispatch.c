@@ -3,6 +3,9 @@
  * chosen once when the library is loaded. A build made at run time (-march=native) compiles the kernels under
  * their own names and leaves this file empty (TINS_DISPATCH undefined). */
 #ifdef TINS_DISPATCH
+#include <stdlib.h>
+#include <string.h>
+
 #include "tins.h"
 
 typedef int ekf_run_fn(const tins_model *, double *, int64_t, int64_t, const tins_noise *, const double *, int64_t,
@@ -75,7 +78,10 @@ static int has_v4(void) {
            __builtin_cpu_supports("avx512vl");
 }
 
+/* TORCHINS_KERNEL_LEVEL=baseline keeps the baseline, so that its results can be compared on any machine */
 __attribute__((constructor)) static void choose(void) {
+    const char *want = getenv("TORCHINS_KERNEL_LEVEL");
+    if (want && strcmp(want, "baseline") == 0) return;
     __builtin_cpu_init();
 #ifdef TINS_HAVE_V4
     if (has_v4()) {
