@@ -14,7 +14,7 @@ def test_info_names_backend_generator_threads_devices_and_folders(capsys):
     assert main(["info"]) == 0
     out = capsys.readouterr().out.splitlines()
     keys = [line.split(":", 1)[0] for line in out]
-    assert keys == ["torchins", "CPU backend", "random generator on the CPU", "threads", "devices", "data folder",
+    assert keys == ["torchins", "CPU backend", "random generator", "threads", "devices", "data folder",
                     "kernel cache folder"]
     why = native.unavailable()
     assert ("compiled kernels (native)" in out[1]) == (why is None)

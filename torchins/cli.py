@@ -309,9 +309,9 @@ def info_lines() -> list[str]:
     return [
         f"torchins: {__version__} (torch {torch.__version__}, Python {platform.python_version()}, "
         f"{platform.machine()})",
-        "CPU backend: " + ("compiled kernels (native)" if why is None else f"torch filter; compiled kernels "
-                                                                            f"unavailable: {why}"),
-        f"random generator on the CPU: {random_generator('cpu')}; off the CPU: {random_generator('meta')}",
+        "CPU backend: " + (f"compiled kernels (native): {native.origin()}" if why is None else
+                           f"torch filter; compiled kernels unavailable: {why}"),
+        f"random generator: {random_generator('cpu')} (the same draws on every device and backend)",
         f"threads: {torch.get_num_threads()} intra-op (torch), {os.cpu_count()} CPU cores",
         f"devices: {', '.join(devices)}",
         f"data folder: {attempt(data_dir)}",
