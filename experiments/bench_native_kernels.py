@@ -1,4 +1,5 @@
-"""The full-EKF kernels compared: C (ekf.c), its numba port and the torch filter, as one markdown table.
+"""The full-EKF kernels compared: C (ekf.c), a vectorised NumPy EKF (the baseline), the numba port (when numba is
+installed) and the torch filter, as one markdown table.
 
     python experiments/bench_native_kernels.py [--steps 2000] [--torch]
 
@@ -25,7 +26,13 @@ def main(argv=None) -> None:
     ap.add_argument("--torch", action="store_true", help="also time the torch filter")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    kernels = ["c", "numba"] + (["torch"] if a.torch else [])
+    try:
+        import numba  # noqa: F401
+
+        ported = ["numba"]
+    except ImportError:
+        ported = []
+    kernels = ["c", "numpy"] + ported + (["torch"] if a.torch else [])
     print(f"load average before: {os.getloadavg()}", flush=True)
     rows = []
     for states in (15, 24):
