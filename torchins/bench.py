@@ -28,6 +28,11 @@ throughput, unit, note (why a row has no figure, or what it measured besides).
 """
 from __future__ import annotations
 
+__all__ = ["BATCHES", "BenchRows", "COLUMNS", "DTYPES", "FREQ", "GRID_KEYS", "NOISE_MODEL", "NOTE_WIDTH", "RECORDING",
+           "SECTIONS", "STATES", "STEP_UNIT", "TABLE", "backends", "check_result", "filter_model", "format_table",
+           "gnss", "imu_steps", "machine_info", "paper_cell", "planned_rows", "recorded_noise", "run_bench",
+           "run_filter", "save_json", "scaled_timing", "trajectory"]
+
 import datetime
 import json
 import math

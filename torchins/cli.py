@@ -18,6 +18,8 @@ reported as one line `torchins: error: ...` on stderr with exit status 2, withou
 """
 from __future__ import annotations
 
+__all__ = ["build_parser", "info_lines", "main"]
+
 import argparse
 import math
 import os

@@ -1,6 +1,8 @@
 """Validation helpers for YAML scenario files: every error names the file, the key path and what was expected."""
 from __future__ import annotations
 
+__all__ = ["Loader", "Section", "file_problem", "load_yaml", "output_problem", "parse_yaml"]
+
 import difflib
 import math
 import pathlib

@@ -6,6 +6,8 @@ Layout: `static/<name>.npz` (arrays `gyro (N, 3)` rad/s, `accel (N, 3)` m/s^2, s
 """
 from __future__ import annotations
 
+__all__ = ["StaticRecording", "VarianceData", "data_dir", "load_static", "load_trajectory", "load_variances"]
+
 import dataclasses
 import json
 import math

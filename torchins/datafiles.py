@@ -3,6 +3,8 @@ folder (`torchins.data`), each with its SHA-256 (which enters a study's digest: 
 study). Read by scenario files (`torchins.scenario`) and recording sections (`torchins.recordings`)."""
 from __future__ import annotations
 
+__all__ = ["FileHashes", "data_file", "file_digest", "is_path"]
+
 import difflib
 import hashlib
 import pathlib

@@ -14,6 +14,8 @@ and when (`torchins.study.store`), and the report flags it.
 """
 from __future__ import annotations
 
+__all__ = ["ATTITUDE_LIMIT", "Divergence", "POSITION_LIMIT", "REASONS", "detect", "report_section", "summarise_kept"]
+
 import dataclasses
 import math
 

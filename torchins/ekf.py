@@ -27,6 +27,9 @@ state (R_hat <- R_hat Exp(dtheta_hat)) and reset to zero (the reset Jacobian is 
 """
 from __future__ import annotations
 
+__all__ = ["ErrorStateEKF", "FilterState", "InitialError", "NAV", "SPAN_BATCH_ELEMENTS", "SPAN_ELEMENTS",
+           "covariance_sqrt", "initial_covariance", "make_state", "output_covariance"]
+
 import copy
 import math
 from dataclasses import dataclass

@@ -1,4 +1,6 @@
 """One exception type for every kind of bad input, so callers (and the CLI) can catch it in one place."""
+
+__all__ = ["TorchinsError", "bad_input", "describe", "from_fields", "one_of"]
 import os
 
 _PATH_MAX = 4096  # Linux PATH_MAX: a path is never longer, so one up to this length is always shown whole

@@ -20,6 +20,9 @@ other file for a pickle and blames "pickled data").
 """
 from __future__ import annotations
 
+__all__ = ["SUFFIX", "atomic_write", "read_npy", "read_npz", "temporary_prefix", "write_bytes", "write_figure",
+           "write_npz", "write_text"]
+
 import contextlib
 import errno
 import os

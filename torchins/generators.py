@@ -9,6 +9,8 @@ car drive), attitudes at least C^2.
 """
 from __future__ import annotations
 
+__all__ = ["car_drive", "figure_eight", "fixed_wing_survey", "static"]
+
 import math
 
 import numpy as np

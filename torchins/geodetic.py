@@ -11,6 +11,9 @@ All functions take and return NumPy float64 arrays; angles in radians, lengths i
 """
 from __future__ import annotations
 
+__all__ = ["WGS84_A", "WGS84_B", "WGS84_E2", "WGS84_F", "attitude_from_origin", "attitude_to_origin",
+           "ecef_to_geodetic", "ecef_to_ned_matrix", "geodetic_to_ecef", "geodetic_to_ned", "ned_to_geodetic"]
+
 import numpy as np
 
 WGS84_A = 6378137.0

@@ -22,6 +22,8 @@ does so to ~1e-9 m over tens of thousands of steps, and both are handled here:
 """
 from __future__ import annotations
 
+__all__ = ["GRAVITY", "gravity_vector", "imu_from_trajectory", "mechanize", "mechanize_step", "reference_states"]
+
 import torch
 
 from . import so3

@@ -10,6 +10,9 @@ NEES of run i at epoch t: e^T Sigma^-1 e with e = [position_error, orientation_e
 """
 from __future__ import annotations
 
+__all__ = ["CoverageSummary", "ErrorSummary", "NeesSummary", "average_nees", "coverage", "fraction_inside",
+           "mean_error", "nees", "relative_error"]
+
 import math
 from dataclasses import dataclass
 

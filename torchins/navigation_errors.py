@@ -37,7 +37,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -45,6 +45,10 @@ from scipy.stats import binom, norm
 
 from . import so3
 from .errors import TorchinsError, bad_input
+
+if TYPE_CHECKING:
+    from .results import MonteCarloResult
+    from .trajectory import Trajectory
 
 __all__ = ["QUANTITIES", "STATISTICS", "COLUMNS", "components", "rms_interval", "mean_interval",
            "percentile_interval", "epoch_statistics", "window_statistics", "summary_rows", "write_csv",
@@ -81,7 +85,7 @@ def _np(x) -> np.ndarray:
     return (x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)).astype(np.float64)
 
 
-def components(result, attitude=None) -> dict:
+def components(result: "MonteCarloResult", attitude: torch.Tensor | np.ndarray | None = None) -> dict:
     """{quantity: (N, E) float64 array} of a `MonteCarloResult` (module docstring; m, m/s, rad).
 
     attitude: the reference body-to-NED attitude at the output epochs (E, 3, 3) (`reference_attitude`) for the
@@ -106,7 +110,7 @@ def components(result, attitude=None) -> dict:
     return out
 
 
-def reference_attitude(trajectory, times) -> torch.Tensor:
+def reference_attitude(trajectory: "Trajectory", times: torch.Tensor | np.ndarray) -> torch.Tensor:
     """Body-to-NED attitude (E, 3, 3) of `trajectory` at output epochs `times` (E,) s (its nearest samples)."""
     t = _np(trajectory.t)
     q = _np(times)
@@ -131,7 +135,7 @@ def _finite_runs(x: np.ndarray) -> np.ndarray:
     return x[np.isfinite(x.reshape(x.shape[0], -1)).all(1)] if x.ndim else x
 
 
-def mean_interval(x, level: float = 0.95) -> np.ndarray:
+def mean_interval(x: np.ndarray | torch.Tensor, level: float = 0.95) -> np.ndarray:
     """(3, ...) mean over runs of x (N, ...) with lo, hi = mean -+ z sd / sqrt(N) (NaN for N < 2)."""
     z = _z(level)
     x = _finite_runs(x)
@@ -143,7 +147,7 @@ def mean_interval(x, level: float = 0.95) -> np.ndarray:
     return np.stack([m, m - z * se, m + z * se])
 
 
-def rms_interval(mean_squares, level: float = 0.95) -> np.ndarray:
+def rms_interval(mean_squares: np.ndarray | torch.Tensor, level: float = 0.95) -> np.ndarray:
     """(3, ...) RMS = sqrt(mean over runs of per-run mean squares (N, ...)) (x^2 per epoch, or a run's mean of
     x^2 over a window) with the delta-method interval on log RMS (module docstring)."""
     z = _z(level)
@@ -167,7 +171,7 @@ def order_statistic_ranks(n: int, q: float, level: float = 0.95) -> tuple[int, i
     return int(binom.ppf(a, n, q)), int(binom.ppf(1 - a, n, q)) + 1
 
 
-def percentile_interval(x, q: float, level: float = 0.95) -> np.ndarray:
+def percentile_interval(x: np.ndarray | torch.Tensor, q: float, level: float = 0.95) -> np.ndarray:
     """(3, ...) q-quantile (q in (0, 1)) over runs of |x| (N, ...) with the order-statistic interval (module
     docstring: lo = 0 without a lower bound, hi = inf without an upper one)."""
     _z(level)
@@ -191,7 +195,7 @@ def _statistic(name: str, values: np.ndarray, mean_squares: np.ndarray, level: f
     return percentile_interval(np.sqrt(mean_squares), q, level)
 
 
-def epoch_statistics(values, quantity: str = "pos_north", level: float = 0.95) -> dict:
+def epoch_statistics(values: np.ndarray | torch.Tensor, quantity: str = "pos_north", level: float = 0.95) -> dict:
     """{statistic: (3, E) value, lo, hi} per epoch of one quantity's values (N, E) over the runs (its
     statistics per `STATISTICS`: cep50 / cep95 for pos_horizontal, p50 / p95 otherwise)."""
     v = _np(values)
@@ -216,7 +220,7 @@ def _window_masks(windows, times: np.ndarray) -> dict:
     return out
 
 
-def window_statistics(values, masks: Mapping[str, np.ndarray], quantity: str = "pos_north",
+def window_statistics(values: np.ndarray | torch.Tensor, masks: Mapping[str, np.ndarray], quantity: str = "pos_north",
                       level: float = 0.95) -> dict:
     """{window: {statistic: (3,) value, lo, hi}} of one quantity's values (N, E) over the windows (masks (E,)
     bool), from the per-run window means and mean squares (module docstring)."""
@@ -248,8 +252,9 @@ def _rows(stats: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]], angle_uni
     return rows
 
 
-def summary_rows(result, windows=None, attitude=None, level: float = 0.95, angle_unit: str = "deg",
-                 filter: str = "", instance="", draw="") -> list[dict]:
+def summary_rows(result: "MonteCarloResult", windows: Mapping[str, np.ndarray] | None = None,
+                 attitude: torch.Tensor | np.ndarray | None = None, level: float = 0.95, angle_unit: str = "deg",
+                 filter: str = "", instance: int | str = "", draw: int | str = "") -> list[dict]:
     """Tidy summary of a `MonteCarloResult`: one dict per (window, quantity, statistic) with the `COLUMNS`.
 
     windows: {name: boolean mask (E,) or (start, end) s}, e.g. `torchins.study.uncertainty.window_masks`;
@@ -267,7 +272,7 @@ def _cell(x) -> str:
     return f"{x:.6g}" if isinstance(x, float) else ("" if x is None else str(x))
 
 
-def write_csv(rows: Sequence[Mapping], path=None) -> str:
+def write_csv(rows: Sequence[Mapping], path: str | None = None) -> str:
     """The rows as CSV text with the `COLUMNS` header (numbers to 6 significant digits); written atomically to
     `path` when given. Returns the text."""
     from .files import write_text
@@ -283,7 +288,8 @@ def write_csv(rows: Sequence[Mapping], path=None) -> str:
 
 
 # ------------------------------------------------------------------------------------------ studies
-def study_arrays(result, masks: Mapping[str, np.ndarray], attitude=None, diverged=None) -> dict:
+def study_arrays(result: "MonteCarloResult", masks: Mapping[str, np.ndarray],
+                 attitude: torch.Tensor | np.ndarray | None = None, diverged: np.ndarray | None = None) -> dict:
     """Arrays for a study cell's store (plain numpy; Q quantities, W windows in the order of `masks`, N runs,
     E epochs), from which `rows_from_study_arrays` and the report's figures come:
         err_quantities (Q,) names; err_window_mean, err_window_ms (Q, W, N): each run's mean and mean square
@@ -307,7 +313,7 @@ def study_arrays(result, masks: Mapping[str, np.ndarray], attitude=None, diverge
 
 
 def rows_from_study_arrays(arrays: Mapping, windows: Sequence[str], level: float = 0.95, angle_unit: str = "deg",
-                           filter: str = "", instance="", draw="") -> list[dict]:
+                           filter: str = "", instance: int | str = "", draw: int | str = "") -> list[dict]:
     """Tidy rows (as `summary_rows`) from a cell's `study_arrays`, windows named in their order."""
     names = [str(q) for q in arrays["err_quantities"]]
     mean, ms = np.asarray(arrays["err_window_mean"]), np.asarray(arrays["err_window_ms"])

@@ -20,6 +20,9 @@ so both sensors of one recording share the window of a replicate (their noises s
 """
 from __future__ import annotations
 
+__all__ = ["ImuNoise", "ImuNoiseStream", "ModelChannel", "ModelNoise", "SENSORS", "STARTS", "StaticChannel",
+           "StaticNoise", "UNITS"]
+
 import math
 import pathlib
 

@@ -94,7 +94,7 @@ class RunOptions:
             raise bad_input(WHERE, "divergence", self.divergence, "'raise' or 'record'")
 
 
-def as_options(options) -> RunOptions:
+def as_options(options: RunOptions | dict | None) -> RunOptions:
     """`RunOptions` from None (the defaults), a `RunOptions` or a dict of its fields."""
     if options is None:
         return RunOptions()

@@ -7,6 +7,8 @@ result of `a` is `a.result.npz`); both are refused before any work.
 """
 from __future__ import annotations
 
+__all__ = ["RESULT_SUFFIX", "component_problem", "file_clash"]
+
 import re
 
 _COMPONENT = re.compile(r"[A-Za-z0-9_.-]+")

@@ -7,6 +7,8 @@ decorrelate over the flight is a random walk (RW) or a constant; the message say
 """
 from __future__ import annotations
 
+__all__ = ["PHI_MARGIN", "model_problem"]
+
 import math
 
 PHI_MARGIN = 1e-12

@@ -10,6 +10,11 @@ and deg, wavelet variances in the channel unit squared.
 """
 from __future__ import annotations
 
+__all__ = ["BAND_COLOR", "DEG", "ENVELOPE_AXES", "ERROR_PANELS", "HIGHLIGHT", "ORIENTATION_MEAN", "OUTAGE_COLOR",
+           "POSITION_MEAN", "coverage_norm", "errors_vs_time_figure", "heatmaps", "navigation_figure", "nees_figure",
+           "plan_view_figure", "ratio_norm", "relative_error_figure", "sigma_envelope_figure", "summary_of",
+           "write_figures", "wv_channels_figure", "wv_instances_figure"]
+
 import math
 import pathlib
 from typing import Mapping, Sequence

@@ -9,6 +9,7 @@ Epochs: the trajectory's T samples give K = T - 1 reference epochs 0..K-1 (times
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -16,6 +17,10 @@ import torch
 from .aiding import Measurement, MeasurementPlan, Reference, as_gnss, integer_ratio
 from .ekf import initial_covariance
 from .errors import TorchinsError, bad_input
+
+if TYPE_CHECKING:
+    from .ekf import InitialError
+    from .trajectory import Trajectory
 
 __all__ = ["Problem", "as_aiding", "build_problem"]
 
@@ -93,7 +98,7 @@ class Problem:
         return int(lo), int(hi)
 
 
-def as_aiding(aiding, where: str = "monte_carlo") -> tuple:
+def as_aiding(aiding: Measurement | dict | list | tuple, where: str = "monte_carlo") -> tuple:
     """The measurements of `aiding`: a `GNSS`, a dict of GNSS fields, a `Measurement`, or a list of those (applied
     in list order where several are due at one epoch). Names must differ: they key the noise streams."""
     items = list(aiding) if isinstance(aiding, (list, tuple)) else [aiding]
@@ -113,8 +118,9 @@ def as_aiding(aiding, where: str = "monte_carlo") -> tuple:
     return tuple(out)
 
 
-def build_problem(trajectory, *, aiding, p0=None, gravity: float | None = None, output_rate: float = 1.0,
-                  dtype: torch.dtype = torch.float64, device="cpu", where: str = "monte_carlo") -> Problem:
+def build_problem(trajectory: "Trajectory", *, aiding: Measurement | dict | list | tuple,
+                  p0: "InitialError | dict | torch.Tensor | None" = None, gravity: float | None = None, output_rate: float = 1.0,
+                  dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu", where: str = "monte_carlo") -> Problem:
     """The `Problem` of `trajectory` (a `torchins.Trajectory`, its rate the IMU rate) aided by `aiding` (see
     `as_aiding`), with initial uncertainty `p0` (`InitialError`, dict of its fields or (9, 9) covariance; default
     `InitialError()`), gravity g (m/s^2, default `torchins.imu.GRAVITY`) and `output_rate` (Hz, dividing the IMU

@@ -11,6 +11,8 @@ ETA: elapsed * (total - done) / done, from the work done so far (units of compar
 """
 from __future__ import annotations
 
+__all__ = ["EVERY", "Progress", "REDRAW", "format_seconds"]
+
 import contextlib
 import math
 import sys

@@ -6,6 +6,8 @@
 """
 from __future__ import annotations
 
+__all__ = ["RecordingPool"]
+
 from typing import Sequence
 
 import numpy as np

@@ -23,6 +23,10 @@ while declared in m/s^2 is taken for one in g (or mg).
 """
 from __future__ import annotations
 
+__all__ = ["ACCEL_UNITS", "JITTER_TOL", "MIN_SAMPLES", "RATE_UNITS", "RECORDING_KEYS", "Recording", "SI_UNITS",
+           "SUFFIXES", "TIME_UNITS", "add_cli_options", "check_times", "csv_lines", "from_config", "is_name",
+           "options_from_cli", "read_recording", "resolve"]
+
 import dataclasses
 import math
 import pathlib

@@ -13,6 +13,8 @@ Arrays (N runs, E output epochs, S sensor-error states):
 """
 from __future__ import annotations
 
+__all__ = ["ARRAYS", "FORMAT", "MonteCarloResult"]
+
 import json
 import os
 import pathlib

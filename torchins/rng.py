@@ -19,6 +19,9 @@ replicates than threads; the values do not depend on it.
 """
 from __future__ import annotations
 
+__all__ = ["GENERATOR", "NormalStream", "PARALLEL_MIN", "check_seed", "counter_normals", "derive_seed",
+           "derive_seeds", "native_library", "parallel_tiles"]
+
 import ctypes
 import threading
 import zlib

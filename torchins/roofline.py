@@ -22,6 +22,8 @@ CUDA-graph capture: the meta device has no values, so such a read raises.
 """
 from __future__ import annotations
 
+__all__ = ["OpCount", "StepCost", "step_cost"]
+
 from dataclasses import dataclass
 
 import torch

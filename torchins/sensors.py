@@ -14,6 +14,8 @@ lower rate is the average of its internal samples).
 """
 from __future__ import annotations
 
+__all__ = ["resample", "sensor_info", "sensor_model", "sensor_models", "sensor_part"]
+
 import json
 import math
 from functools import lru_cache

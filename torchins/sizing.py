@@ -13,6 +13,9 @@ recording. Time: replicate-steps at `STEPS_PER_S` (the compiled CPU filter) or `
 """
 from __future__ import annotations
 
+__all__ = ["CALIBRATION_BYTES", "Estimate", "OUTPUT_COPIES", "STEPS_PER_S", "TIME_LIMIT_S", "TORCH_STEPS_PER_S",
+           "TRAJECTORY_BYTES", "allow_large", "available_memory", "check_run", "check_trajectory", "estimate"]
+
 import contextlib
 import contextvars
 import dataclasses

@@ -7,6 +7,9 @@ including at the identity: the small-angle branches use Taylor series instead of
 """
 from __future__ import annotations
 
+__all__ = ["check_rotations", "euler_to_matrix", "exp", "hat", "log", "matrix_to_euler", "matrix_to_quat",
+           "orthonormality_error", "quat_to_matrix", "vee"]
+
 import torch
 
 from .errors import TorchinsError

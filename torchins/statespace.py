@@ -26,6 +26,9 @@ Everything is built with torch operations from the process parameters, so quanti
 """
 from __future__ import annotations
 
+__all__ = ["AXES", "CHANNELS", "ImuModel", "SENSORS", "StateSpace", "as_imu_model", "as_sensor_model",
+           "build_state_space", "error_autocovariance"]
+
 from dataclasses import dataclass, fields, replace
 
 import torch

@@ -11,6 +11,8 @@ Timestamps written with ~12 significant digits (as in the shipped files, |error|
 """
 from __future__ import annotations
 
+__all__ = ["MIN_SAMPLES", "QUAT_NORM_TOL", "ROTATION_TOL", "TIME_TOL", "Trajectory", "interpolate", "regular_grid"]
+
 import dataclasses
 import math
 import pathlib

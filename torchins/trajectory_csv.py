@@ -20,6 +20,9 @@ interpolated (`torchins.trajectory.interpolate`).
 """
 from __future__ import annotations
 
+__all__ = ["ANGLE_UNITS", "FRAMES", "MAX_RATE", "MAX_SPEED", "MIN_FREQ", "check_angle_units",
+           "check_time_and_position_units", "options", "read_trajectory_csv", "write_geodetic_csv"]
+
 import math
 import pathlib
 

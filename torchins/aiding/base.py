@@ -16,6 +16,9 @@ So H = d h(p + dp, v + dv, R Exp(dtheta)) / d dx at dx = 0, a (B, m, 9) tensor; 
 """
 from __future__ import annotations
 
+__all__ = ["Measurement", "MeasurementPlan", "NAV", "Outage", "Reference", "integer_ratio", "positive",
+           "validated_outages"]
+
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -45,7 +48,7 @@ class Outage:
             raise bad_input("Outage", "end", self.end, f"a time after start = {self.start:g} s")
 
 
-def validated_outages(windows) -> tuple:
+def validated_outages(windows: object) -> tuple:
     """The outage windows `windows` (`Outage`s or (t_start, t_end) pairs, s) as `Outage`s sorted by start, the
     one list every use (fix plan, window statistics) reads; overlapping windows are refused (their union is
     ambiguous as "the first outage"), touching ones kept."""
@@ -66,13 +69,14 @@ def validated_outages(windows) -> tuple:
     return tuple(outs)
 
 
-def positive(where, name, v):
+def positive(where: str, name: str, v: object) -> float:
+    """`v` as a float when it is a finite number > 0; otherwise a `TorchinsError` naming `where` and `name`."""
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
         raise bad_input(where, name, v, "a finite number > 0")
     return float(v)
 
 
-def integer_ratio(where: str, field: str, rate, freq: float) -> int:
+def integer_ratio(where: str, field: str, rate: float, freq: float) -> int:
     """freq / rate as an integer m >= 1 (a rate `rate` Hz on the grid of the IMU rate `freq` Hz), or raise."""
     positive(where, field, rate)
     if rate > freq * (1 + 1e-12):

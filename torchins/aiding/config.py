@@ -14,6 +14,8 @@ class defaults (`NonHolonomic`, `Odometer`, `Heading`, `ZeroVelocity`).
 """
 from __future__ import annotations
 
+__all__ = ["KINDS", "aiding_from_config", "check_distinct_names"]
+
 import math
 
 from ..errors import TorchinsError, bad_input, one_of
@@ -56,7 +58,7 @@ def _fields(kind: str, entry: dict, where: str) -> dict:
     return f
 
 
-def check_distinct_names(measurements, where: str) -> None:
+def check_distinct_names(measurements: list[Measurement] | tuple[Measurement, ...], where: str) -> None:
     """Raise unless the `name`s of `measurements` (keys of their noise streams) are distinct."""
     seen = set()
     for m in measurements:

@@ -7,6 +7,8 @@ so it does not depend on batching, chunking, or the outage windows.
 """
 from __future__ import annotations
 
+__all__ = ["GNSS", "as_gnss"]
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -142,7 +144,8 @@ class GNSS(Measurement):
         return torch.cat(out, -1) * sig
 
 
-def as_gnss(gnss) -> GNSS:
+def as_gnss(gnss: GNSS | dict) -> GNSS:
+    """`gnss` itself, or the `GNSS` of a dict of its fields (unknown keys refused with a `TorchinsError`)."""
     if isinstance(gnss, GNSS):
         return gnss
     if isinstance(gnss, dict):

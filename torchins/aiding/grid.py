@@ -7,6 +7,8 @@ so the noise of a measurement does not depend on which other epochs the rules ke
 """
 from __future__ import annotations
 
+__all__ = ["GridMeasurement", "check_name", "reference_speed"]
+
 import re
 
 import numpy as np

@@ -12,6 +12,8 @@ Jacobian, so `native_rows()` is None and this source runs in the torch filter.
 """
 from __future__ import annotations
 
+__all__ = ["Heading", "wrap_angle", "yaw"]
+
 import math
 from dataclasses import dataclass, field
 

@@ -15,6 +15,8 @@ consistent. The compiled filter processes only GNSS rows with a constant Jacobia
 """
 from __future__ import annotations
 
+__all__ = ["NonHolonomic", "Odometer", "ZeroVelocity", "body_velocity", "body_velocity_jacobian"]
+
 from dataclasses import dataclass, field
 
 import numpy as np

@@ -22,6 +22,8 @@ the level exactly. With ``bi_model=None`` the term is left out of `model` and on
 """
 from __future__ import annotations
 
+__all__ = ["AUTO_RULES", "AVLRResult", "GM_AV_PEAK", "avlr", "avlr_auto", "turn_on_bias"]
+
 import math
 from dataclasses import dataclass, field
 
@@ -145,7 +147,8 @@ def _assemble(coef: dict, regions: dict, taus, adev, freq, bi_model, notes=()) -
                       freq=freq, tau_bi=tau_b, notes=tuple(notes))
 
 
-def avlr(av, wn=None, rw=None, qn=None, dr=None, bi=None, freq=None, bi_model: str | None = "ar1") -> AVLRResult:
+def avlr(av: AllanVariance, wn: tuple | None = None, rw: tuple | None = None, qn: tuple | None = None,
+         dr: tuple | None = None, bi: tuple | None = None, freq: float | None = None, bi_model: str | None = "ar1") -> AVLRResult:
     """Fit IEEE-952 straight lines to the Allan deviation in the given tau regions (seconds).
 
     Args:
@@ -192,7 +195,7 @@ def _pick_run(runs, last: bool):
 AUTO_RULES = ("short", "long")
 
 
-def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.25, n: int | None = None,
+def avlr_auto(av: AllanVariance, freq: float | None = None, slope_tol: float = 0.25, max_rel_error: float = 0.25, n: int | None = None,
               rule: str = "short") -> AVLRResult:
     """AVLR with automatic regions for the usual white noise + random walk model, so studies run unattended.
 
@@ -253,7 +256,7 @@ def avlr_auto(av, freq=None, slope_tol: float = 0.25, max_rel_error: float = 0.2
     return _assemble(coef, regions, t, a, freq, None, notes)
 
 
-def turn_on_bias(x, model) -> RC | None:
+def turn_on_bias(x: torch.Tensor, model: Sum | str) -> RC | None:
     """A random constant (turn-on bias) sized from a static recording: RC(sigma2 = var(x) - the white noise's
     sigma2 of `model`), or None when that is not positive.
 

@@ -1,6 +1,8 @@
 """`calibrate_command`: static recording -> per-channel models (YAML and JSON) and figures, for the CLI."""
 from __future__ import annotations
 
+__all__ = ["calibrate_command", "load_recording"]
+
 import json
 import pathlib
 
@@ -61,9 +63,11 @@ def _models_dict(models: list) -> dict:
     return {"channels": [m.to_dict() for m in models]}
 
 
-def calibrate_command(data, freq=None, model: str = "WN + 2*AR1", method: str = "both", out="calibration",
-                      channels=None, seed: int = 0, robust: bool = False, max_tau_c="recording", columns=None,
-                      units=None, time_column=None, time_unit=None, progress: bool = False) -> str:
+def calibrate_command(data: str | pathlib.Path, freq: float | None = None, model: str = "WN + 2*AR1",
+                      method: str = "both", out: str | pathlib.Path = "calibration", channels: object = None,
+                      seed: int = 0, robust: bool = False, max_tau_c: float | str | None = "recording",
+                      columns: object = None, units: object = None, time_column: object = None,
+                      time_unit: str | None = None, progress: bool = False) -> str:
     """Calibrate every channel of a static recording and write models, checks and figures to `out`.
 
     Args:

@@ -16,6 +16,9 @@ acceleration random walk, in the units datasheets use.
 """
 from __future__ import annotations
 
+__all__ = ["BAND_DECADES", "BI_FACTOR", "FitWarning", "IEEE952_UNITS", "NEGLIGIBLE", "bound_tau_c", "fit_warnings",
+           "ieee952", "ieee952_summary", "summary_table"]
+
 import dataclasses
 import math
 

@@ -23,6 +23,9 @@ variances ``diag(eta_j / (2 nu_hat_j^2))``; an array `(J,)` (diagonal) or `(J, J
 """
 from __future__ import annotations
 
+__all__ = ["BootstrapResult", "GMWMResult", "gmwm", "gmwm_bootstrap", "objective", "objective_at", "one_model",
+           "weight_factor"]
+
 import math
 from dataclasses import dataclass
 

@@ -28,6 +28,9 @@ log-spaced frequency bins: cheap enough to polish many starting values before th
 """
 from __future__ import annotations
 
+__all__ = ["Matrices", "NOISE", "Periodogram", "as_series", "check_structure", "gaussian_terms", "log_likelihood",
+           "matrices", "noise_part", "periodogram", "profile_nll", "whittle_nll"]
+
 import math
 from dataclasses import dataclass
 
@@ -268,7 +271,7 @@ def as_series(x, where: str) -> torch.Tensor:
     return t
 
 
-def log_likelihood(x, model, mean: float = 0.0) -> torch.Tensor:
+def log_likelihood(x: torch.Tensor, model: Sum | str, mean: float = 0.0) -> torch.Tensor:
     """Exact Gaussian log-density `(...)` of series `x (..., T)` under a fully set `model` (a `Sum`, process or
     string) with the constant `mean` added; a DR term adds (t + 1) omega. Same unit as the model (e.g. rad/s)."""
     where = "log_likelihood"

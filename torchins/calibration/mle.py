@@ -17,10 +17,12 @@ Search (as `gmwm`, whose local minima the likelihood shares: sums of AR1 are wea
 
 Standard errors come from the observed information: the exact Hessian of the negative log-likelihood at the
 optimum with respect to theta (mean and drift profiled out, which gives the same block of the inverse as the
-full information) is inverted over the parameters not at a numerical bound (`cov_theta`) and mapped to the natural per-sample parameters by the delta
-method (`stderr`); the drift omega and the mean take their GLS standard errors at the optimum.
+full information) is inverted over the parameters not at a numerical bound (`cov_theta`) and mapped to the
+natural per-sample parameters by the delta method (`stderr`); the drift omega and the mean take their GLS standard errors at the optimum.
 """
 from __future__ import annotations
+
+__all__ = ["MLEResult", "fit_mle"]
 
 import math
 from dataclasses import dataclass
@@ -30,6 +32,7 @@ import torch
 from ..errors import bad_input
 from ..processes import AR1, DR, Sum
 from .gmwm import (
+    GMWMResult,
     Structure,
     _diverse,
     _natural,
@@ -335,9 +338,9 @@ def _distinct(theta: torch.Tensor, f: torch.Tensor, k: int, sep: float = 0.05) -
     return kept
 
 
-def fit_mle(series, model, freq=None, mean: bool = True, n_starts: int = 100, n_polish: int = 8,
+def fit_mle(series: torch.Tensor, model: Sum | str, freq: float | None = None, mean: bool = True, n_starts: int = 100, n_polish: int = 8,
             n_exact: int = 2, seed: int = 0, max_iter: int = 50, tol: float = 1e-6,
-            gmwm_result=None) -> MLEResult:
+            gmwm_result: GMWMResult | None = None) -> MLEResult:
     """Maximum-likelihood fit of `model` to each static series (see the module docstring).
 
     Args:

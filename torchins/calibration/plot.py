@@ -2,6 +2,8 @@
 paper's Figs. 3 and 12), and the Allan deviation with AVLR lines. Log-log axes, scales in seconds."""
 from __future__ import annotations
 
+__all__ = ["plot_av", "plot_wv"]
+
 import torch
 
 from ..errors import bad_input
@@ -37,9 +39,9 @@ def _model_of(model, series: int) -> Sum:
     return as_sum(model)
 
 
-def plot_wv(wv: WaveletVariance, model=None, series: int = 0, ax=None, unit: str | None = None,
+def plot_wv(wv: WaveletVariance, model: GMWMResult | Sum | str | None = None, series: int = 0, ax: object = None, unit: str | None = None,
             title: str | None = None, components: bool = True, others: dict | None = None,
-            warnings: dict | None = None, model_label: str = "model WV"):
+            warnings: dict | None = None, model_label: str = "model WV") -> object:
     """Plot series `series` of `wv` (red, with its interval band) and, if given, a model's WV (brown) with one
     dashed line per process; `others` adds labelled comparison models (e.g. ``{"AVLR": result}``).
 
@@ -119,8 +121,8 @@ def _term_label(p, freq: float) -> str:
     return p.name
 
 
-def plot_av(av: AllanVariance, fit: AVLRResult | None = None, series: int = 0, ax=None, unit: str | None = None,
-            title: str | None = None):
+def plot_av(av: AllanVariance, fit: AVLRResult | None = None, series: int = 0, ax: object = None,
+            unit: str | None = None, title: str | None = None) -> object:
     """Allan deviation of series `series` with its interval band; with an `AVLRResult`, its straight lines
     and the ADEV of its equivalent model. Returns the matplotlib axes."""
     ax = _axes(ax)

@@ -30,6 +30,9 @@ regions) or a dict of tau regions for `avlr`.
 """
 from __future__ import annotations
 
+__all__ = ["CalibrationOutput", "Calibrator", "Recording", "calibrate_avlr", "calibrate_gmwm", "calibrate_mle",
+           "calibrators", "channel_options", "register_calibrator", "resolve_calibrator", "run_calibrator"]
+
 import importlib
 import json
 from collections.abc import Callable
@@ -59,7 +62,7 @@ class Recording:
     freq: float
     channels: tuple
 
-    def __init__(self, samples, freq, channels=None):
+    def __init__(self, samples: np.ndarray, freq: float, channels: tuple | list | None = None) -> None:
         where = "Recording"
         try:
             x = np.ascontiguousarray(samples, dtype=np.float64)
@@ -145,7 +148,7 @@ def _spec_name(spec) -> str:
     return getattr(spec, "__qualname__", None) or getattr(spec, "__name__", None) or type(spec).__name__
 
 
-def resolve_calibrator(spec) -> Callable:
+def resolve_calibrator(spec: str | Callable) -> Callable:
     """The calibrator named by `spec`: a registered name, "package.module:function", or a callable."""
     if callable(spec) and not isinstance(spec, str):
         return spec
@@ -215,7 +218,7 @@ def _check_output(name: str, out, rec: Recording) -> tuple[tuple, dict]:
     return tuple(clean), diagnostics
 
 
-def run_calibrator(spec, recording: Recording, options: dict | None = None) -> CalibrationOutput:
+def run_calibrator(spec: str | Callable, recording: Recording, options: dict | None = None) -> CalibrationOutput:
     """Resolve `spec`, run it on `recording` with `options` (keyword arguments) and validate its output."""
     name = _spec_name(spec)
     if not isinstance(recording, Recording):

@@ -15,6 +15,8 @@ model is preferred.
 """
 from __future__ import annotations
 
+__all__ = ["ModelRanking", "rank_models", "select_model", "submodels", "wic"]
+
 import itertools
 import math
 from dataclasses import dataclass, replace
@@ -101,7 +103,8 @@ class ModelRanking:
         return "\n".join(rows)
 
 
-def rank_models(wv: WaveletVariance, candidates, weights="ci", **gmwm_kwargs) -> ModelRanking:
+def rank_models(wv: WaveletVariance, candidates: list, weights: str | torch.Tensor = "ci", **gmwm_kwargs: object
+                ) -> ModelRanking:
     """Fit every candidate model (strings, `Sum`s) to `wv` with `gmwm` and compute their WIC."""
     if not isinstance(wv, WaveletVariance):
         raise bad_input("rank_models", "wv", type(wv).__name__, "a WaveletVariance (see wavelet_variance)")
@@ -163,7 +166,7 @@ def _series_wv(wv: WaveletVariance, i: int) -> WaveletVariance:
                    ci_high=wv.ci_high.reshape(-1, J)[i], channels=None)
 
 
-def submodels(max_model) -> list[str]:
+def submodels(max_model: str | object) -> list[str]:
     """Every non-empty sub-model of `max_model` (up to the count of each process), smallest first."""
     counts: dict[str, int] = {}
     for t in as_sum(max_model):
@@ -177,8 +180,8 @@ def submodels(max_model) -> list[str]:
     return out
 
 
-def select_model(wv: WaveletVariance, max_model="WN + QN + RW + DR + 3*AR1", weights="ci",
-                 **gmwm_kwargs) -> ModelRanking:
+def select_model(wv: WaveletVariance, max_model: str | object = "WN + QN + RW + DR + 3*AR1",
+                 weights: str | torch.Tensor = "ci", **gmwm_kwargs: object) -> ModelRanking:
     """Automatic GMWM model selection: rank every sub-model of `max_model` that the WV can identify (no more
     parameters than scales) by WIC. Cost grows with the number of sub-models (63 for the default)."""
     J = len(wv)

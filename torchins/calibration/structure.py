@@ -4,6 +4,8 @@ the model's WV and its Jacobian in theta, all read from each process's protocol 
 """
 from __future__ import annotations
 
+__all__ = ["Structure"]
+
 import math
 from dataclasses import dataclass
 

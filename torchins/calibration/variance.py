@@ -22,6 +22,9 @@ Arbitrary (non power-of-two) cluster sizes use a cumulative sum of the de-meaned
 """
 from __future__ import annotations
 
+__all__ = ["AllanVariance", "WaveletVariance", "allan_variance", "as_series", "biweight_constants", "check_freq",
+           "load_av_json", "load_wv_json", "robust_scale", "wavelet_variance"]
+
 import functools
 import json
 import math

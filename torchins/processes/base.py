@@ -21,6 +21,9 @@ dictionaries (`Process.from_dict`) know them; ``class X(Process, register=False)
 """
 from __future__ import annotations
 
+__all__ = ["Constant", "Difference", "PROCESS_TYPES", "Process", "Ramp", "Recursion", "SAMPLER_PRIMITIVES",
+           "StateBlock", "StateRow", "TRANSFORMS", "TensorParams", "Value", "White"]
+
 import abc
 import math
 from dataclasses import dataclass
@@ -135,7 +138,7 @@ class TensorParams:
     """A process's parameters as 0-dim tensors of the filter's dtype and device: ``p("phi")``; ``p.zero``,
     ``p.one``. An unset parameter raises a `TorchinsError` naming `where` and the parameter."""
 
-    def __init__(self, process: "Process", where: str, dtype, device):
+    def __init__(self, process: "Process", where: str, dtype: torch.dtype, device: str | torch.device) -> None:
         self.process, self.where, self.dtype, self.device = process, where, dtype, device
         self.zero = torch.zeros((), dtype=dtype, device=device)
         self.one = torch.ones((), dtype=dtype, device=device)
@@ -227,7 +230,7 @@ class Process(abc.ABC):
                 raise TypeError(f"{cls.__name__}: process name {cls.name!r} is taken by {PROCESS_TYPES[cls.name]}")
             PROCESS_TYPES[cls.name] = cls
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args: float | torch.Tensor | None, **kwargs: float | torch.Tensor | None) -> None:
         if len(args) > len(self.param_names):
             raise TorchinsError(f"{self.name}: takes at most {len(self.param_names)} parameters, got {len(args)}")
         values = dict(zip(self.param_names, args))

@@ -1,6 +1,8 @@
 """First-order autoregression (AR1, discrete Gauss-Markov) and its cancellation-free Haar WV."""
 from __future__ import annotations
 
+__all__ = ["AR1"]
+
 import math
 from typing import Sequence
 

@@ -1,6 +1,8 @@
 """The model-string parser: ``"WN + 2*AR1"`` or ``"WN(sigma2=1e-6) + AR1(phi=0.99, sigma2=1e-9)"``."""
 from __future__ import annotations
 
+__all__ = ["parse_model"]
+
 import re
 
 from ..errors import bad_input

@@ -17,6 +17,8 @@ never depend on the chunking or the batch. On the CPU in float64 the compiled sa
 """
 from __future__ import annotations
 
+__all__ = ["BLOCK", "ProcessStream", "check_ids", "ids_or_count"]
+
 import operator
 from typing import Iterable
 
@@ -35,7 +37,7 @@ _UNIT = 1 << 22  # normals generated per work unit on the CPU (memory bound: 32 
 _UNIT_DEVICE = 1 << 27  # on a GPU (1 GiB): each unit's scan is ~400 kernel launches, so units must be large
 
 
-def check_ids(ids, where: str) -> list[int]:
+def check_ids(ids: Iterable[int], where: str) -> list[int]:
     """Replicate ids as a list of non-negative ints (from a sequence, range or 1-D tensor/array)."""
     if hasattr(ids, "tolist") and not isinstance(ids, (list, tuple)):
         ids = ids.tolist()
@@ -270,7 +272,8 @@ class ProcessStream:
     returned so far. Work proceeds in BLOCK-aligned blocks; values computed ahead wait in a buffer.
     """
 
-    def __init__(self, axes: list[Sum], ids, seed: int, tag: str, dtype, device, stationary: bool,
+    def __init__(self, axes: list[Sum], ids: Iterable[int], seed: int, tag: str, dtype: torch.dtype,
+                 device: str | torch.device, stationary: bool,
                  horizon: int | None, squeeze: bool):
         self.ids = tuple(check_ids(ids, "sampler"))
         self.seed = check_seed(seed)

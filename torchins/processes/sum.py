@@ -1,6 +1,8 @@
 """Sums of processes (`Sum`, the error model of one channel) and 3-axis sensor models (`SensorModel`)."""
 from __future__ import annotations
 
+__all__ = ["SensorModel", "Sum", "as_sum"]
+
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Iterable, Sequence
 
@@ -99,7 +101,8 @@ class Sum:
         return self.sampler(ids_or_count(ids), seed, tag, dtype, device, stationary, horizon=T).next(T)
 
 
-def as_sum(model) -> Sum:
+def as_sum(model: Sum | Process | str) -> Sum:
+    """`model` as a `Sum`: a `Sum` itself, one `Process` as a one-term sum, or a model string (`parse_model`)."""
     if isinstance(model, Sum):
         return model
     if isinstance(model, Process):

@@ -1,6 +1,8 @@
 """Processes that integrate: random walk (RW), deterministic drift (DR) and random constant (RC)."""
 from __future__ import annotations
 
+__all__ = ["DR", "RC", "RW"]
+
 import math
 
 import torch

@@ -1,6 +1,8 @@
 """White noise (WN) and quantisation noise (QN)."""
 from __future__ import annotations
 
+__all__ = ["QN", "WN"]
+
 import math
 
 import torch

@@ -5,9 +5,12 @@ settings) with the checks that need them, and the study's digest (`torchins.scen
 """
 from __future__ import annotations
 
+__all__ = ["ScenarioFile", "build_scenario", "calibration_spec", "filter_specs", "gnss_of", "load_scenario",
+           "run_monte_carlo"]
+
 import dataclasses
 import pathlib
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 from ..aiding import GNSS, Outage
 from ..aiding.config import aiding_from_config
@@ -33,6 +36,10 @@ from .schema_filters import CalibrationSection, FiltersSection, OutputsSection, 
 from .sources import ScenarioCache, calibration_recording, trajectory, truth_sources
 from .specs import CALIBRATED, CalibrationSpec, FilterSpec, Scenario
 from .templates import apply_overrides, parse_imu_model, parse_sensor_model
+
+if TYPE_CHECKING:
+    from ..results import MonteCarloResult
+    from ..statespace import ImuModel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,7 +163,7 @@ def build_scenario(data: dict, path: str | pathlib.Path, cache: ScenarioCache | 
 
 
 def load_scenario(config: str | pathlib.Path, n_runs: int | None = None, seed: int | None = None,
-                  device: str | None = None, overrides: Sequence[str] = (), instances=None,
+                  device: str | None = None, overrides: Sequence[str] = (), instances: int | Sequence[int] | None = None,
                   cache: ScenarioCache | None = None) -> Scenario:
     """Read and validate a scenario or study file (or a built-in name) before any work starts.
 
@@ -188,7 +195,8 @@ def load_scenario(config: str | pathlib.Path, n_runs: int | None = None, seed: i
 
 
 # ------------------------------------------------------------------------------------------------ Monte-Carlo
-def run_monte_carlo(sc: Scenario, instance: int, model, progress: Callable | None = None):
+def run_monte_carlo(sc: Scenario, instance: int, model: "ImuModel", progress: Callable | None = None
+                    ) -> "MonteCarloResult":
     """The Monte-Carlo run of a cell: instance `instance`'s noise, filter `model` (an `ImuModel`), and the
     scenario's GNSS, initial errors and execution settings -> `MonteCarloResult` (diverged runs recorded)."""
     opt = RunOptions(device=sc.device, dtype=sc.dtype, chunk_size=sc.chunk_size, threads=sc.threads,

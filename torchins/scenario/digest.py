@@ -8,6 +8,8 @@ torchins to the next.
 """
 from __future__ import annotations
 
+__all__ = ["EARLIER_GENERATORS", "UNHASHED", "random_generator", "study_digest"]
+
 import copy
 import hashlib
 import json

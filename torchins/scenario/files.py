@@ -1,6 +1,8 @@
 """Scenario files by name: the built-in ones shipped with torchins, or a path."""
 from __future__ import annotations
 
+__all__ = ["builtin_scenarios", "resolve"]
+
 import pathlib
 from importlib import resources
 

@@ -9,6 +9,11 @@ validation checks against wherever there is one.
 """
 from __future__ import annotations
 
+__all__ = ["AIDING", "AIDING_KINDS", "AVLR", "AVLR_REGIONS", "CALIBRATION", "FILTERS", "FILTER_MODEL", "GMWM", "GNSS",
+           "INITIAL", "INSTANCES", "INSTANCE_RANGE", "Key", "OUTPUTS", "RECORDING", "REFERENCE_FILE", "TABLES", "TOP",
+           "TRAJECTORY_GENERATOR", "TRAJECTORY_RECORDED", "TRAJECTORY_SMOOTH", "TRUTH_MODEL", "TRUTH_SENSOR",
+           "TRUTH_STATIC", "Table", "VARIANT", "WINDOWS", "documented_keys", "reference_markdown"]
+
 import dataclasses
 
 import yaml

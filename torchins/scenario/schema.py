@@ -9,6 +9,9 @@ so that those errors name the key as well.
 """
 from __future__ import annotations
 
+__all__ = ["AIDING_EXAMPLE", "DTYPES", "GENERATORS", "GNSS_KEYS", "GnssSection", "InitialSection", "InstancesSection",
+           "Settings", "TOP_KEYS", "TrajectorySection", "TruthSection", "device_problem", "dividing_rate"]
+
 import dataclasses
 import math
 import pathlib

@@ -3,6 +3,8 @@ fits), `filters` (named filter models) and `outputs` (what the report compares),
 Model strings (GMWM structures, filter models) are read at the IMU rate by the build."""
 from __future__ import annotations
 
+__all__ = ["AVLR_RULES", "CALIBRATION_KEYS", "CalibrationSection", "FiltersSection", "OutputsSection", "Variant"]
+
 import dataclasses
 import difflib
 import re

@@ -3,6 +3,8 @@ smoothed and resampled), the true IMU noise sources (models or static recordings
 recording. A `ScenarioCache` lets repeated builds reuse file digests and the last recorded flight."""
 from __future__ import annotations
 
+__all__ = ["ScenarioCache", "calibration_recording", "trajectory", "truth_sources"]
+
 import json
 import pathlib
 

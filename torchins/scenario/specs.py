@@ -2,6 +2,9 @@
 (`FilterSpec`) and its calibration (`CalibrationSpec`), and the cells it plans."""
 from __future__ import annotations
 
+__all__ = ["CALIBRATED", "CalibrationSpec", "FilterSpec", "METHODS", "METHOD_LABELS", "PLUGIN", "PLUGIN_LABELS",
+           "Scenario", "slug_of"]
+
 import dataclasses
 import re
 from typing import Any

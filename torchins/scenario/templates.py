@@ -3,6 +3,9 @@ continuous form `GM(tau_c=.., variance=..)` of a Gauss-Markov term, and model st
 into `SensorModel`s / `ImuModel`s at the IMU rate, each error naming the file and key."""
 from __future__ import annotations
 
+__all__ = ["apply_overrides", "builtin_sensor", "continuous_gm", "fill_parameters", "parse_imu_model",
+           "parse_sensor_model"]
+
 import copy
 import difflib
 import re

@@ -24,6 +24,8 @@ A killed worker loses only its running cell; rerunning the study skips every fin
 """
 from __future__ import annotations
 
+__all__ = ["FuturesExecutor", "SerialExecutor", "exit_with_parent", "process_pool"]
+
 import os
 import threading
 import time
@@ -66,7 +68,7 @@ class SerialExecutor:
 class FuturesExecutor:
     """Run cells on a pool with the `concurrent.futures` interface (a process pool, a Dask client, ...)."""
 
-    def __init__(self, pool, as_completed: Callable | None = None):
+    def __init__(self, pool: object, as_completed: Callable | None = None) -> None:
         if not hasattr(pool, "submit"):
             raise TypeError(f"FuturesExecutor: pool = {pool!r}: expected an object with submit(fn, *args)")
         if as_completed is None:

@@ -9,6 +9,9 @@
 """
 from __future__ import annotations
 
+__all__ = ["ARRAY_KEYS", "STUDY_KEYS", "TRAJECTORY_KEYS", "arrays_problem", "checked_record", "damaged_study_error",
+           "file_record", "files_problem", "meta_problem", "study_problem", "usable_cell"]
+
 import hashlib
 import numbers
 import pathlib

@@ -7,6 +7,8 @@ lock is a no-op.
 """
 from __future__ import annotations
 
+__all__ = ["study_lock"]
+
 import contextlib
 import errno
 import os

@@ -12,6 +12,10 @@ cell into the store itself and returns the cell's metadata (`execute(task)` runs
 """
 from __future__ import annotations
 
+__all__ = ["CALIBRATION_TAG", "CHANNELS", "CalibrationCache", "CalibrationData", "CellRunner", "CellTask", "FITS",
+           "SEEDED_CALIBRATORS", "bound_correlation_times", "calibration_data", "execute", "filter_model", "fit_avlr",
+           "fit_gmwm", "fit_plugin", "long_memory_warnings", "run_cell", "run_windows", "summarise"]
+
 import dataclasses
 import datetime
 import inspect

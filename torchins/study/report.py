@@ -18,6 +18,11 @@ are significant each way.
 """
 from __future__ import annotations
 
+__all__ = ["CHANNELS", "DEG", "Doc", "ERROR_COLUMNS", "FIGURES", "MAX_ROWS", "StudyData", "UNITS", "cell_stats",
+           "conclusion", "coverage_estimates", "error_estimates", "fmt_estimates", "headline", "load_study",
+           "paired_cells", "ratio", "ratio_estimates", "relative", "report", "short_model", "spread", "summary_rows",
+           "windows"]
+
 import base64
 import dataclasses
 import html
@@ -172,7 +177,9 @@ def _rebuild_trajectory(study: dict):
     return sc.trajectory, ""
 
 
-def load_study(out) -> StudyData:
+def load_study(out: str | pathlib.Path) -> StudyData:
+    """The finished cells of the study in folder `out` (`torchins.study.Store`) as one `StudyData`; a
+    `TorchinsError` when the folder is missing, empty or damaged."""
     store = Store(out)
     if not store.root.is_dir():
         raise TorchinsError(f"{store.root}: no such folder: expected a study output folder (torchins run --out)")
@@ -637,7 +644,7 @@ def _f(x, fmt=".3g") -> str:
 
 
 # ------------------------------------------------------------------------------------------------ report
-def report(out) -> str:
+def report(out: str | pathlib.Path) -> str:
     """Write the report of the study in `out` (module docstring); return its Markdown text."""
     from .. import plots
 

@@ -5,9 +5,12 @@
 """
 from __future__ import annotations
 
+__all__ = ["default_out", "report_files", "run_scenario"]
+
 import pathlib
 import re
 import sys
+from typing import Sequence
 
 from ..config import output_problem
 from ..errors import TorchinsError
@@ -29,8 +32,11 @@ def report_files(text: str) -> list[str]:
     return ["report.md", "report.html", "summary.csv", *dict.fromkeys(figures)]
 
 
-def run_scenario(config, out=None, n_runs=None, seed=None, device=None, progress=True, overrides=(),
-                 instances=None, executor=None, overwrite=False, force=False, written=None) -> str:
+def run_scenario(config: str | pathlib.Path | Scenario, out: str | pathlib.Path | None = None,
+                 n_runs: int | None = None, seed: int | None = None, device: str | None = None,
+                 progress: bool = True, overrides: Sequence[str] = (), instances: int | Sequence[int] | None = None,
+                 executor: object = None, overwrite: bool = False, force: bool = False,
+                 written: list | None = None) -> str:
     """Validate, run every cell not yet in `out` (default torchins-out/<name>), write the report; return its
     summary text. See `torchins.scenario.load_scenario` for n_runs, seed, device, overrides and instances, and
     `torchins.study.run_study` for the output folder, `executor` and `force`. `written`: called with the line

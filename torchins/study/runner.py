@@ -1,12 +1,15 @@
 """Sweep runner: plan the cells of a validated study, skip the finished ones, run the rest on an executor."""
 from __future__ import annotations
 
+__all__ = ["Eta", "RunSummary", "raise_failures", "run_study", "study_description"]
+
 import dataclasses
 import datetime
 import math
+import pathlib
 import sys
 import time
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from ..errors import TorchinsError
 from ..progress import EVERY, REDRAW
@@ -16,6 +19,9 @@ from .executor import SerialExecutor
 from .lock import study_lock
 from .pipeline import CellRunner, CellTask
 from .store import Store
+
+if TYPE_CHECKING:
+    from ..scenario import Scenario
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,8 +103,8 @@ class Eta:
         self.stream.flush()
 
 
-def run_study(sc, out, executor=None, progress: bool | Callable | None = True, overwrite: bool = False,
-              force: bool = False) -> RunSummary:
+def run_study(sc: Scenario, out: str | pathlib.Path, executor: object = None,
+              progress: bool | Callable | None = True, overwrite: bool = False, force: bool = False) -> RunSummary:
     """Run every cell of the validated study `sc` that `out` does not hold yet; write each atomically.
 
     out: the output folder (layout in `torchins.study.store`). It must be new, empty, or hold this same study
@@ -177,6 +183,7 @@ def _note(text: str) -> None:
 
 
 def raise_failures(summary: RunSummary) -> None:
+    """A `TorchinsError` naming the first failed cell when `summary` records failures; nothing otherwise."""
     if summary.failed:
         first = next(iter(summary.failed.items()))
         raise TorchinsError(f"{summary.out}: {len(summary.failed)} of {summary.planned} cells failed (first: "

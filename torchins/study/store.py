@@ -46,6 +46,8 @@ cells' own file lists it is the manifest of what `Store.clear` (`--overwrite`) m
 """
 from __future__ import annotations
 
+__all__ = ["CELL_FORMAT", "INDEX_COLUMNS", "REPORT_TEMPORARY_AGE_S", "STUDY_FORMAT", "Store", "write_json"]
+
 import contextlib
 import csv
 import io
@@ -85,7 +87,7 @@ def _jsonable(x):
 class Store:
     """An output folder of a study (module docstring); `root` need not exist yet."""
 
-    def __init__(self, root):
+    def __init__(self, root: str | pathlib.Path) -> None:
         self.root = pathlib.Path(root)
         self.cells_dir = self.root / "cells"
         # records of the cell files this store has checked: each hashed once while it is unchanged

@@ -28,6 +28,8 @@ the validation losses), `history.json` and `learning_curve.png` into the output 
 """
 from __future__ import annotations
 
+__all__ = ["TUNING_KEYS", "tune_command"]
+
 import json
 import pathlib
 

@@ -18,6 +18,8 @@ Memory on long flights:
 """
 from __future__ import annotations
 
+__all__ = ["RunOutput", "THREADED_BATCH", "TIME_CHUNK", "TuningProblem", "run_losses"]
+
 import math
 from dataclasses import dataclass
 

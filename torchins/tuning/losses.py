@@ -15,6 +15,8 @@ segment's share as an output of the segment.
 """
 from __future__ import annotations
 
+__all__ = ["LOSS_KINDS", "Loss", "LossObserver", "as_losses", "epoch_errors", "gaussian_nll", "objective_value"]
+
 import math
 from dataclasses import dataclass
 from typing import Sequence

@@ -20,6 +20,8 @@ brackets match literally), e.g. ``freeze=["accel.*", "*.WN[0].sigma2"]``.
 """
 from __future__ import annotations
 
+__all__ = ["AMPLITUDE_FLOOR", "LearnableModel", "matches", "model_yaml", "project", "to_natural", "to_unconstrained"]
+
 import fnmatch
 import math
 from typing import Iterable, Sequence

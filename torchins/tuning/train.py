@@ -2,6 +2,8 @@
 replicates with disjoint seeds, gradient clipping, skipped non-finite steps, early stopping, learning curves."""
 from __future__ import annotations
 
+__all__ = ["TrainResult", "apply_gradients", "plot_learning_curve", "train"]
+
 import math
 import sys
 import time

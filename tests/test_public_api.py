@@ -1,0 +1,113 @@
+"""The public API: every `__all__` names what its module defines, and the main modules' public functions and
+classes carry a docstring and type hints on every parameter and return."""
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+
+import pytest
+
+import torchins
+
+#: modules whose public functions and classes must carry docstrings and complete type hints
+MAIN = ("montecarlo", "options", "problem", "aiding", "processes", "budget", "navigation_errors", "calibration",
+        "scenario", "study", "metrics")
+
+_PENDING = "signature to be annotated together with its thread-count parameter"
+#: (qualified name, what is missing) -> why it is accepted
+EXCEPTIONS: dict[tuple[str, str], str] = {
+    **{("montecarlo.as_noise_source", p): _PENDING for p in ('hint:truth', 'return hint')},
+    **{("montecarlo.initial_errors", p): _PENDING for p in ('hint:ids', 'hint:dtype', 'hint:device')},
+    **{("montecarlo.intra_op_threads", p): _PENDING for p in ('return hint',)},
+    **{("montecarlo.monte_carlo", p): _PENDING for p in
+       ('hint:trajectory', 'hint:truth', 'hint:filter_model', 'hint:aiding', 'hint:p0', 'hint:sensor_p0', 'hint:gnss')},
+    **{("montecarlo.perturbed_start", p): _PENDING for p in ('hint:p', 'hint:v', 'hint:R', 'return hint')},
+    **{("budget.error_budget", p): _PENDING for p in
+       ('hint:trajectory', 'hint:truth', 'hint:filter_model', 'hint:gnss', 'hint:p0', 'hint:gravity', 'hint:sensor_p0')},
+    **{("calibration.allan_variance", p): _PENDING for p in ('hint:x', 'hint:freq', 'hint:taus')},
+    **{("calibration.gmwm", p): _PENDING for p in
+       ('hint:x_or_wv', 'hint:model', 'hint:freq', 'hint:weights', 'hint:start')},
+    **{("calibration.gmwm_bootstrap", p): _PENDING for p in ('hint:simulate', 'hint:weights')},
+    **{("calibration.load_av_json", p): _PENDING for p in ('hint:path',)},
+    **{("calibration.load_wv_json", p): _PENDING for p in ('hint:path',)},
+    **{("calibration.objective_at", p): _PENDING for p in ('hint:models',)},
+    **{("calibration.wavelet_variance", p): _PENDING for p in ('hint:x', 'hint:freq')},
+    **{("metrics.fraction_inside", p): _PENDING for p in ('hint:values', 'hint:lower', 'hint:upper')},
+}
+
+#: packages without `__all__` -> why
+NO_ALL = {"torchins.native": "the compiled back-end: internal, reached through RunOptions(backend=...) and "
+                             "torchins.filters"}
+
+
+def public_modules():
+    """Every importable torchins module whose own name does not start with `_` (packages included)."""
+    names = ["torchins"]
+    for info in pkgutil.walk_packages(torchins.__path__, "torchins."):
+        if not info.name.rsplit(".", 1)[-1].startswith("_"):
+            names.append(info.name)
+    return names
+
+
+@pytest.mark.parametrize("name", public_modules())
+def test_every_public_module_declares_all_and_its_names_exist(name):
+    if any(name == p or name.startswith(p + ".") for p in NO_ALL):
+        pytest.skip(NO_ALL[name.split(".")[0] + "." + name.split(".")[1]])
+    module = importlib.import_module(name)
+    assert hasattr(module, "__all__"), f"{name} has no __all__"
+    assert len(set(module.__all__)) == len(module.__all__), f"{name}.__all__ repeats a name"
+    missing = [n for n in module.__all__ if not hasattr(module, n)]
+    assert not missing, f"{name}.__all__ names missing attributes: {missing}"
+
+
+def test_top_level_names_import_and_match_their_modules():
+    for name in torchins.__all__:
+        obj = getattr(torchins, name)
+        if name == "__version__":
+            continue
+        module = importlib.import_module(f"torchins.{torchins._LAZY[name]}")
+        assert name in module.__all__, f"torchins.{name} is not in torchins.{torchins._LAZY[name]}.__all__"
+        assert getattr(module, name) is obj
+
+
+def test_user_facing_names_are_top_level():
+    for name in ("RunOptions", "NonHolonomic", "Odometer", "Heading", "ZeroVelocity", "error_budget", "Measurement",
+                 "Process", "monte_carlo", "build_problem", "gmwm", "avlr", "fit_mle", "wavelet_variance",
+                 "allan_variance", "load_scenario", "run_study", "run_scenario"):
+        assert name in torchins.__all__
+
+
+def missing_parts(obj) -> list[str]:
+    """What `obj` (a function or class) lacks: "docstring", "hint:<parameter>", "return hint"."""
+    out = [] if inspect.getdoc(obj) else ["docstring"]
+    fn = obj.__init__ if inspect.isclass(obj) else obj
+    if inspect.isclass(obj) and fn is object.__init__:
+        return out
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):  # a builtin without a signature
+        return out
+    out += [f"hint:{n}" for n, p in sig.parameters.items()
+            if n not in ("self", "cls") and p.annotation is inspect.Parameter.empty]
+    if not inspect.isclass(obj) and sig.return_annotation is inspect.Signature.empty:
+        out.append("return hint")
+    return out
+
+
+def api_gaps() -> set[tuple[str, str]]:
+    gaps = set()
+    for m in MAIN:
+        module = importlib.import_module(f"torchins.{m}")
+        for name in module.__all__:
+            obj = getattr(module, name)
+            if inspect.isfunction(obj) or inspect.isclass(obj):
+                gaps |= {(f"{m}.{name}", part) for part in missing_parts(obj)}
+    return gaps
+
+
+def test_main_public_functions_have_docstrings_and_type_hints():
+    gaps = api_gaps()
+    assert not gaps - set(EXCEPTIONS), f"undocumented or unannotated: {sorted(gaps - set(EXCEPTIONS))}"
+    stale = set(EXCEPTIONS) - gaps
+    assert not stale, f"exceptions no longer needed, remove them: {sorted(stale)}"
