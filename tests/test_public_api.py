@@ -7,6 +7,7 @@ import inspect
 import pkgutil
 
 import pytest
+import torch
 
 import torchins
 
@@ -111,3 +112,28 @@ def test_main_public_functions_have_docstrings_and_type_hints():
     assert not gaps - set(EXCEPTIONS), f"undocumented or unannotated: {sorted(gaps - set(EXCEPTIONS))}"
     stale = set(EXCEPTIONS) - gaps
     assert not stale, f"exceptions no longer needed, remove them: {sorted(stale)}"
+
+
+def test_gravity_keyword_has_one_name_and_the_former_one_still_works():
+    from torchins.generators import figure_eight, fixed_wing_survey
+    from torchins.imu import gravity_vector, imu_from_trajectory, mechanize
+
+    traj = figure_eight(duration=2.0, freq=50.0, gravity=9.78)
+    with pytest.warns(DeprecationWarning, match=r"figure_eight\(g=...\) is deprecated: use gravity="):
+        old = figure_eight(duration=2.0, freq=50.0, g=9.78)
+    assert torch.equal(old.R, traj.R)
+    assert not torch.equal(figure_eight(duration=2.0, freq=50.0).R, traj.R)  # the bank depends on gravity
+    with pytest.warns(DeprecationWarning):
+        assert torch.equal(fixed_wing_survey(duration=5.0, g=9.7).R, fixed_wing_survey(duration=5.0, gravity=9.7).R)
+    with pytest.warns(DeprecationWarning):
+        assert gravity_vector(g=9.7).tolist() == [0.0, 0.0, 9.7]
+    gyro, accel = imu_from_trajectory(traj, gravity=9.78)
+    with pytest.warns(DeprecationWarning):
+        assert torch.equal(imu_from_trajectory(traj, g=9.78)[1], accel)
+    p, v, R = traj.p[1], (traj.p[2] - traj.p[1]) * 50.0, traj.R[1]
+    new = mechanize(p, v, R, gyro, accel, 0.02, gravity=9.78)
+    with pytest.warns(DeprecationWarning):
+        old = mechanize(p, v, R, gyro, accel, 0.02, g=9.78)
+    assert all(torch.equal(a, b) for a, b in zip(new, old))
+    with pytest.raises(TypeError, match="both 'gravity' and its former name 'g'"):
+        gravity_vector(gravity=9.7, g=9.7)

@@ -16,6 +16,7 @@ import math
 import numpy as np
 import torch
 
+from ._renamed import renamed_keywords
 from .errors import bad_input
 from .imu import GRAVITY
 from .trajectory import MIN_SAMPLES, Trajectory
@@ -62,16 +63,17 @@ def static(duration: float = 10.0, freq: float = 100.0, position=(0.0, 0.0, 0.0)
     return _trajectory(t, p, e, name)
 
 
+@renamed_keywords(g="gravity")
 def figure_eight(duration: float = 120.0, freq: float = 100.0, north_amplitude: float = 50.0,
                  east_amplitude: float = 25.0, period: float = 60.0, altitude: float = 0.0,
-                 altitude_amplitude: float = 0.0, altitude_period: float = 120.0, g: float = GRAVITY,
+                 altitude_amplitude: float = 0.0, altitude_period: float = 120.0, gravity: float = GRAVITY,
                  name: str = "figure_eight") -> Trajectory:
     """Lemniscate (figure-eight) flight, closed form.
 
     `north = A sin(2 pi t / P)`, `east = B sin(4 pi t / P)`, `down = -(altitude + h sin(2 pi t / P_h))` with
     A = `north_amplitude` m, B = `east_amplitude` m, P = `period` s, h = `altitude_amplitude` m and
     P_h = `altitude_period` s. Yaw along the velocity (unwrapped), pitch the flight-path angle, roll the
-    coordinated-turn bank. The defaults match the shipped `lemniscate_600s.csv` positions and yaw (speed ~5 m/s,
+    coordinated-turn bank (`gravity` m/s^2). The defaults match the shipped `lemniscate_600s.csv` positions and yaw (speed ~5 m/s,
     bank up to ~6 deg; its recorded roll/pitch are not a coordinated turn). With A, B > 0 the speed never
     vanishes, so the heading is defined everywhere.
     """
@@ -86,7 +88,7 @@ def figure_eight(duration: float = 120.0, freq: float = 100.0, north_amplitude: 
     vel = np.stack((A * w * c1, 2 * B * w * c2, -h * wh * np.cos(wh * t)), -1)
     acc_n, acc_e = -A * w * w * s1, -4 * B * w * w * s2
     yaw_rate = (vel[:, 0] * acc_e - vel[:, 1] * acc_n) / (vel[:, 0] ** 2 + vel[:, 1] ** 2)
-    return _trajectory(t, p, _flight_path_attitude(vel, yaw_rate, g), name)
+    return _trajectory(t, p, _flight_path_attitude(vel, yaw_rate, gravity), name)
 
 
 # ------------------------------------------------------------------------------------------ survey flight
@@ -137,17 +139,18 @@ def _gauss_cumulative(fun, t: np.ndarray) -> np.ndarray:
     return np.concatenate((np.zeros((1, steps.shape[1])), np.cumsum(steps, 0)), 0)
 
 
+@renamed_keywords(g="gravity")
 def fixed_wing_survey(duration: float = 600.0, freq: float = 100.0, airspeed: float = 18.0,
                       altitude: float = 100.0, climb_rate: float = 3.0, leg_length: float = 800.0,
                       bank: float = math.radians(25.0), roll_time: float = 2.0, heading: float = 0.0,
-                      g: float = GRAVITY, name: str = "fixed_wing_survey") -> Trajectory:
+                      gravity: float = GRAVITY, name: str = "fixed_wing_survey") -> Trajectory:
     """Synthetic fixed-wing mapping flight at constant airspeed (no wind, so airspeed = ground speed).
 
     From the origin at ground level, heading `heading` (rad from north): a straight climb at vertical speed
     `climb_rate` m/s (entered and left with `roll_time` s smootherstep ramps) to `altitude` m, then a lawnmower
     pattern of straight legs (`leg_length` m of straight flight, the first one including the climb) joined by
-    alternating right/left 180-degree turns at bank angle `bank` rad (yaw rate `g tan(bank) / V`, entered and left
-    over `roll_time` s), until `duration` s. Leg spacing is about `2 V^2 / (g tan bank)` (~140 m by default).
+    alternating right/left 180-degree turns at bank angle `bank` rad (yaw rate `g tan(bank) / V`, g = `gravity`
+    m/s^2, entered and left over `roll_time` s), until `duration` s. Leg spacing is about `2 V^2 / (g tan bank)` (~140 m by default).
 
     The yaw rate and vertical speed are C^2 (quintic ramps), so positions are C^3 and attitudes C^2.
     Positions integrate the velocity with Gauss-Legendre quadrature.
@@ -161,7 +164,7 @@ def fixed_wing_survey(duration: float = 600.0, freq: float = 100.0, airspeed: fl
         raise bad_input(where, "bank", bank, "a bank angle < pi/2 rad")
     t = _time_grid(duration, freq, where)
     V = float(airspeed)
-    rate = g * math.tan(bank) / V  # rad/s on the plateau of a turn
+    rate = gravity * math.tan(bank) / V  # rad/s on the plateau of a turn
     turn_hold = math.pi / rate - roll_time  # heading change of a pulse = rate * (ramp + hold)
     climb_hold = altitude / climb_rate - roll_time
     if turn_hold < 0 or climb_hold < 0:
@@ -185,7 +188,7 @@ def fixed_wing_survey(duration: float = 600.0, freq: float = 100.0, airspeed: fl
 
     p = _gauss_cumulative(velocity, t)
     _, yaw_rate, _ = profile(t)
-    return _trajectory(t, p, _flight_path_attitude(velocity(t), yaw_rate, g), name)
+    return _trajectory(t, p, _flight_path_attitude(velocity(t), yaw_rate, gravity), name)
 
 
 # ------------------------------------------------------------------------------------------ car drive

@@ -24,10 +24,16 @@ from __future__ import annotations
 
 __all__ = ["GRAVITY", "gravity_vector", "imu_from_trajectory", "mechanize", "mechanize_step", "reference_states"]
 
+from typing import TYPE_CHECKING
+
 import torch
 
 from . import so3
+from ._renamed import renamed_keywords
 from .errors import TorchinsError, bad_input
+
+if TYPE_CHECKING:
+    from .trajectory import Trajectory
 
 GRAVITY = 9.80665
 """Default gravity magnitude, m/s^2 (standard gravity); the NED gravity vector is (0, 0, +g)."""
@@ -36,10 +42,12 @@ GRAVITY = 9.80665
 _SMALL2 = 1e-8
 
 
-def gravity_vector(g: float = GRAVITY, like: torch.Tensor | None = None) -> torch.Tensor:
-    """NED gravity `(3,)` m/s^2, `(0, 0, +g)`, with the dtype/device of `like` when given."""
+@renamed_keywords(g="gravity")
+def gravity_vector(gravity: float = GRAVITY, like: torch.Tensor | None = None) -> torch.Tensor:
+    """NED gravity `(3,)` m/s^2, `(0, 0, +gravity)` (`gravity` the magnitude in m/s^2), with the dtype/device
+    of `like` when given."""
     kw = {} if like is None else {"dtype": like.dtype, "device": like.device}
-    return torch.tensor([0.0, 0.0, float(g)], **kw)
+    return torch.tensor([0.0, 0.0, float(gravity)], **kw)
 
 
 def _exp_minus_identity(phi: torch.Tensor) -> torch.Tensor:
@@ -93,7 +101,8 @@ def _dt_value(dt, where: str) -> float:
     return value
 
 
-def imu_from_trajectory(traj, g: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor]:
+@renamed_keywords(g="gravity")
+def imu_from_trajectory(traj: "Trajectory", gravity: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor]:
     """Noise-free gyro and accelerometer readings of `traj` (a `Trajectory`) by the paper's eq. (2).
 
     Returns `gyro (T-2, 3)` rad/s (body angular rate w_k) and `accel (T-2, 3)` m/s^2 (body specific force f_k),
@@ -108,7 +117,7 @@ def imu_from_trajectory(traj, g: float = GRAVITY) -> tuple[torch.Tensor, torch.T
     Rt = R[:-2].transpose(-1, -2)
     eye = torch.eye(3, dtype=R.dtype, device=R.device)
     gyro = so3.log(eye + Rt @ (R[1:-1] - R[:-2])) / dt  # (T-2, 3) rad/s
-    accel = _matvec(Rt, a - gravity_vector(g, like=a))  # (T-2, 3) m/s^2
+    accel = _matvec(Rt, a - gravity_vector(gravity, like=a))  # (T-2, 3) m/s^2
     return gyro, accel
 
 
@@ -123,15 +132,16 @@ def reference_states(traj) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     return p[:-1], v, R[:-1]
 
 
+@renamed_keywords(g="gravity")
 def mechanize_step(p: torch.Tensor, v: torch.Tensor, R: torch.Tensor, w: torch.Tensor, f: torch.Tensor,
-                   dt: float, g: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                   dt: float, gravity: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One forward-Euler strapdown step, batched over leading dimensions, differentiable.
 
     `p (..., 3)` m, `v (..., 3)` m/s, `R (..., 3, 3)` body-to-NED, `w (..., 3)` rad/s, `f (..., 3)` m/s^2 ->
     `(p + v dt, v + (R f + g_n) dt, R Exp(w dt))`. Plain float arithmetic: repeating it over very long runs
     accumulates rounding errors that `mechanize` compensates.
     """
-    return p + v * dt, v + _add_gravity(_matvec(R, f), g) * dt, R @ so3.exp(w * dt)
+    return p + v * dt, v + _add_gravity(_matvec(R, f), gravity) * dt, R @ so3.exp(w * dt)
 
 
 def _broadcast_inputs(p0, v0, R0, gyro, accel):
@@ -154,8 +164,9 @@ def _broadcast_inputs(p0, v0, R0, gyro, accel):
             accel.expand(*batch, K, 3))
 
 
+@renamed_keywords(g="gravity")
 def mechanize(p0: torch.Tensor, v0: torch.Tensor, R0: torch.Tensor, gyro: torch.Tensor, accel: torch.Tensor,
-              dt: float, g: float = GRAVITY, compensated: bool = True
+              dt: float, gravity: float = GRAVITY, compensated: bool = True
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Integrate IMU readings with the forward Euler strapdown scheme, batched over leading dimensions.
 
@@ -172,7 +183,7 @@ def mechanize(p0: torch.Tensor, v0: torch.Tensor, R0: torch.Tensor, gyro: torch.
     dt = _dt_value(dt, "mechanize")
     p0, v0, R0, gyro, accel = _broadcast_inputs(p0, v0, R0, gyro, accel)
     if not compensated:
-        return _mechanize_plain(p0, v0, R0, gyro, accel, dt, g)
+        return _mechanize_plain(p0, v0, R0, gyro, accel, dt, gravity)
     D = _exp_minus_identity(gyro * dt)  # (..., K, 3, 3)
     hi, lo = R0, torch.zeros_like(R0)
     his, los = [hi], [lo]
@@ -182,7 +193,7 @@ def mechanize(p0: torch.Tensor, v0: torch.Tensor, R0: torch.Tensor, gyro: torch.
         his.append(hi)
         los.append(lo)
     R_hi, R_lo = torch.stack(his, -3), torch.stack(los, -3)  # (..., K+1, 3, 3)
-    acc = _add_gravity(_matvec(R_hi[..., :-1, :, :], accel) + _matvec(R_lo[..., :-1, :, :], accel), g)
+    acc = _add_gravity(_matvec(R_hi[..., :-1, :, :], accel) + _matvec(R_lo[..., :-1, :, :], accel), gravity)
     v_hi, v_lo = _compensated_cumsum(torch.cat((v0[..., None, :], acc * dt), -2), -2)
     steps = v_hi[..., :-1, :] * dt + v_lo[..., :-1, :] * dt
     p_hi, p_lo = _compensated_cumsum(torch.cat((p0[..., None, :], steps), -2), -2)
