@@ -137,3 +137,20 @@ def test_gravity_keyword_has_one_name_and_the_former_one_still_works():
     assert all(torch.equal(a, b) for a, b in zip(new, old))
     with pytest.raises(TypeError, match="both 'gravity' and its former name 'g'"):
         gravity_vector(gravity=9.7, g=9.7)
+
+
+def test_renamed_data_arguments_keep_their_former_names_for_one_release():
+    from torchins.calibration import fit_mle
+    from torchins.generators import figure_eight
+    from torchins.imu import imu_from_trajectory, reference_states
+
+    traj = figure_eight(duration=2.0, freq=50.0)
+    with pytest.warns(DeprecationWarning, match=r"imu_from_trajectory\(traj=...\)"):
+        assert torch.equal(imu_from_trajectory(traj=traj)[0], imu_from_trajectory(trajectory=traj)[0])
+    with pytest.warns(DeprecationWarning, match=r"reference_states\(traj=...\)"):
+        assert torch.equal(reference_states(traj=traj)[1], reference_states(trajectory=traj)[1])
+    x = torch.randn(512, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    with pytest.warns(DeprecationWarning, match=r"fit_mle\(series=...\)"):
+        old = fit_mle(series=x, model="WN", freq=100.0, n_starts=1, n_polish=1, n_exact=1)
+    new = fit_mle(x=x, model="WN", freq=100.0, n_starts=1, n_polish=1, n_exact=1)
+    assert str(old.models[0]) == str(new.models[0])

@@ -101,17 +101,17 @@ def _dt_value(dt, where: str) -> float:
     return value
 
 
-@renamed_keywords(g="gravity")
-def imu_from_trajectory(traj: "Trajectory", gravity: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor]:
-    """Noise-free gyro and accelerometer readings of `traj` (a `Trajectory`) by the paper's eq. (2).
+@renamed_keywords(traj="trajectory", g="gravity")
+def imu_from_trajectory(trajectory: "Trajectory", gravity: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor]:
+    """Noise-free gyro and accelerometer readings of `trajectory` (a `Trajectory`) by the paper's eq. (2).
 
     Returns `gyro (T-2, 3)` rad/s (body angular rate w_k) and `accel (T-2, 3)` m/s^2 (body specific force f_k),
-    for epochs k = 0..T-3, with `dt = traj.dt`. Integrate them with `mechanize(..., dt=traj.dt)` from
-    `reference_states(traj)`'s first state to recover the trajectory.
+    for epochs k = 0..T-3, with `dt = trajectory.dt`. Integrate them with `mechanize(..., dt=trajectory.dt)` from
+    `reference_states(trajectory)`'s first state to recover the trajectory.
     """
-    p, R, dt = traj.p, traj.R, _dt_value(traj.dt, "imu_from_trajectory")
+    p, R, dt = trajectory.p, trajectory.R, _dt_value(trajectory.dt, "imu_from_trajectory")
     if p.shape[0] < 3:
-        raise bad_input("imu_from_trajectory", "len(traj)", p.shape[0], "at least 3 samples")
+        raise bad_input("imu_from_trajectory", "len(trajectory)", p.shape[0], "at least 3 samples")
     v = (p[1:] - p[:-1]) / dt  # (T-1, 3) m/s
     a = (v[1:] - v[:-1]) / dt  # (T-2, 3) m/s^2
     Rt = R[:-2].transpose(-1, -2)
@@ -121,14 +121,15 @@ def imu_from_trajectory(traj: "Trajectory", gravity: float = GRAVITY) -> tuple[t
     return gyro, accel
 
 
-def reference_states(traj) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Navigation states that the mechanisation of `imu_from_trajectory(traj)` reproduces, epochs k = 0..T-2.
+@renamed_keywords(traj="trajectory")
+def reference_states(trajectory: "Trajectory") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Navigation states that the mechanisation of `imu_from_trajectory(trajectory)` reproduces, epochs k = 0..T-2.
 
     Returns `p (T-1, 3)` m (NED), `v (T-1, 3)` m/s (forward difference `(p_{k+1} - p_k)/dt`, as in eq. 2) and
     `R (T-1, 3, 3)` body-to-NED.
     """
-    p, R = traj.p, traj.R
-    v = (p[1:] - p[:-1]) / _dt_value(traj.dt, "reference_states")
+    p, R = trajectory.p, trajectory.R
+    v = (p[1:] - p[:-1]) / _dt_value(trajectory.dt, "reference_states")
     return p[:-1], v, R[:-1]
 
 

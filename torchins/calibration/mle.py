@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .._renamed import renamed_keywords
 from ..errors import bad_input
 from ..processes import AR1, DR, Sum
 from .gmwm import (
@@ -338,13 +339,15 @@ def _distinct(theta: torch.Tensor, f: torch.Tensor, k: int, sep: float = 0.05) -
     return kept
 
 
-def fit_mle(series: torch.Tensor, model: Sum | str, freq: float | None = None, mean: bool = True, n_starts: int = 100, n_polish: int = 8,
-            n_exact: int = 2, seed: int = 0, max_iter: int = 50, tol: float = 1e-6,
+@renamed_keywords(series="x")
+def fit_mle(x: torch.Tensor, model: Sum | str, freq: float | None = None, mean: bool = True, n_starts: int = 100,
+            n_polish: int = 8, n_exact: int = 2, seed: int = 0, max_iter: int = 50, tol: float = 1e-6,
             gmwm_result: GMWMResult | None = None) -> MLEResult:
     """Maximum-likelihood fit of `model` to each static series (see the module docstring).
 
     Args:
-        series: `(..., T)` static samples, one series per channel (e.g. rad/s); T >= 8.
+        x: `(..., T)` static samples, one series per channel (e.g. rad/s); T >= 8 (`series=` is its former
+            name, deprecated).
         model: model string ("WN + 2*AR1"), `Sum` or process for every series, or one per series (a list, or a
             `SensorModel` for three). Terms among WN, QN, RW, AR1 and at most one DR, with a WN or QN term.
         freq: sampling rate (Hz), for the wavelet variance of the GMWM start.
@@ -362,7 +365,7 @@ def fit_mle(series: torch.Tensor, model: Sum | str, freq: float | None = None, m
             raise bad_input(_WHERE, name, v, "an integer >= 1")
     if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise bad_input(_WHERE, "tol", tol, "a positive number of nats")
-    x = as_series(series, _WHERE)
+    x = as_series(x, _WHERE)
     T = x.shape[-1]
     flat = x.reshape(-1, T)
     models = _parse_models(model, flat.shape[0])
