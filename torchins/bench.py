@@ -25,6 +25,9 @@ Each timed case grows its size (IMU steps, samples) from a short warm-up until o
 then reports the minimum of `repeats` runs at that size. Rows (dicts, JSON-ready): section, case, backend, B,
 states, dtype, device, size (IMU steps per replicate, or samples per series), repeats, seconds (best run, s),
 throughput, unit, note (why a row has no figure, or what it measured besides).
+
+One module, just over 500 lines, because it is one suite: every section times its cases with the same runner,
+growing sizes and best-of-repeats rule, into the rows the table and the JSON file share.
 """
 from __future__ import annotations
 

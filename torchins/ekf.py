@@ -24,6 +24,10 @@ than its arithmetic, every operation then covers all the samples (`propagate_spa
 
 Updates: Joseph form, symmetrised, gain from Cholesky solves; the estimated error is fed back into the nominal
 state (R_hat <- R_hat Exp(dtheta_hat)) and reset to zero (the reset Jacobian is taken as I).
+
+One module, over 500 lines, because it is one filter: the step, span and update formulas of `ErrorStateEKF`
+all read the covariance blocks and constants its constructor lays out; split, one set of formulas would be
+spread over files that must change together.
 """
 from __future__ import annotations
 
