@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import pkgutil
+import re
 
 import pytest
 import torch
@@ -154,3 +155,15 @@ def test_renamed_data_arguments_keep_their_former_names_for_one_release():
         old = fit_mle(series=x, model="WN", freq=100.0, n_starts=1, n_polish=1, n_exact=1)
     new = fit_mle(x=x, model="WN", freq=100.0, n_starts=1, n_polish=1, n_exact=1)
     assert str(old.models[0]) == str(new.models[0])
+
+
+def test_modules_over_500_lines_say_at_their_top_why_they_are_one():
+    import ast
+    import pathlib
+
+    root = pathlib.Path(torchins.__file__).parent
+    long = [p for p in sorted(root.rglob("*.py")) if len(p.read_text(encoding="utf-8").splitlines()) > 500]
+    unexplained = [str(p.relative_to(root)) for p in long
+                   if not re.search(r"One module, .*over 500 lines, because", " ".join(
+                       (ast.get_docstring(ast.parse(p.read_text(encoding="utf-8"))) or "").split()))]
+    assert not unexplained, f"modules over 500 lines without a reason at their top: {unexplained}"

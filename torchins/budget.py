@@ -245,13 +245,35 @@ def error_budget(trajectory, *, truth, filter_model, gnss, p0=None, gravity=None
                  sensor_p0="stationary", truth_start: str = "stationary", segments_per_chunk: int = 64) -> Budget:
     """Error budget of the filter `filter_model` when the IMU errors follow `truth`, along `trajectory`.
 
-    truth, filter_model: `ImuModel`s (or (gyro, accel) pairs), per-sample parameters at the trajectory's rate;
-    gnss: `GNSS` model; p0: initial navigation uncertainty (`InitialError`, dict or (9, 9) matrix, as
-    `monte_carlo`); sensor_p0: the filter's initial sensor variances rule (`torchins.conventions`);
-    truth_start: "stationary" or "zero" (AR1 truth states from x_{-1} = 0, as `ModelNoise(start=...)`);
-    gravity: g (m/s^2), default `torchins.imu.GRAVITY`; output_rate (Hz) must divide the IMU rate.
-    segments_per_chunk bounds memory only. Returns a `Budget` (float64, CPU). Runs on one intra-op thread: its
-    operations are small, and several threads only synchronise.
+    Exact covariance propagation (no sampling) of each truth noise source's share of the filter's errors. Runs on
+    one intra-op thread: its operations are small, and several threads only synchronise.
+
+    Args:
+        trajectory: a `torchins.Trajectory` (its rate is the IMU rate, Hz).
+        truth, filter_model: `ImuModel`s (or (gyro, accel) pairs), per-sample parameters at the trajectory's rate.
+        gnss: the `GNSS` receiver model.
+        p0: initial navigation uncertainty (`InitialError`, dict or (9, 9) matrix, as `monte_carlo`).
+        gravity: gravity magnitude (m/s^2), default `torchins.imu.GRAVITY`.
+        output_rate: output epochs per s (Hz), dividing the IMU rate.
+        sensor_p0: the filter's initial sensor variances rule (`torchins.conventions`).
+        truth_start: "stationary" or "zero" (AR1 truth states from x_{-1} = 0, as `ModelNoise(start=...)`).
+        segments_per_chunk: bounds memory only.
+
+    Returns:
+        `Budget` (float64, CPU): times (E,) s; covariance (n_sources, E, 9, 9) of [p_hat - p (m), v_hat - v (m/s),
+        Log(R_hat^T R) (rad)] per source; filter_covariance (E, 9, 9).
+
+    Raises:
+        TorchinsError: inconsistent inputs (the message names the argument).
+
+    Example:
+        >>> from torchins import GNSS, ImuModel, WN
+        >>> from torchins.generators import figure_eight
+        >>> model = ImuModel(gyro=WN(1e-6), accel=WN(1e-4))
+        >>> b = error_budget(figure_eight(duration=3.0, freq=100.0), truth=model, filter_model=model,
+        ...                  gnss=GNSS(rate=1.0))
+        >>> tuple(b.covariance.shape[1:])
+        (3, 9, 9)
     """
     with intra_op_threads(1):
         return _error_budget(trajectory, truth, filter_model, gnss, p0, gravity, output_rate, sensor_p0, truth_start,

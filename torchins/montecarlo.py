@@ -91,39 +91,52 @@ def monte_carlo(
 ) -> MonteCarloResult:
     """Run `n_runs` replicates of the aided INS filter along `trajectory` and collect errors and covariances.
 
-    trajectory: `torchins.Trajectory` (the truth; its rate is the IMU rate).
-    truth: the IMU noise: a noise source (`torchins.noise`), or an `ImuModel` / (gyro, accel) pair to sample.
-    filter_model: the filter's `ImuModel` (or (gyro, accel) pair, or a prebuilt `StateSpace`).
-    aiding: a `GNSS` receiver model (rate, noise, outages), any `torchins.aiding.Measurement`, or a list of them
-        (each with its own plan; where several are due at one epoch they update the state one after the other,
-        in list order). `gnss` is its former name, still accepted (deprecated).
-    n_runs: replicates; seed: non-negative int naming all random streams.
-    p0: initial uncertainty: `InitialError` (sigmas of position m, velocity m/s, attitude rad), a dict of
-        those, or a (9, 9) covariance of [dp, dv, dtheta]; defaults to `InitialError()`. Zero is allowed:
-        every replicate then starts at the true navigation state and the filter knows it (P0 = 0).
-    sensor_p0: initial variances of the filter's sensor-error states: "stationary" (the state space's own: AR1
-        stationary variance, RW one step), "zero" (AR1, RW states known to start at 0) or per-sensor values;
-        see `torchins.conventions.check_sensor_rule`.
-    gravity: g (m/s^2), default `torchins.imu.GRAVITY`.
-    output_rate: output epochs per s (must divide the IMU rate; epoch 0 is an output).
-    options: the execution policy, a `torchins.options.RunOptions` (or a dict of its fields): device, dtype,
-        chunk_size, time_chunk, workers, threads, backend, compile, progress, divergence, first_run and
-        shared_gain. Shared gain is the covariance-analysis mode (either backend): the covariance and the gains
-        are those of one noise-free replicate linearised along the true trajectory, computed once per step and
-        shared by every replicate, which then only propagates and corrects its own nominal state. Valid while the
-        estimation errors stay small enough that the filter's Jacobians at the estimate equal those at the truth
-        (the attitude error enters F through R [f]x): then NEES, coverage and errors match the full EKF within
-        Monte-Carlo error (see the tests), at a fraction of the cost. All replicates report the same covariance.
+    Args:
+        trajectory: the truth, a `torchins.Trajectory` (T samples; its rate is the IMU rate, Hz).
+        truth: the IMU noise: a noise source (`torchins.noise`: `ModelNoise`, `StaticNoise`, a recording pool), or
+            an `ImuModel` / (gyro, accel) pair of per-sample models to sample.
+        filter_model: the filter's `ImuModel` (or (gyro, accel) pair, or a prebuilt `StateSpace` of S states).
+        aiding: a `GNSS` receiver model (rate, noise, outages), any `torchins.aiding.Measurement`, or a list of them
+            (each with its own plan; where several are due at one epoch they update the state one after the other,
+            in list order). `gnss` is its former name, still accepted (deprecated).
+        n_runs: number of replicates N.
+        seed: non-negative int naming all random streams; replicate i's noise depends on (seed, i) only.
+        p0: initial navigation uncertainty: `InitialError` (sigmas of position m, velocity m/s, attitude rad), a
+            dict of those, or a (9, 9) covariance of [dp, dv, dtheta] (m^2, (m/s)^2, rad^2); defaults to
+            `InitialError()`. Zero is allowed: every replicate then starts at the true navigation state and the
+            filter knows it (P0 = 0). Not to be confused with `StateSpace.p0`, the sensor states' variances.
+        sensor_p0: initial variances of the filter's S sensor-error states: "stationary" (the state space's own:
+            AR1 stationary variance, RW one step), "zero" (AR1, RW states known to start at 0) or per-sensor
+            values; see `torchins.conventions.check_sensor_rule`.
+        gravity: gravity magnitude (m/s^2), default `torchins.imu.GRAVITY`.
+        output_rate: output epochs per s (Hz; must divide the IMU rate; epoch 0 is an output).
+        options: the execution policy, a `torchins.options.RunOptions` (or a dict of its fields): device, dtype,
+            chunk_size, time_chunk, workers, threads, backend, compile, progress, divergence, first_run and
+            shared_gain. Shared gain is the covariance-analysis mode (either backend): the covariance and the gains
+            are those of one noise-free replicate linearised along the true trajectory, computed once per step and
+            shared by every replicate, which then only propagates and corrects its own nominal state. Valid while the
+            estimation errors stay small enough that the filter's Jacobians at the estimate equal those at the truth
+            (the attitude error enters F through R [f]x): then NEES, coverage and errors match the full EKF within
+            Monte-Carlo error (see the tests), at a fraction of the cost. All replicates report the same covariance.
+        gnss: former name of `aiding` (deprecated).
 
-    Raises TorchinsError for inconsistent inputs and, with divergence="raise", when a replicate diverges.
+    Returns:
+        `MonteCarloResult` at the E output epochs: times (E,) s; position_error, velocity_error (N, E, 3) m, m/s
+        (NED, estimate minus truth); orientation_error (N, E, 3) rad (Log(R_hat^T R)); covariance (N, E, 9, 9) of
+        those errors; sensor_states, sensor_variances (N, E, S).
 
-    >>> from torchins import GNSS, ImuModel, WN
-    >>> from torchins.generators import figure_eight
-    >>> model = ImuModel(gyro=WN(1e-6), accel=WN(1e-4))
-    >>> r = monte_carlo(figure_eight(duration=3.0, freq=100.0), truth=model, filter_model=model,
-    ...                 aiding=GNSS(rate=1.0), n_runs=2, seed=0, options=RunOptions(backend="torch"))
-    >>> tuple(r.position_error.shape)
-    (2, 3, 3)
+    Raises:
+        TorchinsError: inconsistent inputs (the message names the argument), and, with divergence="raise", a
+            replicate that diverges.
+
+    Example:
+        >>> from torchins import GNSS, ImuModel, WN
+        >>> from torchins.generators import figure_eight
+        >>> model = ImuModel(gyro=WN(1e-6), accel=WN(1e-4))
+        >>> r = monte_carlo(figure_eight(duration=3.0, freq=100.0), truth=model, filter_model=model,
+        ...                 aiding=GNSS(rate=1.0), n_runs=2, seed=0, options=RunOptions(backend="torch"))
+        >>> tuple(r.position_error.shape)
+        (2, 3, 3)
     """
     if gnss is not None:
         if aiding is not None:

@@ -86,10 +86,27 @@ def _np(x) -> np.ndarray:
 
 
 def components(result: "MonteCarloResult", attitude: torch.Tensor | np.ndarray | None = None) -> dict:
-    """{quantity: (N, E) float64 array} of a `MonteCarloResult` (module docstring; m, m/s, rad).
+    """The navigation-error components of a `MonteCarloResult`, one array per quantity (module docstring).
 
-    attitude: the reference body-to-NED attitude at the output epochs (E, 3, 3) (`reference_attitude`) for the
-    roll / pitch / yaw errors too, or None."""
+    Args:
+        result: a `MonteCarloResult` of N runs at E output epochs.
+        attitude: the reference body-to-NED attitude at the output epochs (E, 3, 3) (`reference_attitude`) for the
+            roll / pitch / yaw errors too, or None.
+
+    Returns:
+        {quantity: (N, E) float64 array}: pos_north, pos_east, pos_down, pos_horizontal, ... in m, m/s and rad.
+
+    Example:
+        >>> import torch
+        >>> from torchins.results import MonteCarloResult
+        >>> z = torch.zeros(2, 3, 3)
+        >>> r = MonteCarloResult(times=torch.arange(3.0), run_ids=torch.arange(2), position_error=z + 1.0,
+        ...                      velocity_error=z, orientation_error=z, covariance=torch.zeros(2, 3, 9, 9),
+        ...                      sensor_states=torch.zeros(2, 3, 0), sensor_variances=torch.zeros(2, 3, 0))
+        >>> c = components(r)
+        >>> c["pos_north"].shape, float(c["pos_horizontal"][0, 0]) == 2 ** 0.5
+        ((2, 3), True)
+    """
     p, v, d = (_np(getattr(result, k)) for k in ("position_error", "velocity_error", "orientation_error"))
     out = {"pos_north": p[..., 0], "pos_east": p[..., 1], "pos_down": p[..., 2],
            "pos_horizontal": np.hypot(p[..., 0], p[..., 1]), "pos_vertical": np.abs(p[..., 2]),
@@ -196,8 +213,26 @@ def _statistic(name: str, values: np.ndarray, mean_squares: np.ndarray, level: f
 
 
 def epoch_statistics(values: np.ndarray | torch.Tensor, quantity: str = "pos_north", level: float = 0.95) -> dict:
-    """{statistic: (3, E) value, lo, hi} per epoch of one quantity's values (N, E) over the runs (its
-    statistics per `STATISTICS`: cep50 / cep95 for pos_horizontal, p50 / p95 otherwise)."""
+    """Per-epoch statistics of one quantity over the runs, with Monte-Carlo intervals.
+
+    Args:
+        values: (N, E) values of the quantity (m, m/s or rad), N runs at E epochs (`components`).
+        quantity: its name, which selects its statistics (`STATISTICS`: cep50 / cep95 for pos_horizontal,
+            p50 / p95 otherwise, besides rms and mean).
+        level: confidence level of the intervals.
+
+    Returns:
+        {statistic: (3, E) array of value, lo, hi}.
+
+    Raises:
+        TorchinsError: an unknown quantity or a level outside (0, 1).
+
+    Example:
+        >>> import numpy as np
+        >>> s = epoch_statistics(np.ones((20, 5)), "pos_north")
+        >>> s["rms"].shape, float(s["rms"][0, 0])
+        ((3, 5), 1.0)
+    """
     v = _np(values)
     return {s: _statistic(s, v, v * v, level) for s in _stats_of(quantity)}
 
@@ -222,8 +257,26 @@ def _window_masks(windows, times: np.ndarray) -> dict:
 
 def window_statistics(values: np.ndarray | torch.Tensor, masks: Mapping[str, np.ndarray], quantity: str = "pos_north",
                       level: float = 0.95) -> dict:
-    """{window: {statistic: (3,) value, lo, hi}} of one quantity's values (N, E) over the windows (masks (E,)
-    bool), from the per-run window means and mean squares (module docstring)."""
+    """Statistics of one quantity over time windows, from the per-run window means and mean squares.
+
+    Args:
+        values: (N, E) values of the quantity (m, m/s or rad), N runs at E epochs (`components`).
+        masks: {window name: (E,) bool mask of its epochs}.
+        quantity: its name (`STATISTICS`).
+        level: confidence level of the intervals (module docstring).
+
+    Returns:
+        {window: {statistic: (3,) array of value, lo, hi}}.
+
+    Raises:
+        TorchinsError: an unknown quantity, a mask of the wrong length, a level outside (0, 1).
+
+    Example:
+        >>> import numpy as np
+        >>> s = window_statistics(np.ones((20, 4)), {"early": np.array([True, True, False, False])})
+        >>> float(s["early"]["rms"][0])
+        1.0
+    """
     v = _np(values)
     return {w: {s: _statistic(s, v[:, m].mean(1), (v[:, m] ** 2).mean(1), level) for s in _stats_of(quantity)}
             for w, m in masks.items()}
@@ -257,9 +310,32 @@ def summary_rows(result: "MonteCarloResult", windows: Mapping[str, np.ndarray] |
                  filter: str = "", instance: int | str = "", draw: int | str = "") -> list[dict]:
     """Tidy summary of a `MonteCarloResult`: one dict per (window, quantity, statistic) with the `COLUMNS`.
 
-    windows: {name: boolean mask (E,) or (start, end) s}, e.g. `torchins.study.uncertainty.window_masks`;
-    None: one window "all" of every epoch. attitude: see `components`. Angles in `angle_unit` ("deg" or "rad"),
-    positions in m, velocities in m/s; lo, hi: the `level` Monte-Carlo interval (module docstring)."""
+    Args:
+        result: a `MonteCarloResult` of N runs at E output epochs.
+        windows: {name: boolean mask (E,) or (start, end) s}, e.g. `torchins.study.uncertainty.window_masks`;
+            None: one window "all" of every epoch.
+        attitude: see `components`.
+        level: confidence level of the Monte-Carlo intervals lo, hi (module docstring).
+        angle_unit: "deg" or "rad" for the attitude rows (positions in m, velocities in m/s).
+        filter, instance, draw: copied into every row (the study's cell).
+
+    Returns:
+        A list of dicts with the keys `COLUMNS` (value, lo, hi per statistic).
+
+    Raises:
+        TorchinsError: an unknown angle unit, a window mask of the wrong length.
+
+    Example:
+        >>> import torch
+        >>> from torchins.results import MonteCarloResult
+        >>> e = torch.randn(50, 4, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        >>> r = MonteCarloResult(times=torch.arange(4.0), run_ids=torch.arange(50), position_error=e,
+        ...                      velocity_error=e, orientation_error=e, covariance=torch.zeros(50, 4, 9, 9),
+        ...                      sensor_states=torch.zeros(50, 4, 0), sensor_variances=torch.zeros(50, 4, 0))
+        >>> rows = summary_rows(r)
+        >>> sorted(rows[0]) == sorted(COLUMNS), rows[0]["window"]
+        (True, 'all')
+    """
     if angle_unit not in ("deg", "rad"):
         raise bad_input("summary_table", "angle_unit", angle_unit, "deg or rad")
     masks = _window_masks(windows, _np(result.times))

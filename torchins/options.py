@@ -29,31 +29,38 @@ def _count(name: str, v, lo: int, none: bool = False):
 
 @dataclass(frozen=True)
 class RunOptions:
-    """Execution policy of `torchins.monte_carlo` (validated on construction).
+    """Execution policy of `torchins.monte_carlo` (validated on construction; frozen).
 
-    device: where the torch filter computes ("cpu", "cuda", "cuda:1", a `torch.device`).
-    dtype: torch.float64 (default) or torch.float32.
-    chunk_size: replicates per batch (memory: about chunk_size x (9 + S)^2 values per batch).
-    time_chunk: IMU samples per noise chunk (memory only: chunk_size x time_chunk x 6 noise values).
-    workers: batches stepped concurrently (threads) on the CPU; None: one per CPU core. Runs are split into at
-        least that many batches (at most chunk_size each). Workers never wait for each other, unlike intra-op
-        threads, whose per-operation synchronisation is costly on these tiny per-replicate matrices.
-    threads: intra-op threads per worker; None: 1 on the CPU (torch's setting on other devices). The global
-        torch setting is restored on return.
-    backend: "torch" (batched torch filter: any device and dtype, differentiable), "native" (the compiled CPU
-        filter of `torchins.native`, float64; an error where it cannot run) or "auto" (native where it can run,
-        else torch). Both give the same results up to rounding (about 1e-12 relative).
-    compile: torch backend: step with `torch.compile`d propagation (fused kernels; on CUDA also captured as CUDA
-        graphs). The first batch pays the compilation (about 10 s on a CPU); batches then run one at a time
-        unless `workers` says otherwise.
-    progress: None (a stderr line on long interactive runs), True, False, or a callable(done_runs, total_runs).
-    divergence: "raise" (a TorchinsError naming the first replicate whose state or covariance turns non-finite,
-        and when) or "record" (such replicates run on, their outputs non-finite from then on).
-    first_run: id of the first replicate (replicates first_run, first_run + 1, ...).
-    shared_gain: covariance-analysis mode (either backend), see `torchins.monte_carlo`.
+    None of these fields changes the results beyond rounding: they say where and how the work runs.
 
-    >>> RunOptions(backend="torch", chunk_size=64).workers is None
-    True
+    Args:
+        device: where the torch filter computes ("cpu", "cuda", "cuda:1", a `torch.device`).
+        dtype: torch.float64 (default) or torch.float32.
+        chunk_size: replicates per batch (memory: about chunk_size x (9 + S)^2 values per batch).
+        time_chunk: IMU samples per noise chunk (memory only: chunk_size x time_chunk x 6 noise values).
+        workers: batches stepped concurrently (threads) on the CPU; None: one per CPU core. Runs are split into at
+            least that many batches (at most chunk_size each). Workers never wait for each other, unlike intra-op
+            threads, whose per-operation synchronisation is costly on these tiny per-replicate matrices.
+        threads: intra-op threads per worker; None: 1 on the CPU (torch's setting on other devices). The global
+            torch setting is restored on return.
+        backend: "torch" (batched torch filter: any device and dtype, differentiable), "native" (the compiled CPU
+            filter of `torchins.native`, float64; an error where it cannot run) or "auto" (native where it can run,
+            else torch). Both give the same results up to rounding (about 1e-12 relative).
+        compile: torch backend: step with `torch.compile`d propagation (fused kernels; on CUDA also captured as CUDA
+            graphs). The first batch pays the compilation (about 10 s on a CPU); batches then run one at a time
+            unless `workers` says otherwise.
+        progress: None (a stderr line on long interactive runs), True, False, or a callable(done_runs, total_runs).
+        divergence: "raise" (a TorchinsError naming the first replicate whose state or covariance turns non-finite,
+            and when) or "record" (such replicates run on, their outputs non-finite from then on).
+        first_run: id of the first replicate (replicates first_run, first_run + 1, ...).
+        shared_gain: covariance-analysis mode (either backend), see `torchins.monte_carlo`.
+
+    Raises:
+        TorchinsError: a field out of its range or of the wrong type (the message names it).
+
+    Example:
+        >>> RunOptions(backend="torch", chunk_size=64).workers is None
+        True
     """
 
     device: str | torch.device = "cpu"

@@ -121,15 +121,31 @@ def as_aiding(aiding: Measurement | dict | list | tuple, where: str = "monte_car
 def build_problem(trajectory: "Trajectory", *, aiding: Measurement | dict | list | tuple,
                   p0: "InitialError | dict | torch.Tensor | None" = None, gravity: float | None = None, output_rate: float = 1.0,
                   dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu", where: str = "monte_carlo") -> Problem:
-    """The `Problem` of `trajectory` (a `torchins.Trajectory`, its rate the IMU rate) aided by `aiding` (see
-    `as_aiding`), with initial uncertainty `p0` (`InitialError`, dict of its fields or (9, 9) covariance; default
-    `InitialError()`), gravity g (m/s^2, default `torchins.imu.GRAVITY`) and `output_rate` (Hz, dividing the IMU
-    rate; epoch 0 is an output). `where` names the caller in error messages.
+    """The `Problem` of `trajectory` aided by `aiding`: noise-free IMU, reference states, plans and P0, built once.
 
-    >>> from torchins.generators import figure_eight
-    >>> pb = build_problem(figure_eight(duration=2.0, freq=100.0), aiding=GNSS(rate=1.0))
-    >>> pb.imu.shape, pb.output_epochs.tolist(), pb.plans[0].epochs.tolist()
-    (torch.Size([199, 6]), [0, 100], [0, 100])
+    Args:
+        trajectory: a `torchins.Trajectory` of T samples (its rate is the IMU rate, Hz).
+        aiding: a `GNSS`, a dict of GNSS fields, a `Measurement`, or a list of those (see `as_aiding`).
+        p0: initial navigation uncertainty: `InitialError`, a dict of its fields or a (9, 9) covariance of
+            [dp, dv, dtheta] (m^2, (m/s)^2, rad^2); default `InitialError()`.
+        gravity: gravity magnitude (m/s^2), default `torchins.imu.GRAVITY`.
+        output_rate: output epochs per s (Hz, dividing the IMU rate; epoch 0 is an output).
+        dtype, device: of the problem's tensors.
+        where: names the caller in error messages.
+
+    Returns:
+        `Problem`: imu (T-1, 6) noise-free [gyro rad/s, accel m/s^2], the reference states, one plan per
+        measurement (its epochs), P0 (9, 9), output_epochs (E,) sample indices.
+
+    Raises:
+        TorchinsError: an aiding rate or output rate that does not divide the IMU rate, a bad P0, clashing names.
+
+    Example:
+        >>> from torchins import GNSS
+        >>> from torchins.generators import figure_eight
+        >>> pb = build_problem(figure_eight(duration=2.0, freq=100.0), aiding=GNSS(rate=1.0))
+        >>> pb.imu.shape, pb.output_epochs.tolist(), pb.plans[0].epochs.tolist()
+        (torch.Size([199, 6]), [0, 100], [0, 100])
     """
     from . import imu
 

@@ -25,13 +25,24 @@ _ROWS = {"pn": (0, 0, 1.0), "pe": (0, 1, 1.0), "pd": (0, 2, 1.0), "vn": (1, 0, 1
 
 @dataclass(frozen=True)
 class GNSS(Measurement):
-    """GNSS receiver model.
+    """GNSS receiver model: position (and optionally velocity) fixes with white noise, outage windows, a barometer.
 
-    rate: fixes per s (Hz); sigma_h, sigma_v: standard deviations (m) of the horizontal (north, east) and
-    vertical (down) position noise; velocity: also measure NED velocity with standard deviation sigma_vel (m/s);
-    outages: windows `(t_start, t_end)` (s) without fixes, kept sorted by start (overlaps refused);
-    baro: standard deviation (m) of a barometric altitude
-    (-down) measured at every fix epoch, outages included, or None for no barometer.
+    Args:
+        rate: fixes per s (Hz), dividing the IMU rate.
+        sigma_h, sigma_v: standard deviations (m) of the horizontal (north, east) and vertical (down) position noise.
+        velocity: also measure NED velocity, with standard deviation `sigma_vel` (m/s).
+        sigma_vel: standard deviation (m/s) of the velocity noise per axis.
+        outages: windows `(t_start, t_end)` (s) without fixes, kept sorted by start (overlaps refused).
+        baro: standard deviation (m) of a barometric altitude (-down) measured at every fix epoch, outages
+            included, or None for no barometer.
+
+    Raises:
+        TorchinsError: a non-positive rate or sigma, overlapping or reversed outage windows.
+
+    Example:
+        >>> g = GNSS(rate=1.0, sigma_h=1.0, sigma_v=2.0, velocity=True, outages=[(60.0, 90.0)])
+        >>> g.rows(), g.sigmas()
+        (('pn', 'pe', 'pd', 'vn', 've', 'vd'), (1.0, 1.0, 2.0, 0.1, 0.1, 0.1))
     """
 
     rate: float = 1.0

@@ -35,13 +35,22 @@ def yaw(R: torch.Tensor) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class Heading(GridMeasurement):
-    """Heading fix: the yaw of the body frame (rad).
+    """Heading fix: the yaw of the body frame (rad), from a magnetometer or a dual-antenna receiver.
 
-    sigma: standard deviation of its white noise (rad); rate: fixes per s (Hz), dividing the IMU rate; outages:
-    windows (t_start, t_end) s without fixes (a dual-antenna receiver in a tunnel, a magnetometer near steel);
-    name: key of its noise streams.
+    Args:
+        sigma: standard deviation of its white noise (rad).
+        rate: fixes per s (Hz), dividing the IMU rate.
+        outages: windows (t_start, t_end) s without fixes (a dual-antenna receiver in a tunnel, a magnetometer
+            near steel).
+        name: key of its noise streams.
 
-    Example: ``Heading(sigma=math.radians(1.0), rate=1.0)``.
+    Raises:
+        TorchinsError: a non-positive sigma or rate, bad outage windows.
+
+    Example:
+        >>> import math
+        >>> Heading(sigma=math.radians(1.0), rate=1.0).rows()
+        ('yaw',)
     """
 
     sigma: float = math.radians(1.0)

@@ -43,13 +43,21 @@ def body_velocity_jacobian(v: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
 class NonHolonomic(GridMeasurement):
     """Non-holonomic constraint: the body-frame lateral and vertical velocity of a car are zero.
 
-    sigma_lateral, sigma_vertical: standard deviations (m/s) of the constraint's white noise on u_y and u_z
-    (how far the car is from the ideal: side slip, suspension, a misaligned IMU); rate: constraints per s (Hz),
-    dividing the IMU rate; min_speed: apply it only at epochs where the reference speed exceeds this (m/s), or
-    None for every epoch (at a stop it says nothing about yaw, since u = 0 there); outages: windows
-    (t_start, t_end) s without it; name: key of its noise streams (distinct within one list of sources).
+    Args:
+        sigma_lateral, sigma_vertical: standard deviations (m/s) of the constraint's white noise on u_y and u_z
+            (how far the car is from the ideal: side slip, suspension, a misaligned IMU).
+        rate: constraints per s (Hz), dividing the IMU rate.
+        min_speed: apply it only at epochs where the reference speed exceeds this (m/s), or None for every epoch
+            (at a stop it says nothing about yaw, since u = 0 there).
+        outages: windows (t_start, t_end) s without it.
+        name: key of its noise streams (distinct within one list of sources).
 
-    Example: ``NonHolonomic(sigma_lateral=0.1, sigma_vertical=0.1, rate=10.0, min_speed=0.5)``.
+    Raises:
+        TorchinsError: a non-positive sigma or rate, bad outage windows.
+
+    Example:
+        >>> NonHolonomic(sigma_lateral=0.1, sigma_vertical=0.1, rate=10.0, min_speed=0.5).rows()
+        ('vy_body', 'vz_body')
     """
 
     sigma_lateral: float = 0.1
@@ -94,12 +102,21 @@ class NonHolonomic(GridMeasurement):
 class Odometer(GridMeasurement):
     """Wheel odometer: the forward body-frame speed u_x (m/s) of the car.
 
-    sigma: standard deviation (m/s) of its white noise; rate: readings per s (Hz), dividing the IMU rate;
-    outages: windows (t_start, t_end) s without readings (e.g. wheel slip); name: key of its noise streams.
-    A scale-factor error is not modelled: it would be a state of the odometer, and aiding sources add none to
-    the filter.
+    A scale-factor error is not modelled: it would be a state of the odometer, and aiding sources add none to the
+    filter.
 
-    Example: ``Odometer(sigma=0.05, rate=10.0)``.
+    Args:
+        sigma: standard deviation (m/s) of its white noise.
+        rate: readings per s (Hz), dividing the IMU rate.
+        outages: windows (t_start, t_end) s without readings (e.g. wheel slip).
+        name: key of its noise streams.
+
+    Raises:
+        TorchinsError: a non-positive sigma or rate, bad outage windows.
+
+    Example:
+        >>> Odometer(sigma=0.05, rate=10.0).rows()
+        ('vx_body',)
     """
 
     sigma: float = 0.05
@@ -133,12 +150,20 @@ class Odometer(GridMeasurement):
 class ZeroVelocity(GridMeasurement):
     """Zero-velocity update: at the car's stops, its NED velocity is zero.
 
-    sigma: standard deviation (m/s) of the update's white noise per axis; rate: updates per s (Hz) while stopped,
-    dividing the IMU rate; speed_threshold: the car counts as stopped at the grid epochs where the reference
-    speed is below this (m/s), as a perfect stop detector would tell; outages: windows (t_start, t_end) s without
-    updates; name: key of its noise streams.
+    Args:
+        sigma: standard deviation (m/s) of the update's white noise per axis.
+        rate: updates per s (Hz) while stopped, dividing the IMU rate.
+        speed_threshold: the car counts as stopped at the grid epochs where the reference speed is below this (m/s),
+            as a perfect stop detector would tell.
+        outages: windows (t_start, t_end) s without updates.
+        name: key of its noise streams.
 
-    Example: ``ZeroVelocity(sigma=0.01, rate=10.0, speed_threshold=0.05)``.
+    Raises:
+        TorchinsError: a non-positive sigma, rate or threshold, bad outage windows.
+
+    Example:
+        >>> ZeroVelocity(sigma=0.01, rate=10.0, speed_threshold=0.05).rows()
+        ('vn', 've', 'vd')
     """
 
     sigma: float = 0.01

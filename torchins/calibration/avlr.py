@@ -159,6 +159,17 @@ def avlr(av: AllanVariance, wn: tuple | None = None, rw: tuple | None = None, qn
         bi_model: "ar1" (default) replaces bias instability by one AR1 in `model` (see module doc); None drops it.
     Returns:
         `AVLRResult` with IEEE coefficients and the equivalent discrete model.
+
+    Raises:
+        TorchinsError: a region outside the Allan variance's durations, or with fewer than two of them.
+
+    Example:
+        >>> import torch
+        >>> from torchins.calibration import allan_variance
+        >>> x = torch.randn(2**14, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        >>> fit = avlr(allan_variance(x, freq=100.0), wn=(0.02, 10.0))
+        >>> bool(abs(fit.model.terms[0].sigma2 - 1) < 0.1)
+        True
     """
     taus, var, freq = _levels(av, freq)
     adev = np.sqrt(var)

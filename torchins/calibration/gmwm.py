@@ -20,6 +20,9 @@ conjugate-gradient run from one guess often stops far from the optimum, even for
 
 Weights: "ci" gives ``Omega = diag(1 / (ci_high - ci_low)^2)`` (as simts), "diag" the inverse chi-square
 variances ``diag(eta_j / (2 nu_hat_j^2))``; an array `(J,)` (diagonal) or `(J, J)` is used as given.
+
+One module, over 500 lines, because it is one estimator: the start search, both polish stages and the
+parametric bootstrap share its objective and parameter transforms (which `torchins.calibration.mle` reuses).
 """
 from __future__ import annotations
 
@@ -355,6 +358,18 @@ def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish:
         start: optional fully set model(s) used as extra starting values (e.g. the true model in a study).
     Returns:
         `GMWMResult`.
+
+    Raises:
+        TorchinsError: an unknown process or weight kind, raw series without `freq`, a model with more parameters
+            than the wavelet variance has scales.
+
+    Example:
+        >>> import torch
+        >>> from torchins.processes import WN, RW
+        >>> x = (WN(1e-2) + RW(1e-6)).sample(1, 2**14, seed=1)[0]
+        >>> fit = gmwm(x, "WN + RW", freq=100.0, n_starts=20)
+        >>> bool(abs(fit.models[0].terms[0].sigma2 / 1e-2 - 1) < 0.1)
+        True
     """
     if optimizer not in ("lbfgs", "lm"):
         raise bad_input(_WHERE, "optimizer", optimizer, "'lbfgs' or 'lm'")

@@ -359,6 +359,17 @@ def fit_mle(x: torch.Tensor, model: Sum | str, freq: float | None = None, mean: 
         gmwm_result: a `GMWMResult` of the same series and structures to start from (else computed).
     Returns:
         `MLEResult`.
+
+    Raises:
+        TorchinsError: a series shorter than 8 samples, terms outside WN, QN, RW, AR1 and one DR, bad counts.
+
+    Example:
+        >>> import torch
+        >>> from torchins.processes import AR1, WN
+        >>> x = (WN(1e-2) + AR1(phi=0.99, sigma2=1e-5)).sample(1, 2**13, seed=2)[0]
+        >>> fit = fit_mle(x, "WN + AR1", freq=100.0, n_starts=10, n_polish=2, n_exact=1)
+        >>> bool(abs(fit.models[0].terms[0].sigma2 / 1e-2 - 1) < 0.1)
+        True
     """
     for name, v in (("n_starts", n_starts), ("n_polish", n_polish), ("n_exact", n_exact), ("max_iter", max_iter)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:

@@ -342,6 +342,18 @@ def wavelet_variance(x, freq, robust: bool = False, eff: float = 0.6, alpha: flo
         max_scale: largest scale to keep, in samples (default ``2^(floor(log2 T) - 1)``).
     Returns:
         `WaveletVariance`.
+
+    Raises:
+        TorchinsError: a series too short for two scales, a non-positive `freq`, non-finite samples.
+
+    Example:
+        >>> import torch
+        >>> x = torch.randn(2**12, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        >>> wv = wavelet_variance(x, freq=100.0)
+        >>> wv.tau[:3].tolist(), wv.scales[:3].tolist()
+        ([2, 4, 8], [0.02, 0.04, 0.08])
+        >>> bool(abs(wv.variance[0] * 2 - 1) < 0.1)  # white noise of variance 1: WV(tau) = 1 / tau
+        True
     """
     x = as_series(x, _WHERE_WV)
     freq = check_freq(freq, _WHERE_WV)
@@ -380,6 +392,19 @@ def allan_variance(x, freq, taus=None, alpha: float = 0.05) -> AllanVariance:
         alpha: 1 - confidence level of the chi-square intervals (see `AllanVariance`).
     Returns:
         `AllanVariance`.
+
+    Raises:
+        TorchinsError: a series too short, a non-positive `freq`, a duration that is not a whole number of
+            samples or longer than T / 2.
+
+    Example:
+        >>> import torch
+        >>> x = torch.randn(2**12, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        >>> av = allan_variance(x, freq=100.0)
+        >>> av.m[:3].tolist(), av.taus[:3].tolist()
+        ([2, 4, 8], [0.02, 0.04, 0.08])
+        >>> bool(abs(av.variance[0] * 2 - 1) < 0.1)  # white noise of variance 1: AV(m) = 1 / m
+        True
     """
     x = as_series(x, _WHERE_AV)
     freq = check_freq(freq, _WHERE_AV)

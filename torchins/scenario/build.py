@@ -167,12 +167,24 @@ def load_scenario(config: str | pathlib.Path, n_runs: int | None = None, seed: i
                   cache: ScenarioCache | None = None) -> Scenario:
     """Read and validate a scenario or study file (or a built-in name) before any work starts.
 
-    n_runs, seed, device: replace the file's values. overrides: `key.path=value` strings applied to the file's
-    data first (values parsed as YAML). instances: run only that many instances of a sweep, spread evenly over
-    it (or a list of indices); same as `instances.select`. cache: see `build_scenario`. Raises `TorchinsError`
-    naming the key and what was expected.
+    Args:
+        config: a YAML file, or the name of a built-in scenario (`builtin_scenarios()`).
+        n_runs, seed, device: replace the file's values.
+        overrides: `key.path=value` strings applied to the file's data first (values parsed as YAML).
+        instances: run only that many instances of a sweep, spread evenly over it (or a list of indices); same
+            as `instances.select`.
+        cache: see `build_scenario`.
 
-        sc = load_scenario("quickstart", n_runs=10, overrides=["gnss.outages=[[60, 90]]"])
+    Returns:
+        `Scenario`: the validated study, its trajectory, truth, filters and settings.
+
+    Raises:
+        TorchinsError: naming the file, the key and what was expected.
+
+    Example:
+        >>> sc = load_scenario("quickstart", n_runs=10, overrides=["gnss.outages=[[60, 90]]"])
+        >>> sc.n_runs, sc.gnss.outages[0].start
+        (10, 60.0)
     """
     path = resolve(config)
     raw = load_yaml(path)

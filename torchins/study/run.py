@@ -37,10 +37,31 @@ def run_scenario(config: str | pathlib.Path | Scenario, out: str | pathlib.Path 
                  progress: bool = True, overrides: Sequence[str] = (), instances: int | Sequence[int] | None = None,
                  executor: object = None, overwrite: bool = False, force: bool = False,
                  written: list | None = None) -> str:
-    """Validate, run every cell not yet in `out` (default torchins-out/<name>), write the report; return its
-    summary text. See `torchins.scenario.load_scenario` for n_runs, seed, device, overrides and instances, and
-    `torchins.study.run_study` for the output folder, `executor` and `force`. `written`: called with the line
-    naming the folder and the files written (default: that line goes to stderr when `progress`)."""
+    """Validate a scenario file, run every cell not yet in `out`, write the report; return its summary text.
+
+    Args:
+        config: a scenario or study file, a built-in name (`torchins.scenario.builtin_scenarios`) or a `Scenario`.
+        out: the output folder (default torchins-out/<name>; layout in `torchins.study.store`).
+        n_runs, seed, device, overrides, instances: as `torchins.scenario.load_scenario`.
+        progress: stderr progress lines.
+        executor, overwrite, force: as `torchins.study.run_study`.
+        written: called with the line naming the folder and the files written (default: that line goes to
+            stderr when `progress`).
+
+    Returns:
+        The summary text of the report (Markdown); the report itself is in `out` (report.md, report.html, figures).
+
+    Raises:
+        TorchinsError: an invalid file (the message names the key), a folder holding another study, failed cells.
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as out:
+        ...     text = run_scenario("quickstart", out=out, n_runs=2, progress=False,
+        ...                         overrides=["trajectory.duration=4", "gnss.outages=[]"])
+        >>> text.startswith("# quickstart")
+        True
+    """
     with allow_large(force):
         sc = load_scenario(config, n_runs=n_runs, seed=seed, device=device, overrides=overrides, instances=instances)
     out = pathlib.Path(out) if out is not None else default_out(sc)

@@ -107,14 +107,33 @@ def run_study(sc: Scenario, out: str | pathlib.Path, executor: object = None,
               progress: bool | Callable | None = True, overwrite: bool = False, force: bool = False) -> RunSummary:
     """Run every cell of the validated study `sc` that `out` does not hold yet; write each atomically.
 
-    out: the output folder (layout in `torchins.study.store`). It must be new, empty, or hold this same study
-    (same digest: a rerun skips its finished cells, retries failed ones and removes the temporary files of a
-    killed run); another study's folder is an error raised before any work, unless `overwrite` discards its
-    results first. One folder is written by one run at a time.
-    executor: a `SerialExecutor` (default) or `FuturesExecutor` (process pool, Dask; see `executor`).
-    progress: True (stderr lines with an ETA), False, or a callable(done_cells, total_cells, eta_s).
-    force: run even when the up-front estimate (`torchins.sizing`) exceeds this machine. Another run writing
-    the folder is an error (`torchins.study.lock`).
+    Args:
+        sc: a validated `Scenario` (`torchins.scenario.load_scenario`).
+        out: the output folder (layout in `torchins.study.store`). It must be new, empty, or hold this same study
+            (same digest: a rerun skips its finished cells, retries failed ones and removes the temporary files of
+            a killed run); another study's folder is an error raised before any work, unless `overwrite` discards
+            its results first. One folder is written by one run at a time.
+        executor: a `SerialExecutor` (default) or `FuturesExecutor` (process pool, Dask; see `executor`).
+        progress: True (stderr lines with an ETA), False, or a callable(done_cells, total_cells, eta_s).
+        overwrite: discard another study's results in `out` first.
+        force: run even when the up-front estimate (`torchins.sizing`) exceeds this machine.
+
+    Returns:
+        `RunSummary`: how many cells were planned, run and skipped, the failed ones with their errors, the
+    wall time (s).
+
+    Raises:
+        TorchinsError: `out` holds another study, another run is writing it (`torchins.study.lock`), or the
+            estimate exceeds this machine without `force`.
+
+    Example:
+        >>> import tempfile
+        >>> from torchins.scenario import load_scenario
+        >>> sc = load_scenario("quickstart", n_runs=2, overrides=["trajectory.duration=4", "gnss.outages=[]"])
+        >>> with tempfile.TemporaryDirectory() as out:
+        ...     summary = run_study(sc, out, progress=False)
+        >>> summary.planned == summary.ran and not summary.failed
+        True
     """
     t0 = time.perf_counter()
     store = Store(out)
