@@ -350,7 +350,7 @@ def wavelet_variance(x, freq, robust: bool = False, eff: float = 0.6, alpha: flo
         >>> import torch
         >>> x = torch.randn(2**12, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
         >>> wv = wavelet_variance(x, freq=100.0)
-        >>> wv.tau[:3].tolist(), wv.scales[:3].tolist()
+        >>> wv.tau[:3].tolist(), wv.scales[:3].tolist()  # scales in samples, and in s
         ([2, 4, 8], [0.02, 0.04, 0.08])
         >>> bool(abs(wv.variance[0] * 2 - 1) < 0.1)  # white noise of variance 1: WV(tau) = 1 / tau
         True
@@ -398,10 +398,9 @@ def allan_variance(x, freq, taus=None, alpha: float = 0.05) -> AllanVariance:
             samples or longer than T / 2.
 
     Example:
-        >>> import torch
-        >>> x = torch.randn(2**12, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-        >>> av = allan_variance(x, freq=100.0)
-        >>> av.m[:3].tolist(), av.taus[:3].tolist()
+        >>> import numpy as np
+        >>> av = allan_variance(np.random.default_rng(0).standard_normal(2**12), freq=100.0)
+        >>> av.m[:3].tolist(), av.taus[:3].tolist()  # cluster sizes in samples, durations in s
         ([2, 4, 8], [0.02, 0.04, 0.08])
         >>> bool(abs(av.variance[0] * 2 - 1) < 0.1)  # white noise of variance 1: AV(m) = 1 / m
         True
