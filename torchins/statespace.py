@@ -87,7 +87,9 @@ class StateSpace:
     phi, q, cross, c, drift, x0, p0: (S,); white: (6,) per channel; channel: (S,) long, channel of each state;
     `labels[j]` names state j, e.g. "gyro.x.AR1[1]" (second AR1 of the gyro x axis); `processes[j]` is the
     process that owns it (a state of a process with several is labelled "gyro.x.NAME[i].r").
-    Units are those of the channel: rad/s (gyro) and m/s^2 (accel); variances in their squares.
+    Units are those of the channel: rad/s (gyro) and m/s^2 (accel); variances in their squares. x0, p0: mean
+    and variance of each sensor-error state at the start (the `sensor_p0` of `torchins.monte_carlo`; its `p0`
+    is the navigation states' initial uncertainty).
     """
 
     phi: torch.Tensor
