@@ -52,7 +52,7 @@ from .report_data import (
     spread,
     windows,
 )
-from .report_figures import _error_figures, _single, _sweep
+from .report_figures import error_figures, single_figures, sweep_figures
 from .report_text import (
     ERROR_COLUMNS,
     Doc,
@@ -103,12 +103,12 @@ def report(out: str | pathlib.Path) -> str:
     doc.p(f"Cell wall time: {sum(walls):.1f} s in total ({np.mean(walls):.1f} s per cell), Monte-Carlo throughput "
           f"{np.nanmean(rates) / 1e3:.1f} k replicate-steps/s on {next(iter(data.cells.values())).get('device')}.")
     if data.is_sweep:
-        _sweep(doc, data, figdir, plots)
+        sweep_figures(doc, data, figdir, plots)
     else:
-        _single(doc, data, figdir, plots)
+        single_figures(doc, data, figdir, plots)
     doc.h(2, "Navigation errors")
     _error_table(doc, data, rows)
-    _error_figures(doc, data, figdir, plots)
+    error_figures(doc, data, figdir, plots)
     warn = [[c, w] for c, m in data.cells.items() for w in ((m.get("calibration") or {}).get("warnings") or [])]
     if warn:
         doc.h(2, "Calibration warnings")

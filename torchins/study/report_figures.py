@@ -2,9 +2,10 @@
 added to a `Doc` and written next to the report."""
 from __future__ import annotations
 
-__all__: list[str] = []  # used through torchins.study.report
+__all__ = ["error_figures", "single_figures", "sweep_figures"]
 
 import pathlib
+from types import ModuleType
 
 import numpy as np
 
@@ -13,7 +14,7 @@ from .report_data import CHANNELS, UNITS, StudyData, _f, _instance_label, _shown
 from .report_text import Doc, _axis_label, _axis_model, _conclusion_tables, short_model
 
 
-def _error_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
+def error_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots: ModuleType) -> None:
     """Plan view, predicted sigma envelope vs actual RMS, and error versus time per instance."""
     st = data.study
     outages = [tuple(o) for o in st.get("outages") or []]
@@ -64,7 +65,10 @@ def _error_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
             "colour per filter (first calibration draw).")
 
 
-def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
+def sweep_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots: ModuleType) -> None:
+    """A sweep's figures (true and fitted WVs of the instances, relative error and coverage error heatmaps over
+    time and the swept parameter, NEES) and its tables, added to `doc`, the PNG files written into `figdir`;
+    `plots` is `torchins.plots` (loaded by the caller, with matplotlib)."""
     st, inst = data.study, data.instances
     params = np.array([data.param(i) for i in inst])
     t, outage = data.t_rel(), data.outage
@@ -135,7 +139,9 @@ def _sweep(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
     doc.table(header, body)
 
 
-def _single(doc: Doc, data: StudyData, figdir: pathlib.Path, plots):
+def single_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots: ModuleType) -> None:
+    """A single study's figures (mean errors, relative errors, the calibration WV), its summary table and its
+    filter models, as `sweep_figures`."""
     st, filters = data.study, data.filters
     i = data.instances[0]
     level, alpha = st["level"], st["alpha"]
