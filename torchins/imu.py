@@ -22,10 +22,18 @@ does so to ~1e-9 m over tens of thousands of steps, and both are handled here:
 """
 from __future__ import annotations
 
+__all__ = ["GRAVITY", "gravity_vector", "imu_from_trajectory", "mechanize", "mechanize_step", "reference_states"]
+
+from typing import TYPE_CHECKING
+
 import torch
 
 from . import so3
+from ._renamed import renamed_keywords
 from .errors import TorchinsError, bad_input
+
+if TYPE_CHECKING:
+    from .trajectory import Trajectory
 
 GRAVITY = 9.80665
 """Default gravity magnitude, m/s^2 (standard gravity); the NED gravity vector is (0, 0, +g)."""
@@ -34,10 +42,12 @@ GRAVITY = 9.80665
 _SMALL2 = 1e-8
 
 
-def gravity_vector(g: float = GRAVITY, like: torch.Tensor | None = None) -> torch.Tensor:
-    """NED gravity `(3,)` m/s^2, `(0, 0, +g)`, with the dtype/device of `like` when given."""
+@renamed_keywords(g="gravity")
+def gravity_vector(gravity: float = GRAVITY, like: torch.Tensor | None = None) -> torch.Tensor:
+    """NED gravity `(3,)` m/s^2, `(0, 0, +gravity)` (`gravity` the magnitude in m/s^2), with the dtype/device
+    of `like` when given."""
     kw = {} if like is None else {"dtype": like.dtype, "device": like.device}
-    return torch.tensor([0.0, 0.0, float(g)], **kw)
+    return torch.tensor([0.0, 0.0, float(gravity)], **kw)
 
 
 def _exp_minus_identity(phi: torch.Tensor) -> torch.Tensor:
@@ -91,45 +101,48 @@ def _dt_value(dt, where: str) -> float:
     return value
 
 
-def imu_from_trajectory(traj, g: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor]:
-    """Noise-free gyro and accelerometer readings of `traj` (a `Trajectory`) by the paper's eq. (2).
+@renamed_keywords(traj="trajectory", g="gravity")
+def imu_from_trajectory(trajectory: "Trajectory", gravity: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor]:
+    """Noise-free gyro and accelerometer readings of `trajectory` (a `Trajectory`) by the paper's eq. (2).
 
     Returns `gyro (T-2, 3)` rad/s (body angular rate w_k) and `accel (T-2, 3)` m/s^2 (body specific force f_k),
-    for epochs k = 0..T-3, with `dt = traj.dt`. Integrate them with `mechanize(..., dt=traj.dt)` from
-    `reference_states(traj)`'s first state to recover the trajectory.
+    for epochs k = 0..T-3, with `dt = trajectory.dt`. Integrate them with `mechanize(..., dt=trajectory.dt)` from
+    `reference_states(trajectory)`'s first state to recover the trajectory.
     """
-    p, R, dt = traj.p, traj.R, _dt_value(traj.dt, "imu_from_trajectory")
+    p, R, dt = trajectory.p, trajectory.R, _dt_value(trajectory.dt, "imu_from_trajectory")
     if p.shape[0] < 3:
-        raise bad_input("imu_from_trajectory", "len(traj)", p.shape[0], "at least 3 samples")
+        raise bad_input("imu_from_trajectory", "len(trajectory)", p.shape[0], "at least 3 samples")
     v = (p[1:] - p[:-1]) / dt  # (T-1, 3) m/s
     a = (v[1:] - v[:-1]) / dt  # (T-2, 3) m/s^2
     Rt = R[:-2].transpose(-1, -2)
     eye = torch.eye(3, dtype=R.dtype, device=R.device)
     gyro = so3.log(eye + Rt @ (R[1:-1] - R[:-2])) / dt  # (T-2, 3) rad/s
-    accel = _matvec(Rt, a - gravity_vector(g, like=a))  # (T-2, 3) m/s^2
+    accel = _matvec(Rt, a - gravity_vector(gravity, like=a))  # (T-2, 3) m/s^2
     return gyro, accel
 
 
-def reference_states(traj) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Navigation states that the mechanisation of `imu_from_trajectory(traj)` reproduces, epochs k = 0..T-2.
+@renamed_keywords(traj="trajectory")
+def reference_states(trajectory: "Trajectory") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Navigation states that the mechanisation of `imu_from_trajectory(trajectory)` reproduces, epochs k = 0..T-2.
 
     Returns `p (T-1, 3)` m (NED), `v (T-1, 3)` m/s (forward difference `(p_{k+1} - p_k)/dt`, as in eq. 2) and
     `R (T-1, 3, 3)` body-to-NED.
     """
-    p, R = traj.p, traj.R
-    v = (p[1:] - p[:-1]) / _dt_value(traj.dt, "reference_states")
+    p, R = trajectory.p, trajectory.R
+    v = (p[1:] - p[:-1]) / _dt_value(trajectory.dt, "reference_states")
     return p[:-1], v, R[:-1]
 
 
+@renamed_keywords(g="gravity")
 def mechanize_step(p: torch.Tensor, v: torch.Tensor, R: torch.Tensor, w: torch.Tensor, f: torch.Tensor,
-                   dt: float, g: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                   dt: float, gravity: float = GRAVITY) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One forward-Euler strapdown step, batched over leading dimensions, differentiable.
 
     `p (..., 3)` m, `v (..., 3)` m/s, `R (..., 3, 3)` body-to-NED, `w (..., 3)` rad/s, `f (..., 3)` m/s^2 ->
     `(p + v dt, v + (R f + g_n) dt, R Exp(w dt))`. Plain float arithmetic: repeating it over very long runs
     accumulates rounding errors that `mechanize` compensates.
     """
-    return p + v * dt, v + _add_gravity(_matvec(R, f), g) * dt, R @ so3.exp(w * dt)
+    return p + v * dt, v + _add_gravity(_matvec(R, f), gravity) * dt, R @ so3.exp(w * dt)
 
 
 def _broadcast_inputs(p0, v0, R0, gyro, accel):
@@ -152,8 +165,9 @@ def _broadcast_inputs(p0, v0, R0, gyro, accel):
             accel.expand(*batch, K, 3))
 
 
+@renamed_keywords(g="gravity")
 def mechanize(p0: torch.Tensor, v0: torch.Tensor, R0: torch.Tensor, gyro: torch.Tensor, accel: torch.Tensor,
-              dt: float, g: float = GRAVITY, compensated: bool = True
+              dt: float, gravity: float = GRAVITY, compensated: bool = True
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Integrate IMU readings with the forward Euler strapdown scheme, batched over leading dimensions.
 
@@ -170,7 +184,7 @@ def mechanize(p0: torch.Tensor, v0: torch.Tensor, R0: torch.Tensor, gyro: torch.
     dt = _dt_value(dt, "mechanize")
     p0, v0, R0, gyro, accel = _broadcast_inputs(p0, v0, R0, gyro, accel)
     if not compensated:
-        return _mechanize_plain(p0, v0, R0, gyro, accel, dt, g)
+        return _mechanize_plain(p0, v0, R0, gyro, accel, dt, gravity)
     D = _exp_minus_identity(gyro * dt)  # (..., K, 3, 3)
     hi, lo = R0, torch.zeros_like(R0)
     his, los = [hi], [lo]
@@ -180,7 +194,7 @@ def mechanize(p0: torch.Tensor, v0: torch.Tensor, R0: torch.Tensor, gyro: torch.
         his.append(hi)
         los.append(lo)
     R_hi, R_lo = torch.stack(his, -3), torch.stack(los, -3)  # (..., K+1, 3, 3)
-    acc = _add_gravity(_matvec(R_hi[..., :-1, :, :], accel) + _matvec(R_lo[..., :-1, :, :], accel), g)
+    acc = _add_gravity(_matvec(R_hi[..., :-1, :, :], accel) + _matvec(R_lo[..., :-1, :, :], accel), gravity)
     v_hi, v_lo = _compensated_cumsum(torch.cat((v0[..., None, :], acc * dt), -2), -2)
     steps = v_hi[..., :-1, :] * dt + v_lo[..., :-1, :] * dt
     p_hi, p_lo = _compensated_cumsum(torch.cat((p0[..., None, :], steps), -2), -2)

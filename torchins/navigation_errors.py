@@ -37,7 +37,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -46,6 +46,10 @@ from scipy.stats import binom, norm
 from . import so3
 from .errors import TorchinsError, bad_input
 from .threads import library_call
+
+if TYPE_CHECKING:
+    from .results import MonteCarloResult
+    from .trajectory import Trajectory
 
 __all__ = ["QUANTITIES", "STATISTICS", "COLUMNS", "components", "rms_interval", "mean_interval",
            "percentile_interval", "epoch_statistics", "window_statistics", "summary_rows", "write_csv",
@@ -83,11 +87,28 @@ def _np(x) -> np.ndarray:
 
 
 @library_call
-def components(result, attitude=None) -> dict:
-    """{quantity: (N, E) float64 array} of a `MonteCarloResult` (module docstring; m, m/s, rad).
+def components(result: "MonteCarloResult", attitude: torch.Tensor | np.ndarray | None = None) -> dict:
+    """The navigation-error components of a `MonteCarloResult`, one array per quantity (module docstring).
 
-    attitude: the reference body-to-NED attitude at the output epochs (E, 3, 3) (`reference_attitude`) for the
-    roll / pitch / yaw errors too, or None."""
+    Args:
+        result: a `MonteCarloResult` of N runs at E output epochs.
+        attitude: the reference body-to-NED attitude at the output epochs (E, 3, 3) (`reference_attitude`) for the
+            roll / pitch / yaw errors too, or None.
+
+    Returns:
+        {quantity: (N, E) float64 array}: pos_north, pos_east, pos_down, pos_horizontal, ... in m, m/s and rad.
+
+    Example:
+        >>> import torch
+        >>> from torchins.results import MonteCarloResult
+        >>> z = torch.zeros(2, 3, 3)
+        >>> r = MonteCarloResult(times=torch.arange(3.0), run_ids=torch.arange(2), position_error=z + 1.0,
+        ...                      velocity_error=z, orientation_error=z, covariance=torch.zeros(2, 3, 9, 9),
+        ...                      sensor_states=torch.zeros(2, 3, 0), sensor_variances=torch.zeros(2, 3, 0))
+        >>> c = components(r)
+        >>> c["pos_north"].shape, float(c["pos_horizontal"][0, 0]) == 2 ** 0.5
+        ((2, 3), True)
+    """
     p, v, d = (_np(getattr(result, k)) for k in ("position_error", "velocity_error", "orientation_error"))
     out = {"pos_north": p[..., 0], "pos_east": p[..., 1], "pos_down": p[..., 2],
            "pos_horizontal": np.hypot(p[..., 0], p[..., 1]), "pos_vertical": np.abs(p[..., 2]),
@@ -108,7 +129,7 @@ def components(result, attitude=None) -> dict:
     return out
 
 
-def reference_attitude(trajectory, times) -> torch.Tensor:
+def reference_attitude(trajectory: "Trajectory", times: torch.Tensor | np.ndarray) -> torch.Tensor:
     """Body-to-NED attitude (E, 3, 3) of `trajectory` at output epochs `times` (E,) s (its nearest samples)."""
     t = _np(trajectory.t)
     q = _np(times)
@@ -133,7 +154,7 @@ def _finite_runs(x: np.ndarray) -> np.ndarray:
     return x[np.isfinite(x.reshape(x.shape[0], -1)).all(1)] if x.ndim else x
 
 
-def mean_interval(x, level: float = 0.95) -> np.ndarray:
+def mean_interval(x: np.ndarray | torch.Tensor, level: float = 0.95) -> np.ndarray:
     """(3, ...) mean over runs of x (N, ...) with lo, hi = mean -+ z sd / sqrt(N) (NaN for N < 2)."""
     z = _z(level)
     x = _finite_runs(x)
@@ -145,7 +166,7 @@ def mean_interval(x, level: float = 0.95) -> np.ndarray:
     return np.stack([m, m - z * se, m + z * se])
 
 
-def rms_interval(mean_squares, level: float = 0.95) -> np.ndarray:
+def rms_interval(mean_squares: np.ndarray | torch.Tensor, level: float = 0.95) -> np.ndarray:
     """(3, ...) RMS = sqrt(mean over runs of per-run mean squares (N, ...)) (x^2 per epoch, or a run's mean of
     x^2 over a window) with the delta-method interval on log RMS (module docstring)."""
     z = _z(level)
@@ -169,7 +190,7 @@ def order_statistic_ranks(n: int, q: float, level: float = 0.95) -> tuple[int, i
     return int(binom.ppf(a, n, q)), int(binom.ppf(1 - a, n, q)) + 1
 
 
-def percentile_interval(x, q: float, level: float = 0.95) -> np.ndarray:
+def percentile_interval(x: np.ndarray | torch.Tensor, q: float, level: float = 0.95) -> np.ndarray:
     """(3, ...) q-quantile (q in (0, 1)) over runs of |x| (N, ...) with the order-statistic interval (module
     docstring: lo = 0 without a lower bound, hi = inf without an upper one)."""
     _z(level)
@@ -193,9 +214,27 @@ def _statistic(name: str, values: np.ndarray, mean_squares: np.ndarray, level: f
     return percentile_interval(np.sqrt(mean_squares), q, level)
 
 
-def epoch_statistics(values, quantity: str = "pos_north", level: float = 0.95) -> dict:
-    """{statistic: (3, E) value, lo, hi} per epoch of one quantity's values (N, E) over the runs (its
-    statistics per `STATISTICS`: cep50 / cep95 for pos_horizontal, p50 / p95 otherwise)."""
+def epoch_statistics(values: np.ndarray | torch.Tensor, quantity: str = "pos_north", level: float = 0.95) -> dict:
+    """Per-epoch statistics of one quantity over the runs, with Monte-Carlo intervals.
+
+    Args:
+        values: (N, E) values of the quantity (m, m/s or rad), N runs at E epochs (`components`).
+        quantity: its name, which selects its statistics (`STATISTICS`: cep50 / cep95 for pos_horizontal,
+            p50 / p95 otherwise, besides rms and mean).
+        level: confidence level of the intervals.
+
+    Returns:
+        {statistic: (3, E) array of value, lo, hi}.
+
+    Raises:
+        TorchinsError: an unknown quantity or a level outside (0, 1).
+
+    Example:
+        >>> import numpy as np
+        >>> s = epoch_statistics(np.ones((20, 5)), "pos_north")
+        >>> s["rms"].shape, float(s["rms"][0, 0])
+        ((3, 5), 1.0)
+    """
     v = _np(values)
     return {s: _statistic(s, v, v * v, level) for s in _stats_of(quantity)}
 
@@ -218,10 +257,28 @@ def _window_masks(windows, times: np.ndarray) -> dict:
     return out
 
 
-def window_statistics(values, masks: Mapping[str, np.ndarray], quantity: str = "pos_north",
+def window_statistics(values: np.ndarray | torch.Tensor, masks: Mapping[str, np.ndarray], quantity: str = "pos_north",
                       level: float = 0.95) -> dict:
-    """{window: {statistic: (3,) value, lo, hi}} of one quantity's values (N, E) over the windows (masks (E,)
-    bool), from the per-run window means and mean squares (module docstring)."""
+    """Statistics of one quantity over time windows, from the per-run window means and mean squares.
+
+    Args:
+        values: (N, E) values of the quantity (m, m/s or rad), N runs at E epochs (`components`).
+        masks: {window name: (E,) bool mask of its epochs}.
+        quantity: its name (`STATISTICS`).
+        level: confidence level of the intervals (module docstring).
+
+    Returns:
+        {window: {statistic: (3,) array of value, lo, hi}}.
+
+    Raises:
+        TorchinsError: an unknown quantity, a mask of the wrong length, a level outside (0, 1).
+
+    Example:
+        >>> import numpy as np
+        >>> s = window_statistics(np.ones((20, 4)), {"early": np.array([True, True, False, False])})
+        >>> float(s["early"]["rms"][0])
+        1.0
+    """
     v = _np(values)
     return {w: {s: _statistic(s, v[:, m].mean(1), (v[:, m] ** 2).mean(1), level) for s in _stats_of(quantity)}
             for w, m in masks.items()}
@@ -250,13 +307,37 @@ def _rows(stats: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]], angle_uni
     return rows
 
 
-def summary_rows(result, windows=None, attitude=None, level: float = 0.95, angle_unit: str = "deg",
-                 filter: str = "", instance="", draw="") -> list[dict]:
+def summary_rows(result: "MonteCarloResult", windows: Mapping[str, np.ndarray] | None = None,
+                 attitude: torch.Tensor | np.ndarray | None = None, level: float = 0.95, angle_unit: str = "deg",
+                 filter: str = "", instance: int | str = "", draw: int | str = "") -> list[dict]:
     """Tidy summary of a `MonteCarloResult`: one dict per (window, quantity, statistic) with the `COLUMNS`.
 
-    windows: {name: boolean mask (E,) or (start, end) s}, e.g. `torchins.study.uncertainty.window_masks`;
-    None: one window "all" of every epoch. attitude: see `components`. Angles in `angle_unit` ("deg" or "rad"),
-    positions in m, velocities in m/s; lo, hi: the `level` Monte-Carlo interval (module docstring)."""
+    Args:
+        result: a `MonteCarloResult` of N runs at E output epochs.
+        windows: {name: boolean mask (E,) or (start, end) s}, e.g. `torchins.study.uncertainty.window_masks`;
+            None: one window "all" of every epoch.
+        attitude: see `components`.
+        level: confidence level of the Monte-Carlo intervals lo, hi (module docstring).
+        angle_unit: "deg" or "rad" for the attitude rows (positions in m, velocities in m/s).
+        filter, instance, draw: copied into every row (the study's cell).
+
+    Returns:
+        A list of dicts with the keys `COLUMNS` (value, lo, hi per statistic).
+
+    Raises:
+        TorchinsError: an unknown angle unit, a window mask of the wrong length.
+
+    Example:
+        >>> import torch
+        >>> from torchins.results import MonteCarloResult
+        >>> e = torch.randn(50, 4, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        >>> r = MonteCarloResult(times=torch.arange(4.0), run_ids=torch.arange(50), position_error=e,
+        ...                      velocity_error=e, orientation_error=e, covariance=torch.zeros(50, 4, 9, 9),
+        ...                      sensor_states=torch.zeros(50, 4, 0), sensor_variances=torch.zeros(50, 4, 0))
+        >>> rows = summary_rows(r)
+        >>> sorted(rows[0]) == sorted(COLUMNS), rows[0]["window"]
+        (True, 'all')
+    """
     if angle_unit not in ("deg", "rad"):
         raise bad_input("summary_table", "angle_unit", angle_unit, "deg or rad")
     masks = _window_masks(windows, _np(result.times))
@@ -269,7 +350,7 @@ def _cell(x) -> str:
     return f"{x:.6g}" if isinstance(x, float) else ("" if x is None else str(x))
 
 
-def write_csv(rows: Sequence[Mapping], path=None) -> str:
+def write_csv(rows: Sequence[Mapping], path: str | None = None) -> str:
     """The rows as CSV text with the `COLUMNS` header (numbers to 6 significant digits); written atomically to
     `path` when given. Returns the text."""
     from .files import write_text
@@ -286,7 +367,8 @@ def write_csv(rows: Sequence[Mapping], path=None) -> str:
 
 # ------------------------------------------------------------------------------------------ studies
 @library_call
-def study_arrays(result, masks: Mapping[str, np.ndarray], attitude=None, diverged=None) -> dict:
+def study_arrays(result: "MonteCarloResult", masks: Mapping[str, np.ndarray],
+                 attitude: torch.Tensor | np.ndarray | None = None, diverged: np.ndarray | None = None) -> dict:
     """Arrays for a study cell's store (plain numpy; Q quantities, W windows in the order of `masks`, N runs,
     E epochs), from which `rows_from_study_arrays` and the report's figures come:
         err_quantities (Q,) names; err_window_mean, err_window_ms (Q, W, N): each run's mean and mean square
@@ -314,7 +396,7 @@ def study_arrays(result, masks: Mapping[str, np.ndarray], attitude=None, diverge
 
 
 def rows_from_study_arrays(arrays: Mapping, windows: Sequence[str], level: float = 0.95, angle_unit: str = "deg",
-                           filter: str = "", instance="", draw="") -> list[dict]:
+                           filter: str = "", instance: int | str = "", draw: int | str = "") -> list[dict]:
     """Tidy rows (as `summary_rows`) from a cell's `study_arrays`, windows named in their order."""
     names = [str(q) for q in arrays["err_quantities"]]
     mean, ms = np.asarray(arrays["err_window_mean"]), np.asarray(arrays["err_window_ms"])

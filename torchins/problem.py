@@ -9,6 +9,7 @@ Epochs: the trajectory's T samples give K = T - 1 reference epochs 0..K-1 (times
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -16,6 +17,10 @@ import torch
 from .aiding import Measurement, MeasurementPlan, Reference, as_gnss, integer_ratio
 from .ekf import initial_covariance
 from .errors import TorchinsError, bad_input
+
+if TYPE_CHECKING:
+    from .ekf import InitialError
+    from .trajectory import Trajectory
 
 __all__ = ["Problem", "as_aiding", "build_problem"]
 
@@ -93,7 +98,7 @@ class Problem:
         return int(lo), int(hi)
 
 
-def as_aiding(aiding, where: str = "monte_carlo") -> tuple:
+def as_aiding(aiding: Measurement | dict | list | tuple, where: str = "monte_carlo") -> tuple:
     """The measurements of `aiding`: a `GNSS`, a dict of GNSS fields, a `Measurement`, or a list of those (applied
     in list order where several are due at one epoch). Names must differ: they key the noise streams."""
     items = list(aiding) if isinstance(aiding, (list, tuple)) else [aiding]
@@ -113,17 +118,34 @@ def as_aiding(aiding, where: str = "monte_carlo") -> tuple:
     return tuple(out)
 
 
-def build_problem(trajectory, *, aiding, p0=None, gravity: float | None = None, output_rate: float = 1.0,
-                  dtype: torch.dtype = torch.float64, device="cpu", where: str = "monte_carlo") -> Problem:
-    """The `Problem` of `trajectory` (a `torchins.Trajectory`, its rate the IMU rate) aided by `aiding` (see
-    `as_aiding`), with initial uncertainty `p0` (`InitialError`, dict of its fields or (9, 9) covariance; default
-    `InitialError()`), gravity g (m/s^2, default `torchins.imu.GRAVITY`) and `output_rate` (Hz, dividing the IMU
-    rate; epoch 0 is an output). `where` names the caller in error messages.
+def build_problem(trajectory: "Trajectory", *, aiding: Measurement | dict | list | tuple,
+                  p0: "InitialError | dict | torch.Tensor | None" = None, gravity: float | None = None, output_rate: float = 1.0,
+                  dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu", where: str = "monte_carlo") -> Problem:
+    """The `Problem` of `trajectory` aided by `aiding`: noise-free IMU, reference states, plans and P0, built once.
 
-    >>> from torchins.generators import figure_eight
-    >>> pb = build_problem(figure_eight(duration=2.0, freq=100.0), aiding=GNSS(rate=1.0))
-    >>> pb.imu.shape, pb.output_epochs.tolist(), pb.plans[0].epochs.tolist()
-    (torch.Size([199, 6]), [0, 100], [0, 100])
+    Args:
+        trajectory: a `torchins.Trajectory` of T samples (its rate is the IMU rate, Hz).
+        aiding: a `GNSS`, a dict of GNSS fields, a `Measurement`, or a list of those (see `as_aiding`).
+        p0: initial navigation uncertainty: `InitialError`, a dict of its fields or a (9, 9) covariance of
+            [dp, dv, dtheta] (m^2, (m/s)^2, rad^2); default `InitialError()`.
+        gravity: gravity magnitude (m/s^2), default `torchins.imu.GRAVITY`.
+        output_rate: output epochs per s (Hz, dividing the IMU rate; epoch 0 is an output).
+        dtype, device: of the problem's tensors.
+        where: names the caller in error messages.
+
+    Returns:
+        `Problem`: imu (T-1, 6) noise-free [gyro rad/s, accel m/s^2], the reference states, one plan per
+        measurement (its epochs), P0 (9, 9), output_epochs (E,) sample indices.
+
+    Raises:
+        TorchinsError: an aiding rate or output rate that does not divide the IMU rate, a bad P0, clashing names.
+
+    Example:
+        >>> from torchins import GNSS
+        >>> from torchins.generators import figure_eight
+        >>> pb = build_problem(figure_eight(duration=2.0, freq=100.0), aiding=GNSS(rate=1.0))
+        >>> pb.imu.shape, pb.output_epochs.tolist(), pb.plans[0].epochs.tolist()
+        (torch.Size([199, 6]), [0, 100], [0, 100])
     """
     from . import imu
 

@@ -22,15 +22,19 @@ natural per-sample parameters by the delta method (`stderr`); the drift omega an
 """
 from __future__ import annotations
 
+__all__ = ["MLEResult", "fit_mle"]
+
 import math
 from dataclasses import dataclass
 
 import torch
 
+from .._renamed import renamed_keywords
 from ..errors import bad_input
 from ..processes import AR1, DR, Sum
 from ..threads import intra_op
 from .gmwm import (
+    GMWMResult,
     Structure,
     _diverse,
     _natural,
@@ -335,13 +339,15 @@ def _distinct(theta: torch.Tensor, f: torch.Tensor, k: int, sep: float = 0.05) -
     return kept
 
 
-def fit_mle(series, model, freq=None, mean: bool = True, n_starts: int = 100, n_polish: int = 8,
-            n_exact: int = 2, seed: int = 0, max_iter: int = 50, tol: float = 1e-6,
-            gmwm_result=None) -> MLEResult:
+@renamed_keywords(series="x")
+def fit_mle(x: torch.Tensor, model: Sum | str, freq: float | None = None, mean: bool = True, n_starts: int = 100,
+            n_polish: int = 8, n_exact: int = 2, seed: int = 0, max_iter: int = 50, tol: float = 1e-6,
+            gmwm_result: GMWMResult | None = None) -> MLEResult:
     """Maximum-likelihood fit of `model` to each static series (see the module docstring).
 
     Args:
-        series: `(..., T)` static samples, one series per channel (e.g. rad/s); T >= 8.
+        x: `(..., T)` static samples, one series per channel (e.g. rad/s); T >= 8 (`series=` is its former
+            name, deprecated).
         model: model string ("WN + 2*AR1"), `Sum` or process for every series, or one per series (a list, or a
             `SensorModel` for three). Terms among WN, QN, RW, AR1 and at most one DR, with a WN or QN term.
         freq: sampling rate (Hz), for the wavelet variance of the GMWM start.
@@ -353,13 +359,24 @@ def fit_mle(series, model, freq=None, mean: bool = True, n_starts: int = 100, n_
         gmwm_result: a `GMWMResult` of the same series and structures to start from (else computed).
     Returns:
         `MLEResult`.
+
+    Raises:
+        TorchinsError: a series shorter than 8 samples, terms outside WN, QN, RW, AR1 and one DR, bad counts.
+
+    Example:
+        >>> import torch
+        >>> from torchins.processes import AR1, WN
+        >>> x = (WN(1e-2) + AR1(phi=0.99, sigma2=1e-5)).sample(1, 2**13, seed=2)[0]
+        >>> fit = fit_mle(x, "WN + AR1", freq=100.0, n_starts=10, n_polish=2, n_exact=1)
+        >>> bool(abs(fit.models[0].terms[0].sigma2 / 1e-2 - 1) < 0.1)
+        True
     """
     for name, v in (("n_starts", n_starts), ("n_polish", n_polish), ("n_exact", n_exact), ("max_iter", max_iter)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise bad_input(_WHERE, name, v, "an integer >= 1")
     if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise bad_input(_WHERE, "tol", tol, "a positive number of nats")
-    x = as_series(series, _WHERE)
+    x = as_series(x, _WHERE)
     T = x.shape[-1]
     flat = x.reshape(-1, T)
     models = _parse_models(model, flat.shape[0])

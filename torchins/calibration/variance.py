@@ -22,6 +22,9 @@ Arbitrary (non power-of-two) cluster sizes use a cumulative sum of the de-meaned
 """
 from __future__ import annotations
 
+__all__ = ["AllanVariance", "WaveletVariance", "allan_variance", "as_series", "biweight_constants", "check_freq",
+           "load_av_json", "load_wv_json", "robust_scale", "wavelet_variance"]
+
 import functools
 import json
 import math
@@ -348,6 +351,18 @@ def wavelet_variance(x, freq, robust: bool = False, eff: float = 0.6, alpha: flo
         threads: intra-op CPU threads (None: `torchins.threads.policy()`, 1 unless a block asks for more).
     Returns:
         `WaveletVariance`.
+
+    Raises:
+        TorchinsError: a series too short for two scales, a non-positive `freq`, non-finite samples.
+
+    Example:
+        >>> import torch
+        >>> x = torch.randn(2**12, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        >>> wv = wavelet_variance(x, freq=100.0)
+        >>> wv.tau[:3].tolist(), wv.scales[:3].tolist()  # scales in samples, and in s
+        ([2, 4, 8], [0.02, 0.04, 0.08])
+        >>> bool(abs(wv.variance[0] * 2 - 1) < 0.1)  # white noise of variance 1: WV(tau) = 1 / tau
+        True
     """
     x = as_series(x, _WHERE_WV)
     freq = check_freq(freq, _WHERE_WV)
@@ -388,6 +403,18 @@ def allan_variance(x, freq, taus=None, alpha: float = 0.05, threads: int | None 
         threads: intra-op CPU threads, as in `wavelet_variance`.
     Returns:
         `AllanVariance`.
+
+    Raises:
+        TorchinsError: a series too short, a non-positive `freq`, a duration that is not a whole number of
+            samples or longer than T / 2.
+
+    Example:
+        >>> import numpy as np
+        >>> av = allan_variance(np.random.default_rng(0).standard_normal(2**12), freq=100.0)
+        >>> av.m[:3].tolist(), av.taus[:3].tolist()  # cluster sizes in samples, durations in s
+        ([2, 4, 8], [0.02, 0.04, 0.08])
+        >>> bool(abs(av.variance[0] * 2 - 1) < 0.1)  # white noise of variance 1: AV(m) = 1 / m
+        True
     """
     x = as_series(x, _WHERE_AV)
     freq = check_freq(freq, _WHERE_AV)

@@ -5,9 +5,12 @@ settings) with the checks that need them, and the study's digest (`torchins.scen
 """
 from __future__ import annotations
 
+__all__ = ["ScenarioFile", "build_scenario", "calibration_spec", "filter_specs", "gnss_of", "load_scenario",
+           "run_monte_carlo"]
+
 import dataclasses
 import pathlib
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 from ..aiding import GNSS, Outage
 from ..aiding.config import aiding_from_config
@@ -33,6 +36,10 @@ from .schema_filters import CalibrationSection, FiltersSection, OutputsSection, 
 from .sources import ScenarioCache, calibration_recording, trajectory, truth_sources
 from .specs import CALIBRATED, CalibrationSpec, FilterSpec, Scenario
 from .templates import apply_overrides, parse_imu_model, parse_sensor_model
+
+if TYPE_CHECKING:
+    from ..results import MonteCarloResult
+    from ..statespace import ImuModel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,16 +163,28 @@ def build_scenario(data: dict, path: str | pathlib.Path, cache: ScenarioCache | 
 
 
 def load_scenario(config: str | pathlib.Path, n_runs: int | None = None, seed: int | None = None,
-                  device: str | None = None, overrides: Sequence[str] = (), instances=None,
+                  device: str | None = None, overrides: Sequence[str] = (), instances: int | Sequence[int] | None = None,
                   cache: ScenarioCache | None = None) -> Scenario:
     """Read and validate a scenario or study file (or a built-in name) before any work starts.
 
-    n_runs, seed, device: replace the file's values. overrides: `key.path=value` strings applied to the file's
-    data first (values parsed as YAML). instances: run only that many instances of a sweep, spread evenly over
-    it (or a list of indices); same as `instances.select`. cache: see `build_scenario`. Raises `TorchinsError`
-    naming the key and what was expected.
+    Args:
+        config: a YAML file, or the name of a built-in scenario (`builtin_scenarios()`).
+        n_runs, seed, device: replace the file's values.
+        overrides: `key.path=value` strings applied to the file's data first (values parsed as YAML).
+        instances: run only that many instances of a sweep, spread evenly over it (or a list of indices); same
+            as `instances.select`.
+        cache: see `build_scenario`.
 
-        sc = load_scenario("quickstart", n_runs=10, overrides=["gnss.outages=[[60, 90]]"])
+    Returns:
+        `Scenario`: the validated study, its trajectory, truth, filters and settings.
+
+    Raises:
+        TorchinsError: naming the file, the key and what was expected.
+
+    Example:
+        >>> sc = load_scenario("quickstart", n_runs=10, overrides=["gnss.outages=[[60, 90]]"])
+        >>> sc.n_runs, sc.gnss.outages[0].start
+        (10, 60.0)
     """
     path = resolve(config)
     raw = load_yaml(path)
@@ -188,7 +207,8 @@ def load_scenario(config: str | pathlib.Path, n_runs: int | None = None, seed: i
 
 
 # ------------------------------------------------------------------------------------------------ Monte-Carlo
-def run_monte_carlo(sc: Scenario, instance: int, model, progress: Callable | None = None):
+def run_monte_carlo(sc: Scenario, instance: int, model: "ImuModel", progress: Callable | None = None
+                    ) -> "MonteCarloResult":
     """The Monte-Carlo run of a cell: instance `instance`'s noise, filter `model` (an `ImuModel`), and the
     scenario's GNSS, initial errors and execution settings -> `MonteCarloResult` (diverged runs recorded)."""
     opt = RunOptions(device=sc.device, dtype=sc.dtype, chunk_size=sc.chunk_size, threads=sc.threads,

@@ -5,9 +5,12 @@
 """
 from __future__ import annotations
 
+__all__ = ["default_out", "report_files", "run_scenario"]
+
 import pathlib
 import re
 import sys
+from typing import Sequence
 
 from ..config import output_problem
 from ..errors import TorchinsError
@@ -29,12 +32,36 @@ def report_files(text: str) -> list[str]:
     return ["report.md", "report.html", "summary.csv", *dict.fromkeys(figures)]
 
 
-def run_scenario(config, out=None, n_runs=None, seed=None, device=None, progress=True, overrides=(),
-                 instances=None, executor=None, overwrite=False, force=False, written=None) -> str:
-    """Validate, run every cell not yet in `out` (default torchins-out/<name>), write the report; return its
-    summary text. See `torchins.scenario.load_scenario` for n_runs, seed, device, overrides and instances, and
-    `torchins.study.run_study` for the output folder, `executor` and `force`. `written`: called with the line
-    naming the folder and the files written (default: that line goes to stderr when `progress`)."""
+def run_scenario(config: str | pathlib.Path | Scenario, out: str | pathlib.Path | None = None,
+                 n_runs: int | None = None, seed: int | None = None, device: str | None = None,
+                 progress: bool = True, overrides: Sequence[str] = (), instances: int | Sequence[int] | None = None,
+                 executor: object = None, overwrite: bool = False, force: bool = False,
+                 written: list | None = None) -> str:
+    """Validate a scenario file, run every cell not yet in `out`, write the report; return its summary text.
+
+    Args:
+        config: a scenario or study file, a built-in name (`torchins.scenario.builtin_scenarios`) or a `Scenario`.
+        out: the output folder (default torchins-out/<name>; layout in `torchins.study.store`).
+        n_runs, seed, device, overrides, instances: as `torchins.scenario.load_scenario`.
+        progress: stderr progress lines.
+        executor, overwrite, force: as `torchins.study.run_study`.
+        written: called with the line naming the folder and the files written (default: that line goes to
+            stderr when `progress`).
+
+    Returns:
+        The summary text of the report (Markdown); the report itself is in `out` (report.md, report.html, figures).
+
+    Raises:
+        TorchinsError: an invalid file (the message names the key), a folder holding another study, failed cells.
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as out:
+        ...     text = run_scenario("quickstart", out=out, n_runs=2, progress=False,
+        ...                         overrides=["trajectory.duration=4", "gnss.outages=[]"])
+        >>> text.startswith("# quickstart")
+        True
+    """
     with allow_large(force):
         sc = load_scenario(config, n_runs=n_runs, seed=seed, device=device, overrides=overrides, instances=instances)
     out = pathlib.Path(out) if out is not None else default_out(sc)
