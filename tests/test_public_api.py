@@ -16,27 +16,8 @@ import torchins
 MAIN = ("montecarlo", "options", "problem", "aiding", "processes", "budget", "navigation_errors", "calibration",
         "scenario", "study", "metrics")
 
-_PENDING = "signature to be annotated together with its thread-count parameter"
 #: (qualified name, what is missing) -> why it is accepted
-EXCEPTIONS: dict[tuple[str, str], str] = {
-    **{("montecarlo.as_noise_source", p): _PENDING for p in ('hint:truth', 'return hint')},
-    **{("montecarlo.initial_errors", p): _PENDING for p in ('hint:ids', 'hint:dtype', 'hint:device')},
-    **{("montecarlo.intra_op_threads", p): _PENDING for p in ('return hint',)},
-    **{("montecarlo.monte_carlo", p): _PENDING for p in
-       ('hint:trajectory', 'hint:truth', 'hint:filter_model', 'hint:aiding', 'hint:p0', 'hint:sensor_p0', 'hint:gnss')},
-    **{("montecarlo.perturbed_start", p): _PENDING for p in ('hint:p', 'hint:v', 'hint:R', 'return hint')},
-    **{("budget.error_budget", p): _PENDING for p in
-       ('hint:trajectory', 'hint:truth', 'hint:filter_model', 'hint:gnss', 'hint:p0', 'hint:gravity', 'hint:sensor_p0')},
-    **{("calibration.allan_variance", p): _PENDING for p in ('hint:x', 'hint:freq', 'hint:taus')},
-    **{("calibration.gmwm", p): _PENDING for p in
-       ('hint:x_or_wv', 'hint:model', 'hint:freq', 'hint:weights', 'hint:start')},
-    **{("calibration.gmwm_bootstrap", p): _PENDING for p in ('hint:simulate', 'hint:weights')},
-    **{("calibration.load_av_json", p): _PENDING for p in ('hint:path',)},
-    **{("calibration.load_wv_json", p): _PENDING for p in ('hint:path',)},
-    **{("calibration.objective_at", p): _PENDING for p in ('hint:models',)},
-    **{("calibration.wavelet_variance", p): _PENDING for p in ('hint:x', 'hint:freq')},
-    **{("metrics.fraction_inside", p): _PENDING for p in ('hint:values', 'hint:lower', 'hint:upper')},
-}
+EXCEPTIONS: dict[tuple[str, str], str] = {}
 
 #: packages without `__all__` -> why
 NO_ALL = {"torchins.native": "the compiled back-end: internal, reached through RunOptions(backend=...) and "

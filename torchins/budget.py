@@ -40,7 +40,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -241,8 +241,9 @@ def _truth_state_space(truth, start: str) -> StateSpace:
     return ss
 
 
-def error_budget(trajectory, *, truth, filter_model, gnss, p0=None, gravity=None, output_rate: float = 1.0,
-                 sensor_p0="stationary", truth_start: str = "stationary", segments_per_chunk: int = 64) -> Budget:
+def error_budget(trajectory: Any, *, truth: Any, filter_model: Any, gnss: Any, p0: Any = None,
+                 gravity: float | None = None, output_rate: float = 1.0, sensor_p0: Any = "stationary",
+                 truth_start: str = "stationary", segments_per_chunk: int = 64) -> Budget:
     """Error budget of the filter `filter_model` when the IMU errors follow `truth`, along `trajectory`.
 
     Exact covariance propagation (no sampling) of each truth noise source's share of the filter's errors. Runs on

@@ -13,7 +13,7 @@ output epochs and after each measurement update.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -29,14 +29,15 @@ __all__ = ["Chunk", "Fixes", "Observer", "Recorder", "initial_errors", "make_chu
 INITIAL_ERROR_TAG = "ekf/initial-error"
 
 
-def initial_errors(seed: int, ids, P0: np.ndarray, dtype=torch.float64, device="cpu") -> torch.Tensor:
+def initial_errors(seed: int, ids: Sequence[int], P0: np.ndarray, dtype: torch.dtype = torch.float64,
+                   device: str | torch.device = "cpu") -> torch.Tensor:
     """Initial estimation errors [dp, dv, dtheta] (B, 9) of replicates `ids`, drawn from N(0, P0) (9, 9)."""
     z = NormalStream(seed, INITIAL_ERROR_TAG, 9).initial(ids, dtype, device)
     L = torch.as_tensor(covariance_sqrt(P0), dtype=dtype, device=device)
     return z @ L.T
 
 
-def perturbed_start(p, v, R, err: torch.Tensor):
+def perturbed_start(p: torch.Tensor, v: torch.Tensor, R: torch.Tensor, err: torch.Tensor) -> tuple:
     """Nominal start (B, ...) from true p (3,), v (3,), R (3, 3) and errors err (B, 9): p = p_hat + dp,
     v = v_hat + dv, R = R_hat Exp(dtheta)."""
     R_hat = R @ so3.exp(-err[:, 6:9])

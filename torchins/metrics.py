@@ -10,6 +10,8 @@ NEES of run i at epoch t: e^T Sigma^-1 e with e = [position_error, orientation_e
 """
 from __future__ import annotations
 
+from typing import Any
+
 __all__ = ["CoverageSummary", "ErrorSummary", "NeesSummary", "average_nees", "coverage", "fraction_inside",
            "mean_error", "nees", "relative_error"]
 
@@ -50,7 +52,7 @@ def nees(result: MonteCarloResult) -> torch.Tensor:
     return out
 
 
-def fraction_inside(values, lower, upper) -> float:
+def fraction_inside(values: Any, lower: Any, upper: Any) -> float:
     """Fraction of entries with lower <= value <= upper (arrays broadcast together)."""
     v = np.asarray(values, dtype=np.float64)
     if v.size == 0:

@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 import warnings
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import torch
@@ -35,11 +35,14 @@ from .rng import check_seed
 from .statespace import StateSpace, as_imu_model, build_state_space
 from .threads import intra_op, policy
 
+if TYPE_CHECKING:
+    from .trajectory import Trajectory
+
 __all__ = ["BACKENDS", "INITIAL_ERROR_TAG", "Progress", "RunOptions", "as_noise_source", "initial_errors",
            "intra_op_threads", "monte_carlo", "perturbed_start"]
 
 
-def as_noise_source(truth):
+def as_noise_source(truth: Any) -> Any:
     """A noise source (anything with `open(ids, seed, n_samples, dtype, device)`), or a model to sample."""
     if hasattr(truth, "open"):
         return truth
@@ -75,19 +78,19 @@ class Progress:
 
 
 def monte_carlo(
-    trajectory,
+    trajectory: Trajectory,
     *,
-    truth,
-    filter_model,
-    aiding=None,
+    truth: Any,
+    filter_model: Any,
+    aiding: Any = None,
     n_runs: int,
     seed: int,
-    p0=None,
-    sensor_p0="stationary",
+    p0: Any = None,
+    sensor_p0: Any = "stationary",
     gravity: float | None = None,
     output_rate: float = 1.0,
     options: RunOptions | dict | None = None,
-    gnss=None,
+    gnss: Any = None,
 ) -> MonteCarloResult:
     """Run `n_runs` replicates of the aided INS filter along `trajectory` and collect errors and covariances.
 

@@ -26,6 +26,8 @@ parametric bootstrap share its objective and parameter transforms (which `torchi
 """
 from __future__ import annotations
 
+from typing import Any
+
 __all__ = ["BootstrapResult", "GMWMResult", "gmwm", "gmwm_bootstrap", "objective", "objective_at", "one_model",
            "weight_factor"]
 
@@ -326,9 +328,9 @@ def _drift_signs(x, B: int, needed: bool) -> list[float]:
     return [1.0 if float(s) >= 0 else -1.0 for s in slope]
 
 
-def gmwm(x_or_wv, model, freq=None, weights="ci", n_starts: int = 200, n_polish: int = 6, seed: int = 0,
+def gmwm(x_or_wv: Any, model: Any, freq: float | None = None, weights: Any = "ci", n_starts: int = 200, n_polish: int = 6, seed: int = 0,
          optimizer: str = "lbfgs", max_iter: int = 100, robust: bool = False, max_scale: int | None = None,
-         start=None) -> GMWMResult:
+         start: Any = None) -> GMWMResult:
     """Fit `model` to the Haar wavelet variance of each series by GMWM (see the module docstring).
 
     Args:
@@ -429,7 +431,7 @@ def _fit(wv, x, model, weights, n_starts, n_polish, seed, optimizer, max_iter, s
                       weight_factors=L.reshape(shape + (J, J)))
 
 
-def objective_at(result: GMWMResult, models) -> torch.Tensor:
+def objective_at(result: GMWMResult, models: Any) -> torch.Tensor:
     """GMWM objective `(...)` of given fully set model(s) on the result's WV and weights (e.g. true models)."""
     B = len(result.models)
     ms = _parse_models(models, B)
@@ -500,8 +502,8 @@ class BootstrapResult:
         return {n: (min(float(a), float(b)), max(float(a), float(b))) for n, a, b in zip(names, lo, hi)}
 
 
-def gmwm_bootstrap(result: GMWMResult, n_boot: int = 50, seed: int = 0, simulate=None, n_starts: int = 50,
-                   weights="ci") -> BootstrapResult:
+def gmwm_bootstrap(result: GMWMResult, n_boot: int = 50, seed: int = 0, simulate: Any = None, n_starts: int = 50,
+                   weights: Any = "ci") -> BootstrapResult:
     """Parametric bootstrap: simulate `n_boot` series of the WV's length from each fitted model, refit.
 
     `simulate(model, n, T, seed) -> (n, T)` draws the series (default: `model.sample`, the package's noise

@@ -19,8 +19,13 @@ Definitions (the conventions of the R packages wv and avar):
 Computation: block sums of length h are built in a pyramid, ``B_2h[t] = B_h[t] + B_h[t + h]``, so each
 octave costs O(T) and never forms a long cumulative sum (whose rounding grows with T and with the mean).
 Arbitrary (non power-of-two) cluster sizes use a cumulative sum of the de-meaned series instead.
+
+One module, a little over 500 lines, because the wavelet and Allan variances share the block-sum pyramid, the
+chi-square intervals and the readers of published values, and each is defined through the other.
 """
 from __future__ import annotations
+
+import os
 
 __all__ = ["AllanVariance", "WaveletVariance", "allan_variance", "as_series", "biweight_constants", "check_freq",
            "load_av_json", "load_wv_json", "robust_scale", "wavelet_variance"]
@@ -30,7 +35,7 @@ import json
 import math
 import pathlib
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -334,7 +339,7 @@ class AllanVariance(_Batched):
 
 # ------------------------------------------------------------------------------------------ estimators
 
-def wavelet_variance(x, freq, robust: bool = False, eff: float = 0.6, alpha: float = 0.05,
+def wavelet_variance(x: Any, freq: float, robust: bool = False, eff: float = 0.6, alpha: float = 0.05,
                      max_scale: int | None = None, threads: int | None = None) -> WaveletVariance:
     """Haar MODWT wavelet variance of series `x (..., T)` sampled at `freq` Hz (see the module docstring).
 
@@ -391,7 +396,7 @@ def wavelet_variance(x, freq, robust: bool = False, eff: float = 0.6, alpha: flo
                            alpha=alpha)
 
 
-def allan_variance(x, freq, taus=None, alpha: float = 0.05, threads: int | None = None) -> AllanVariance:
+def allan_variance(x: Any, freq: float, taus: Any = None, alpha: float = 0.05, threads: int | None = None) -> AllanVariance:
     """Maximal-overlap Allan variance of series `x (..., T)` sampled at `freq` Hz.
 
     Args:
@@ -460,7 +465,7 @@ def _read_json(path, where):
     return d
 
 
-def load_wv_json(path) -> WaveletVariance:
+def load_wv_json(path: str | os.PathLike) -> WaveletVariance:
     """Read a published wavelet variance (wv's `wvar` exported as JSON: per channel `variance`, `ci_low`,
     `ci_high`, `scales` in s; top-level `freq`, `n`) into a `WaveletVariance` of batch shape `(channels,)`."""
     where = "load_wv_json"
@@ -483,7 +488,7 @@ def load_wv_json(path) -> WaveletVariance:
                            channels=names)
 
 
-def load_av_json(path) -> AllanVariance:
+def load_av_json(path: str | os.PathLike) -> AllanVariance:
     """Read a published Allan variance (avar's output as JSON: per channel `levels` in s, `allan`; top-level
     `freq`, `n`) into an `AllanVariance` of batch shape `(channels,)`; intervals recomputed by chi-square."""
     where = "load_av_json"
