@@ -22,9 +22,14 @@ with one more section, `tuning`:
       lr_decay: 1.0               # factor on lr after every iteration
       clip: 1.0
       patience: 5
+      heldout: {runs: 16, seed: 3}        # the final comparison's replicates (+ static: [recordings])
 
 Writes `tuned_model.yaml` (the tuned filter model, as a scenario filter entry, plus the starting model and
-the validation losses), `history.json` and `learning_curve.png` into the output folder.
+the validation losses), `history.json`, `learning_curve.png` and `heldout.md` into the output folder.
+heldout.md compares the tuned model with the starting one and, when the truth is a model, the true one on
+held-out replicates (their own seed, ids after those of training and validation, the same for every model):
+the objective, nll, position and attitude errors in the outages, mean NEES and coverage, with Monte-Carlo
+intervals and paired ratios against the starting model (`torchins.tuning.train.heldout_comparison`).
 """
 from __future__ import annotations
 
@@ -39,10 +44,10 @@ from ..files import write_text
 from .engine import TuningProblem
 from .losses import as_losses
 from .params import LearnableModel, matches, model_yaml
-from .train import plot_learning_curve, train
+from .train import heldout_comparison, heldout_table, plot_learning_curve, train
 
 TUNING_KEYS = ("instance", "init", "structure", "learn", "freeze", "tie_axes", "ar1", "losses", "train", "validation",
-               "start", "window", "checkpoint", "iterations", "lr", "lr_decay", "clip", "patience")
+               "start", "window", "checkpoint", "iterations", "lr", "lr_decay", "clip", "patience", "heldout")
 
 
 def _model_section(sec: Section, key: str, freq: float):
@@ -157,12 +162,22 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
         losses = as_losses(t.get("losses", ["nll"]))
     except TorchinsError as e:
         raise t.error("losses", str(e)) from None
-    tr, va = t.section("train"), t.section("validation")
+    tr, va, ho = t.section("train"), t.section("validation"), t.section("heldout")
     tr_noise, tr_static = _noise(tr, sc.noise[instance], freq)
     va_noise, va_static = _noise(va, sc.noise[instance], freq)
+    ho_noise, ho_static = _noise(ho, va_noise, freq)
     if tr_static and va_static and set(tr_static) & set(va_static):
         raise t.error("validation.static", f"shares {sorted(set(tr_static) & set(va_static))} with train.static: "
                                            "expected disjoint recordings")
+    if tr_static and ho_static and set(tr_static) & set(ho_static):
+        raise t.error("heldout.static", f"shares {sorted(set(tr_static) & set(ho_static))} with train.static: "
+                                        "expected recordings the model was not trained on")
+    seeds = {"train.seed": tr.number("seed", 1, lo=0, integer=True),
+             "validation.seed": va.number("seed", 2, lo=0, integer=True)}
+    ho_seed, ho_runs = ho.number("seed", 3, lo=0, integer=True), ho.number("runs", 16, lo=1, integer=True)
+    for key, seed in seeds.items():
+        if ho_seed == seed:
+            raise t.error("heldout.seed", f"got {ho_seed}, the {key}: expected a seed of its own (held-out replicates)")
     window = t.get("window")
     if window is not None:
         window = t.number("window", None, lo=0, lo_open=True)
@@ -175,15 +190,24 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
         val_problem = TuningProblem(sc.trajectory, sc.gnss, va_noise, **kw)
         res = train(model, problem, losses, val_problem=val_problem,
                     train_runs=tr.number("runs", 32, lo=1, integer=True),
-                    train_seed=tr.number("seed", 1, lo=0, integer=True),
+                    train_seed=seeds["train.seed"],
                     val_runs=va.number("runs", 32, lo=1, integer=True),
-                    val_seed=va.number("seed", 2, lo=0, integer=True),
+                    val_seed=seeds["validation.seed"],
                     iterations=n_iter, lr=t.number("lr", 0.1, lo=0, lo_open=True),
                     lr_decay=t.number("lr_decay", 1.0, lo=0, lo_open=True, hi=1.0),
                     resample=tr.boolean("resample", True),
                     clip=t.number("clip", 1.0, lo=0, lo_open=True) if t.get("clip", 1.0) is not None else None,
                     patience=t.number("patience", 5, lo=1, integer=True), start=t.number("start", 0.0, lo=0),
                     window=window, checkpoint=t.number("checkpoint", 100, lo=0, integer=True), progress=progress)
+        # ids after every training and validation one: disjoint replicates whatever the seeds
+        first = max(len(res.history) * tr.number("runs", 32, lo=1, integer=True),
+                    va.number("runs", 32, lo=1, integer=True))
+        models = {"start": start_model, "tuned": res.model.export()}
+        truth = sc.truth_models[instance]
+        if truth is not None and ho_noise is sc.noise[instance]:  # the true model is the held-out noise's
+            models["true"] = truth
+        heldout = heldout_comparison(TuningProblem(sc.trajectory, sc.gnss, ho_noise, **kw), models, res.losses,
+                                     range(first, first + ho_runs), ho_seed, start=t.number("start", 0.0, lo=0))
     except TorchinsError as e:
         raise TorchinsError(f"{path}: tuning: {e}") from None
 
@@ -198,9 +222,11 @@ def tune_command(config_path, out=None, iterations: int | None = None, progress:
     write_text(outdir / "tuned_model.yaml", _yaml(doc))
     write_text(outdir / "history.json", json.dumps(res.history, indent=1))
     plot_learning_curve(res.history, outdir / "learning_curve.png", title=f"{sc.name}: {', '.join(doc['losses'])}")
+    table = heldout_table(heldout)
+    write_text(outdir / "heldout.md", f"# {sc.name}: held-out comparison (start: {init_text})\n\n{table}")
     return "\n".join([f"tuned {sc.name} (experimental) from {init_text}", res.summary(),
-                      f"gyro: {doc['tuned']['gyro']}", f"accel: {doc['tuned']['accel']}",
-                      f"wrote {outdir}/tuned_model.yaml, history.json, learning_curve.png"])
+                      f"gyro: {doc['tuned']['gyro']}", f"accel: {doc['tuned']['accel']}", "", table,
+                      f"wrote {outdir}/tuned_model.yaml, history.json, learning_curve.png, heldout.md"])
 
 
 def _yaml(doc: dict) -> str:

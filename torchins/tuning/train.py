@@ -1,8 +1,10 @@
 """Training loop for `LearnableModel`s (experimental): Adam on the unconstrained parameters, train / validation
-replicates with disjoint seeds, gradient clipping, skipped non-finite steps, early stopping, learning curves."""
+replicates with disjoint seeds, gradient clipping, skipped non-finite steps, early stopping, learning curves, and
+the held-out comparison of the tuned model with the starting and true models."""
 from __future__ import annotations
 
-__all__ = ["TrainResult", "apply_gradients", "plot_learning_curve", "train"]
+__all__ = ["HELDOUT_STATS", "TrainResult", "apply_gradients", "heldout_comparison", "heldout_table",
+           "plot_learning_curve", "train"]
 
 import math
 import sys
@@ -14,8 +16,9 @@ import torch
 
 from ..errors import bad_input
 from ..files import write_figure
+from ..study.uncertainty import Estimate, mean_interval, ratio_interval
 from .engine import TuningProblem, run_losses
-from .losses import as_losses, objective_value
+from .losses import as_losses, gaussian_nll, objective_value
 from .params import LearnableModel
 
 
@@ -204,3 +207,101 @@ def plot_learning_curve(history: list, path, title: str = "tuning") -> None:
     pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
     write_figure(path, fig, dpi=120)
     plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------- held-out comparison
+HELDOUT_STATS = {
+    "nll": ("nll [nats/epoch]", "difference"),
+    "position": ("position error [m]", "ratio"),
+    "attitude": ("attitude error [deg]", "ratio"),
+    "nees": ("mean NEES (6 dof)", "ratio"),
+    "coverage": ("coverage", "difference"),
+}
+"""Per-run statistics of `heldout_comparison`: {key: (column title, how it is compared with the starting model)}."""
+
+
+def _per_run_stats(rec: dict, level: float) -> tuple[dict, str]:
+    """Per-run (B,) statistics of collected records (`run_losses(..., collect=True)`) and the window name.
+
+    nll: mean over all recorded epochs of the Gaussian nll of [position, orientation error] (the nll loss, per
+    run); over the window (the outage epochs, or all recorded epochs when the flight has no outage): position:
+    mean |p_hat - p| (m); attitude: mean |Log(R_hat^T R)| (deg); nees: mean e^T Sigma^-1 e (6 for a consistent
+    filter); coverage: fraction of epochs with NEES <= chi2_6(level)."""
+    from scipy.stats import chi2
+
+    ep, eo, cov = rec["position_error"], rec["orientation_error"], rec["covariance"]  # (B, E, 3), (B, E, 6, 6)
+    B, E = ep.shape[:2]
+    e = torch.cat([ep, eo], -1)  # (B, E, 6)
+    nll = gaussian_nll(e.reshape(B * E, 6), cov.reshape(B * E, 6, 6)).reshape(B, E)
+    L = torch.linalg.cholesky(cov)
+    z = torch.linalg.solve_triangular(L, e[..., None], upper=False)[..., 0]
+    nees = (z * z).sum(-1)  # (B, E)
+    mask = rec["in_outage"].to(torch.bool)
+    window = "outage" if bool(mask.any()) else "all"
+    if window == "all":
+        mask = torch.ones(E, dtype=torch.bool)
+
+    def mean(v):
+        return v[:, mask].mean(1).numpy()
+
+    return {"nll": nll.mean(1).numpy(), "position": mean(ep.norm(dim=-1)),
+            "attitude": mean(torch.rad2deg(eo.norm(dim=-1))), "nees": mean(nees),
+            "coverage": mean((nees <= chi2.ppf(level, 6)).to(nees.dtype))}, window
+
+
+def heldout_comparison(problem: TuningProblem, models: dict, losses, ids, seed: int, start: float = 0.0,
+                       level: float = 0.95) -> dict:
+    """Compare filter models on the same held-out replicates `ids` with `seed` (common random numbers).
+
+    models: {label: model} (a `LearnableModel`, `ImuModel` or `StateSpace`), the first one the reference that
+    the others are compared with; losses: the tuning terms (their objective is reported, a point value).
+    Returns {"ids": (first, last), "seed", "runs", "window" ("outage" or "all"), "level", "rows": [{"model",
+    "objective", "losses", "stats": {key: Estimate}, "vs": {key: Estimate}}]} with the statistics of
+    `HELDOUT_STATS` as means over runs with their `level` Monte-Carlo intervals and, against the reference,
+    paired ratios (delta method) or differences of the per-run values.
+    """
+    ids = [int(i) for i in ids]
+    losses = as_losses(losses)
+    per_run, rows, window = {}, [], "all"
+    for label, model in models.items():
+        with torch.no_grad():
+            out = run_losses(problem, model, ids, seed, losses, start=start, collect=True)
+        per_run[label], window = _per_run_stats(out.records, level)
+        rows.append({"model": label, "objective": out.objective, "losses": dict(out.values),
+                     "stats": {k: mean_interval(v, level) for k, v in per_run[label].items()}})
+    ref = per_run[next(iter(models))]
+    for row in rows:
+        mine = per_run[row["model"]]
+        row["vs"] = {k: ratio_interval(mine[k], ref[k], level) if how == "ratio" else
+                     mean_interval(mine[k] - ref[k], level) for k, (_, how) in HELDOUT_STATS.items()}
+    return {"ids": (ids[0], ids[-1]), "seed": int(seed), "runs": len(ids), "window": window, "level": level,
+            "rows": rows}
+
+
+def _fmt(x: Estimate) -> str:
+    return f"{x.value:.4g} [{x.low:.3g}, {x.high:.3g}]" if math.isfinite(x.low) else f"{x.value:.4g}"
+
+
+def heldout_table(comparison: dict) -> str:
+    """`heldout_comparison`'s result as a markdown table with a line saying what its numbers are."""
+    rows = comparison["rows"]
+    ref = rows[0]["model"]
+    cols = ["model", "objective"]
+    for title, how in HELDOUT_STATS.values():
+        cols += [title, f"{'/' if how == 'ratio' else '-'} {ref}"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for row in rows:
+        cells = [row["model"], f"{row['objective']:.5g}"]
+        for key in HELDOUT_STATS:
+            cells += [_fmt(row["stats"][key]), "" if row["model"] == ref else _fmt(row["vs"][key])]
+        lines.append("| " + " | ".join(cells) + " |")
+    c = comparison
+    where = "in the GNSS outages" if c["window"] == "outage" else "over the flight (no outage)"
+    pct = f"{100 * c['level']:g}%"
+    note = (f"Held-out replicates {c['ids'][0]}..{c['ids'][1]} (seed {c['seed']}, {c['runs']} runs, the same for "
+            f"every model). Errors {where}: position |p_hat - p|, attitude |Log(R_hat^T R)|, NEES of the 6 "
+            f"position and attitude errors (6 when consistent), coverage: fraction of epochs with NEES <= "
+            f"chi2_6({c['level']:g}) (ideal {c['level']:g}); nll over all epochs. Means over runs with {pct} "
+            f"Monte-Carlo intervals; '/ {ref}' and '- {ref}': paired ratio and difference against {ref} on the "
+            f"same replicates. objective: the tuning objective (no interval).")
+    return note + "\n\n" + "\n".join(lines) + "\n"
