@@ -74,6 +74,24 @@ def test_tune_writes_and_prints_a_heldout_comparison_on_fresh_replicates(capsys,
     assert rows[2] in out and "heldout.md" in out
 
 
+def test_tune_from_the_gmwm_fit_compares_with_that_fit(capsys, tmp_path):
+    import yaml
+
+    path = _tiny_tuning(tmp_path, init="gmwm", structure={"gyro": "WN", "accel": "WN"}, learn=["gyro.*"],
+                        heldout={"runs": 2})
+    cfg = yaml.safe_load(path.read_text())
+    cfg["calibration"] = {"methods": ["gmwm"], "duration": 600, "gmwm": {"gyro": "WN", "accel": "WN"}}
+    path.write_text(yaml.safe_dump(cfg))
+    assert main(["tune", str(path), "--quiet", "--out", str(tmp_path / "out")]) == 0, capsys.readouterr().err
+    text = (tmp_path / "out" / "heldout.md").read_text()
+    assert text.startswith("# tiny: held-out comparison (start: gmwm (synthetic static series")
+    start = yaml.safe_load((tmp_path / "out" / "tuned_model.yaml").read_text())["start"]
+    # the GMWM fit of 600 s of the true white noise: close to the truth's variances (1e-6 and 1e-4 per sample)
+    wn = float(start["gyro"].split("sigma2=")[1].rstrip(")"))
+    assert abs(wn / 1e-6 - 1) < 0.05
+    assert "| true |" in text
+
+
 def test_a_heldout_seed_shared_with_training_is_a_one_line_error(capsys, tmp_path):
     path = _tiny_tuning(tmp_path, heldout={"seed": 1})
     assert main(["tune", str(path), "--quiet", "--out", str(tmp_path / "out")]) == 2

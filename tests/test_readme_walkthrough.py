@@ -79,3 +79,39 @@ def test_readme_walkthrough_runs_as_written(user_files, capsys):
     assert "| GMWM |" in out.out and "| AVLR |" in out.out
     assert f"wrote {name}/: report.md" in out.err
     assert np.isfinite(gyro).all()
+    report_has_the_engineers_outputs(study_out)
+
+
+def report_has_the_engineers_outputs(study_out: pathlib.Path) -> None:
+    """The report of a study that keeps no runs (its cells store the statistics): the one-line conclusion at the
+    top, the navigation-error table as summary.csv says, the plan view, sigma envelope and error-versus-time
+    figures."""
+    import csv
+
+    from torchins.navigation_errors import COLUMNS
+
+    text = (study_out / "report.md").read_text()
+    paragraphs = [p for p in text.split("\n\n") if p.strip()]
+    assert paragraphs[0] == "# my_flight: study report"
+    assert paragraphs[1].startswith("**Conclusion.** AVLR / GMWM: position error") and "\n" not in paragraphs[1]
+    for fig in ("plan_view.png", "sigma_envelope.png", "errors_vs_time.png"):
+        assert (study_out / fig).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", fig
+        assert f"]({fig})" in text, fig
+    with open(study_out / "summary.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == COLUMNS
+    assert {(r["filter"], r["window"]) for r in rows} == {(f, w) for f in ("GMWM", "AVLR") for w in ("outage", "after")}
+    table = text[text.index("## Navigation errors"):].split("\n\n")[2].splitlines()
+    for f in ("GMWM", "AVLR"):
+        horizontal = {(r["window"], r["statistic"]): r for r in rows if r["filter"] == f
+                      and r["quantity"] == "pos_horizontal" and r["draw"] == "0"}
+        for r in horizontal.values():
+            assert float(r["lo"]) <= float(r["value"]) <= float(r["hi"]), r
+            assert r["unit"] == "m" and r["definition"]
+        for w in ("outage", "after"):
+            rms, cep50, cep95 = (float(horizontal[w, s]["value"]) for s in ("rms", "cep50", "cep95"))
+            assert cep50 <= cep95
+            (line,) = [x for x in table if x.startswith(f"| {f} | {w} |")]
+            assert line.split(" | ")[2].startswith(f"{rms:.3g} (")  # the table's horizontal RMS is the CSV's
+        # 30 s without GNSS: the horizontal error in the outage is several times the aided one after it
+        assert float(horizontal["outage", "rms"]["value"]) > 2 * float(horizontal["after", "rms"]["value"])

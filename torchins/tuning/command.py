@@ -130,8 +130,11 @@ def _init_model(sc, instance: int, spec, tsec: Section):
     if spec in ("avlr", "gmwm"):
         if sc.calibration is None or spec not in sc.calibration.methods:
             raise tsec.error("init", f"{spec}: expected calibration.methods to include {spec}")
-        data = pipeline.calibration_data(sc, instance)
-        model, _ = pipeline.FITS[spec](sc, data)
+        # the fit of the study's own filter of that method: its settings, seed and correlation-time bound
+        name = next((n for n, f in sc.filters.items() if f.kind == spec), None)
+        if name is None:
+            raise tsec.error("init", f"{spec}: expected a {spec} filter (calibration.methods: {spec})")
+        model, _, data = pipeline.filter_model(sc, instance, name)
         return model, f"{spec} ({data.source})"
     raise tsec.error("init", f"got {describe(spec)}: expected avlr, gmwm, truth or {{gyro: ..., accel: ...}}")
 
