@@ -251,11 +251,12 @@ def _per_run_stats(rec: dict, level: float) -> tuple[dict, str]:
 
 def heldout_comparison(problem: TuningProblem, models: dict, losses, ids, seed: int, start: float = 0.0,
                        level: float = 0.95) -> dict:
-    """Compare filter models on the same held-out replicates `ids` with `seed` (common random numbers).
+    """Compare filter models on the same held-out replicates `ids` with `seed` (common random numbers), on the
+    output epochs from `start` (s) on.
 
     models: {label: model} (a `LearnableModel`, `ImuModel` or `StateSpace`), the first one the reference that
     the others are compared with; losses: the tuning terms (their objective is reported, a point value).
-    Returns {"ids": (first, last), "seed", "runs", "window" ("outage" or "all"), "level", "rows": [{"model",
+    Returns {"ids": (first, last), "seed", "runs", "window" ("outage" or "all"), "level", "start", "rows": [{"model",
     "objective", "losses", "stats": {key: Estimate}, "vs": {key: Estimate}}]} with the statistics of
     `HELDOUT_STATS` as means over runs with their `level` Monte-Carlo intervals and, against the reference,
     paired ratios (delta method) or differences of the per-run values.
@@ -275,7 +276,7 @@ def heldout_comparison(problem: TuningProblem, models: dict, losses, ids, seed: 
         row["vs"] = {k: ratio_interval(mine[k], ref[k], level) if how == "ratio" else
                      mean_interval(mine[k] - ref[k], level) for k, (_, how) in HELDOUT_STATS.items()}
     return {"ids": (ids[0], ids[-1]), "seed": int(seed), "runs": len(ids), "window": window, "level": level,
-            "rows": rows}
+            "start": float(start), "rows": rows}
 
 
 def _fmt(x: Estimate) -> str:
@@ -297,11 +298,12 @@ def heldout_table(comparison: dict) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     c = comparison
     where = "in the GNSS outages" if c["window"] == "outage" else "over the flight (no outage)"
+    since = f" from t = {c['start']:g} s on" if c["start"] > 0 else ""
     pct = f"{100 * c['level']:g}%"
     note = (f"Held-out replicates {c['ids'][0]}..{c['ids'][1]} (seed {c['seed']}, {c['runs']} runs, the same for "
-            f"every model). Errors {where}: position |p_hat - p|, attitude |Log(R_hat^T R)|, NEES of the 6 "
+            f"every model). Errors {where}{since}: position |p_hat - p|, attitude |Log(R_hat^T R)|, NEES of the 6 "
             f"position and attitude errors (6 when consistent), coverage: fraction of epochs with NEES <= "
-            f"chi2_6({c['level']:g}) (ideal {c['level']:g}); nll over all epochs. Means over runs with {pct} "
+            f"chi2_6({c['level']:g}) (ideal {c['level']:g}); nll over every output epoch{since}. Means over runs with {pct} "
             f"Monte-Carlo intervals; '/ {ref}' and '- {ref}': paired ratio and difference against {ref} on the "
             f"same replicates. objective: the tuning objective (no interval).")
     return note + "\n\n" + "\n".join(lines) + "\n"
