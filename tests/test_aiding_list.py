@@ -3,6 +3,7 @@ filter (torch, shared-gain, native), and a state-dependent measurement through t
 import numpy as np
 import pytest
 import torch
+from body_velocity import BodyVelocity
 from oracle import oracle_monte_carlo
 
 from torchins import so3
@@ -59,34 +60,6 @@ class VelocityFix(Measurement):
         z = NormalStream(seed, "aiding/gnss-velocity", 3, block=256).normal(ids, int(index[0]),
                                                                             int(index[-1] - index[0]) + 1, dtype)
         return z[:, torch.as_tensor(index - index[0])] * self.receiver.sigma_vel
-
-
-class BodyVelocity(Measurement):
-    """Velocity in the body frame, h = R^T v (m/s), at `rate` Hz with white noise `sigma` (m/s); its Jacobian
-    depends on the attitude and comes from the protocol's autodiff default."""
-
-    name = "body-velocity"
-
-    def __init__(self, rate: float, sigma: float):
-        self.rate, self.sigma = rate, sigma
-
-    def rows(self):
-        return ("vx", "vy", "vz")
-
-    def sigmas(self):
-        return (self.sigma,) * 3
-
-    def plan(self, reference):
-        m = int(round(reference.freq / self.rate))
-        epochs = np.arange(0, len(reference.t), m)
-        return MeasurementPlan(epochs=epochs, index=epochs // m, rows=self.rows())
-
-    def truth(self, reference, epochs):
-        ep = torch.as_tensor(epochs)
-        return self.h(reference.p[ep], reference.v[ep], reference.R[ep])
-
-    def h(self, p, v, R):
-        return (R.mT @ v[:, :, None])[:, :, 0]
 
 
 def _close(a, b, rtol):

@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from body_velocity import BodyVelocity
 from test_ekf import dense_F
 
 from torchins import generators
-from torchins.aiding import GNSS, Measurement, MeasurementPlan
+from torchins.aiding import GNSS
 from torchins.ekf import ErrorStateEKF, InitialError, make_state
 from torchins.errors import TorchinsError
 from torchins.filters import TorchFilter
@@ -61,30 +62,6 @@ def test_run_reproduces_monte_carlo(small):
     e_o = (ref.orientation_error ** 2).sum(-1)
     assert out.values["mse:orientation@outage"] == pytest.approx(float(e_o[:, inside].mean()), rel=1e-9)
     assert out.values["mse:position@all"] == pytest.approx(float((ref.position_error ** 2).sum(-1).mean()), rel=1e-9)
-
-
-class BodyVelocity(Measurement):
-    """Body-frame velocity R^T v (m/s) at 5 Hz: an attitude-dependent source (Jacobian by autodiff)."""
-
-    name = "body-velocity"
-
-    def rows(self):
-        return ("vx", "vy", "vz")
-
-    def sigmas(self):
-        return (0.05, 0.05, 0.05)
-
-    def plan(self, reference):
-        m = int(round(reference.freq / 5.0))
-        epochs = np.arange(0, len(reference.t), m)
-        return MeasurementPlan(epochs=epochs, index=epochs // m, rows=self.rows())
-
-    def truth(self, reference, epochs):
-        ep = torch.as_tensor(epochs)
-        return self.h(reference.p[ep], reference.v[ep], reference.R[ep])
-
-    def h(self, p, v, R):
-        return (R.mT @ v[..., None])[..., 0]
 
 
 def test_several_aiding_sources_run_as_in_the_time_loop_and_differentiate(small):
