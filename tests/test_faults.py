@@ -59,7 +59,8 @@ def fake_cc(tmp_path_factory) -> pathlib.Path:
         pytest.skip(f"native kernels unavailable: {native.unavailable()}")
     tmp = tmp_path_factory.mktemp("cc")
     r = subprocess.run([sys.executable, "-c", "import torchins.native as n; assert n.library() is not None"], check=False,
-                       env=dict(env(), TORCHINS_CACHE=str(tmp / "cache")), capture_output=True, text=True, timeout=300)
+                       env=dict(env(), TORCHINS_CACHE=str(tmp / "cache"), TORCHINS_NATIVE="build"), capture_output=True,
+                       text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     shutil.copy(_built(tmp / "cache"), tmp / "kernels.so")
     script = tmp / "fakecc"
@@ -76,6 +77,7 @@ def fresh_kernels(monkeypatch, tmp_path, fake_cc):
     `fake_cc` (also in child processes, through the environment)."""
     monkeypatch.setattr(native, "_state", {})
     cache = tmp_path / "cache"
+    monkeypatch.setenv("TORCHINS_NATIVE", "build")  # the run-time build and its cache, not the install-time one
     monkeypatch.setenv("TORCHINS_CACHE", str(cache))
     monkeypatch.setenv("CC", str(fake_cc))
     return cache

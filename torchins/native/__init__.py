@@ -13,7 +13,8 @@ Where the library comes from, in order of preference:
    (`TORCHINS_KERNEL_LEVEL=baseline` makes it run its baseline variant, for comparisons);
 2. else a build made now with the system C compiler (`$CC`, a command line, default `cc`, `-march=native`),
    once per source version, compiler and CPU, cached in a private folder checked before anything is loaded
-   from it (`torchins.native.cache`: owner, mode, checksum), and checked like the first;
+   from it (`torchins.native.cache`: owner, mode, checksum), and checked like the first (`TORCHINS_NATIVE=build`
+   goes straight to this build, tuned for this very CPU);
 3. else none: `library()` returns None and the torch code is in charge, `unavailable()` says why and
    `note_fallback` says it once on stderr. `TORCHINS_NATIVE=0` chooses this path.
 
@@ -97,14 +98,16 @@ def library() -> ctypes.CDLL | None:
     """The compiled kernels, or None when they cannot be used here (see `unavailable`)."""
     with _lock:
         if "lib" not in _state:
-            if os.environ.get("TORCHINS_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+            choice = os.environ.get("TORCHINS_NATIVE", "1").strip().lower()
+            if choice in ("0", "false", "no", "off"):
                 _state.update(lib=None, why=DISABLED, origin=None)
             elif sys.byteorder != "little":
                 _state.update(lib=None, why="native kernels assume a little-endian CPU", origin=None)
             else:
                 _state.update(lib=None, why=None, origin=None)
                 try:
-                    lib, first = _installed()
+                    # TORCHINS_NATIVE=build: the run-time build for this very CPU (-march=native) instead
+                    lib, first = (None, "TORCHINS_NATIVE=build") if choice == "build" else _installed()
                 except abi.AbiMismatch as e:
                     lib, first = None, str(e)
                 if lib is None:
