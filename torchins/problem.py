@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from .aiding import Measurement, MeasurementPlan, Reference, as_gnss, integer_ratio
+from .aiding import Measurement, MeasurementPlan, Reference, as_gnss, check_distinct_names, integer_ratio
 from .ekf import initial_covariance
 from .errors import TorchinsError, bad_input
 
@@ -112,9 +112,7 @@ def as_aiding(aiding: Measurement | dict | list | tuple, where: str = "monte_car
         out.append(a)
     if not out:
         raise bad_input(where, "aiding", aiding, "at least one measurement")
-    names = [a.name for a in out]
-    if len(set(names)) != len(names):
-        raise bad_input(where, "aiding", names, "measurements with distinct names (each names its noise streams)")
+    check_distinct_names(out, where)
     return tuple(out)
 
 

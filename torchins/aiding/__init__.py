@@ -1,6 +1,16 @@
 """Aiding sources of the filter: the `Measurement` protocol (`torchins.aiding.base`) and its implementations."""
-from .base import NAV, Measurement, MeasurementPlan, Outage, Reference, integer_ratio, positive, validated_outages
-from .config import aiding_from_config, check_distinct_names
+from .base import (
+    NAV,
+    Measurement,
+    MeasurementPlan,
+    Outage,
+    Reference,
+    check_distinct_names,
+    integer_ratio,
+    positive,
+    validated_outages,
+)
+from .config import aiding_from_config
 from .gnss import GNSS, as_gnss
 from .grid import GridMeasurement
 from .heading import Heading, wrap_angle

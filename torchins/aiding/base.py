@@ -16,7 +16,7 @@ So H = d h(p + dp, v + dv, R Exp(dtheta)) / d dx at dx = 0, a (B, m, 9) tensor; 
 """
 from __future__ import annotations
 
-__all__ = ["Measurement", "MeasurementPlan", "NAV", "Outage", "Reference", "integer_ratio", "positive",
+__all__ = ["Measurement", "MeasurementPlan", "NAV", "Outage", "Reference", "check_distinct_names", "integer_ratio", "positive",
            "validated_outages"]
 
 import math
@@ -100,6 +100,17 @@ class MeasurementPlan:
 
     def __len__(self):
         return len(self.epochs)
+
+
+def check_distinct_names(measurements: list[Measurement] | tuple[Measurement, ...], where: str) -> None:
+    """Raise unless the `name`s of `measurements` (keys of their noise streams) are distinct."""
+    seen = set()
+    for m in measurements:
+        if m.name in seen:
+            raise bad_input(where, "name", m.name, f"a name distinct from those of the other aiding sources "
+                            f"(measurements with distinct names: each names its noise streams; two "
+                            f"{type(m).__name__}s need a name each)")
+        seen.add(m.name)
 
 
 @dataclass(frozen=True)

@@ -14,12 +14,12 @@ class defaults (`NonHolonomic`, `Odometer`, `Heading`, `ZeroVelocity`).
 """
 from __future__ import annotations
 
-__all__ = ["KINDS", "aiding_from_config", "check_distinct_names"]
+__all__ = ["KINDS", "aiding_from_config"]
 
 import math
 
 from ..errors import TorchinsError, bad_input, one_of
-from .base import Measurement
+from .base import Measurement, check_distinct_names
 from .heading import Heading
 from .vehicle import NonHolonomic, Odometer, ZeroVelocity
 
@@ -56,16 +56,6 @@ def _fields(kind: str, entry: dict, where: str) -> dict:
     if "outages" in f and not isinstance(f["outages"], (list, tuple)):
         raise bad_input(where, "outages", f["outages"], "a list of [t_start, t_end] pairs in s")
     return f
-
-
-def check_distinct_names(measurements: list[Measurement] | tuple[Measurement, ...], where: str) -> None:
-    """Raise unless the `name`s of `measurements` (keys of their noise streams) are distinct."""
-    seen = set()
-    for m in measurements:
-        if m.name in seen:
-            raise bad_input(where, "name", m.name, f"a name distinct from those of the other aiding sources "
-                            f"(two {type(m).__name__}s need a name each)")
-        seen.add(m.name)
 
 
 def aiding_from_config(section: dict | None, where: str) -> list[Measurement]:
