@@ -197,6 +197,26 @@ def test_native_windows_of_a_block_are_its_values_whatever_the_channel_count():
             assert np.array_equal(s.normal([2], t0, T).numpy()[0], whole[t0 : t0 + T])
 
 
+def test_native_values_are_the_definition_in_bulk():
+    """The kernel computes its values in passes (central branch for all, tails compacted): over 20,000 values
+    of three keys, starting off a pass boundary, they equal the definition (scipy's ndtri of the same uniforms)
+    to one rounding, and values near 0 and in both tails are among them."""
+    import ctypes
+
+    import numpy as np
+
+    from torchins.native import pointer
+    from torchins.rng import counter_normals
+
+    lib = _native()
+    for key in (0, 12345, 2**64 - 59):
+        got = np.empty(20_000)
+        lib.tins_counter_normals(ctypes.c_uint64(key), ctypes.c_int64(5), ctypes.c_int64(20_000), pointer(got))
+        want = counter_normals(key, 5, 20_000)
+        np.testing.assert_allclose(got, want, rtol=4e-16, atol=4e-16)
+        assert got.min() < -3.5 and got.max() > 3.5 and np.abs(got).min() < 1e-3
+
+
 def _compile_sampler(tmp_path, extra: list[str]):
     """sampler.c alone, built with the library's flags plus `extra`, or None without a compiler."""
     import ctypes

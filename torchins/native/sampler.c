@@ -40,26 +40,28 @@ static inline double polevl(double x, const double *A, int len) {
     return r;
 }
 
+/* Cephes' ndtri coefficients: P0/Q0 the central branch, P1/Q1 and P2/Q2 the tail for x < 8 and x >= 8. */
+static const double NDTRI_P0[5] = {-5.99633501014107895267E1, 9.80010754185999661536E1, -5.66762857469070293439E1,
+                                   1.39312609387279679503E1, -1.23916583867381258016E0};
+static const double NDTRI_Q0[9] = {1.0, 1.95448858338141759834E0, 4.67627912898881538453E0, 8.63602421390890590575E1,
+                                   -2.25462687854119370527E2, 2.00260212380060660359E2, -8.20372256168333339912E1,
+                                   1.59056225126211695515E1, -1.18331621121330003142E0};
+static const double NDTRI_P1[9] = {4.05544892305962419923E0, 3.15251094599893866154E1, 5.71628192246421288162E1,
+                                   4.40805073893200834700E1, 1.46849561928858024014E1, 2.18663306850790267539E0,
+                                   -1.40256079171354495875E-1, -3.50424626827848203418E-2, -8.57456785154685413611E-4};
+static const double NDTRI_Q1[9] = {1.0, 1.57799883256466749731E1, 4.53907635128879210584E1, 4.13172038254672030440E1,
+                                   1.50425385692907503408E1, 2.50464946208309415979E0, -1.42182922854787788574E-1,
+                                   -3.80806407691578277194E-2, -9.33259480895457427372E-4};
+static const double NDTRI_P2[9] = {3.23774891776946035970E0, 6.91522889068984211695E0, 3.93881025292474443415E0,
+                                   1.33303460815807542389E0, 2.01485389549179081538E-1, 1.23716634817820021358E-2,
+                                   3.01581553508235416007E-4, 2.65806974686737550832E-6, 6.23974539184983293730E-9};
+static const double NDTRI_Q2[9] = {1.0, 6.02427039364742014255E0, 3.67983563856160859403E0, 1.37702099489081330271E0,
+                                   2.16236993594496635890E-1, 1.34204006088543189037E-2, 3.28014464682127739104E-4,
+                                   2.89247864745380683936E-6, 6.79019408009981274425E-9};
+
 /* Inverse of the standard normal CDF at y in (0, 1): Cephes ndtri, the operations of torch's calc_ndtri. */
 static double ndtri(double y0) {
     static const double s2pi = 2.50662827463100050242E0;
-    static const double P0[5] = {-5.99633501014107895267E1, 9.80010754185999661536E1, -5.66762857469070293439E1,
-                                 1.39312609387279679503E1, -1.23916583867381258016E0};
-    static const double Q0[9] = {1.0, 1.95448858338141759834E0, 4.67627912898881538453E0, 8.63602421390890590575E1,
-                                 -2.25462687854119370527E2, 2.00260212380060660359E2, -8.20372256168333339912E1,
-                                 1.59056225126211695515E1, -1.18331621121330003142E0};
-    static const double P1[9] = {4.05544892305962419923E0, 3.15251094599893866154E1, 5.71628192246421288162E1,
-                                 4.40805073893200834700E1, 1.46849561928858024014E1, 2.18663306850790267539E0,
-                                 -1.40256079171354495875E-1, -3.50424626827848203418E-2, -8.57456785154685413611E-4};
-    static const double Q1[9] = {1.0, 1.57799883256466749731E1, 4.53907635128879210584E1, 4.13172038254672030440E1,
-                                 1.50425385692907503408E1, 2.50464946208309415979E0, -1.42182922854787788574E-1,
-                                 -3.80806407691578277194E-2, -9.33259480895457427372E-4};
-    static const double P2[9] = {3.23774891776946035970E0, 6.91522889068984211695E0, 3.93881025292474443415E0,
-                                 1.33303460815807542389E0, 2.01485389549179081538E-1, 1.23716634817820021358E-2,
-                                 3.01581553508235416007E-4, 2.65806974686737550832E-6, 6.23974539184983293730E-9};
-    static const double Q2[9] = {1.0, 6.02427039364742014255E0, 3.67983563856160859403E0, 1.37702099489081330271E0,
-                                 2.16236993594496635890E-1, 1.34204006088543189037E-2, 3.28014464682127739104E-4,
-                                 2.89247864745380683936E-6, 6.79019408009981274425E-9};
     int code = 1;
     double y = y0;
     if (y > 1.0 - 0.13533528323661269189) { /* exp(-2) */
@@ -69,25 +71,70 @@ static double ndtri(double y0) {
     if (y > 0.13533528323661269189) {
         y = y - 0.5;
         const double y2 = y * y;
-        const double x = y + y * (y2 * polevl(y2, P0, 4) / polevl(y2, Q0, 8));
+        const double x = y + y * (y2 * polevl(y2, NDTRI_P0, 4) / polevl(y2, NDTRI_Q0, 8));
         return x * s2pi;
     }
     const double x = sqrt(-2.0 * log(y));
     const double x0 = x - log(x) / x;
     const double z = 1.0 / x;
-    const double x1 = x < 8.0 ? z * polevl(z, P1, 8) / polevl(z, Q1, 8) : z * polevl(z, P2, 8) / polevl(z, Q2, 8);
+    const double x1 = x < 8.0 ? z * polevl(z, NDTRI_P1, 8) / polevl(z, NDTRI_Q1, 8)
+                              : z * polevl(z, NDTRI_P2, 8) / polevl(z, NDTRI_Q2, 8);
     return code ? -(x0 - x1) : x0 - x1;
 }
 
 /* Value j of the block of `key` (header). The uniform is never 0 or 1, so the normal is finite (|z| < 8.3). */
-static inline double counter_normal(uint64_t key, uint64_t j) {
-    return ndtri(((double)(mix64(key + (j + 1) * TINS_GAMMA) >> 11) + 0.5) * 0x1.0p-53);
+static inline double counter_uniform(uint64_t key, uint64_t j) {
+    /* x >> 11 < 2^53: the signed conversion is exact and, unlike the unsigned one, a vector instruction */
+    return ((double)(int64_t)(mix64(key + (j + 1) * TINS_GAMMA) >> 11) + 0.5) * 0x1.0p-53;
 }
 
-/* Rows [lo, hi) of the normal block of `key` (rows of `ch` values) into out (hi - lo, ch), row stride ostride. */
-static void block_rows(uint64_t key, int64_t ch, int64_t lo, int64_t hi, double *out, int64_t ostride) {
-    for (int64_t t = lo; t < hi; t++)
-        for (int64_t c = 0; c < ch; c++) out[(t - lo) * ostride + c] = counter_normal(key, (uint64_t)(t * ch + c));
+#define NCH 256 /* values per pass of fill_normals (its scratch stays in the L1 cache) */
+
+/* Values j0 .. j0 + n - 1 of the block of `key` into out (n): ndtri of their uniforms, the same operations on
+ * the same values as `ndtri`, so the same bits, but arranged in passes over NCH values that the compiler
+ * vectorises, with no branch on a value: the central branch for every value, then the tail values (about 27%)
+ * compacted and taken through libm's log in dense loops. A scalar ndtri branches at random and runs 2-3x
+ * slower. The x >= 8 branch (y < e^-32, probability about 1e-14) is redone by `ndtri`. */
+static void fill_normals(uint64_t key, uint64_t j0, int64_t n, double *restrict out) {
+    static const double e2 = 0.13533528323661269189, s2pi = 2.50662827463100050242E0;
+    double a[NCH], w[NCH], lw[NCH];
+    int32_t flip[NCH], tail[NCH];
+    for (int64_t base = 0; base < n; base += NCH) {
+        const int m = n - base < NCH ? (int)(n - base) : NCH;
+        double *restrict o = out + base;
+        for (int i = 0; i < m; i++) { /* ndtri's y, flipped to the lower half above 1 - e^-2 */
+            const double y = counter_uniform(key, j0 + (uint64_t)(base + i));
+            flip[i] = y > 1.0 - e2;
+            a[i] = flip[i] ? 1.0 - y : y;
+        }
+        for (int i = 0; i < m; i++) { /* central branch, kept where a > e^-2 */
+            const double c = a[i] - 0.5, c2 = c * c;
+            o[i] = (c + c * (c2 * polevl(c2, NDTRI_P0, 4) / polevl(c2, NDTRI_Q0, 8))) * s2pi;
+        }
+        int k = 0;
+        for (int i = 0; i < m; i++) {
+            tail[k] = i;
+            k += a[i] <= e2;
+        }
+        for (int t = 0; t < k; t++) w[t] = log(a[tail[t]]);
+        for (int t = 0; t < k; t++) w[t] = sqrt(-2.0 * w[t]);
+        for (int t = 0; t < k; t++) lw[t] = log(w[t]);
+        int rare = 0;
+        for (int t = 0; t < k; t++) {
+            const double x = w[t], z = 1.0 / x;
+            lw[t] = (x - lw[t] / x) - z * polevl(z, NDTRI_P1, 8) / polevl(z, NDTRI_Q1, 8);
+            rare |= !(x < 8.0);
+        }
+        for (int t = 0; t < k; t++) o[tail[t]] = flip[tail[t]] ? lw[t] : -lw[t];
+        if (rare)
+            for (int t = 0; t < k; t++)
+                if (!(w[t] < 8.0)) o[tail[t]] = ndtri(flip[tail[t]] ? 1.0 - a[tail[t]] : a[tail[t]]);
+    }
+}
+
+/* Rows [lo, hi) of the normal block of `key` (rows of `ch` values) into out (hi - lo, ch), contiguous. */
+static void block_rows(uint64_t key, int64_t ch, int64_t lo, int64_t hi, double *out) {
+    fill_normals(key, (uint64_t)(lo * ch), (hi - lo) * ch, out);
 }
 
 /* Row range [lo, hi) of block k (first sample s) inside the window [t0, t0 + T). */
@@ -106,14 +153,14 @@ int tins_normals(int64_t B, int64_t ch, int64_t block, int64_t t0, int64_t T, co
         for (int64_t k = 0; k < nb; k++) {
             int64_t s = (b0 + k) * block;
             if (window_rows(s, block, t0, T, &lo, &hi))
-                block_rows(keys[r * kstride + k], ch, lo, hi, out + r * ostride + (s + lo - t0) * ch, ch);
+                block_rows(keys[r * kstride + k], ch, lo, hi, out + r * ostride + (s + lo - t0) * ch);
         }
     return 0;
 }
 
 /* Values j0 .. j0 + n - 1 of the block of `key` into out (n): the generator itself, for tests. */
 void tins_counter_normals(uint64_t key, int64_t j0, int64_t n, double *out) {
-    for (int64_t i = 0; i < n; i++) out[i] = counter_normal(key, (uint64_t)(j0 + i));
+    fill_normals(key, (uint64_t)j0, n, out);
 }
 
 /* ---------------------------------------------------------------- sampler */
@@ -133,10 +180,10 @@ static inline int64_t row_values(const tins_sampler *sp) { return sp->n_innov + 
  * channels are computed in one vector. Their lanes past the channels compute on padding, with zero
  * coefficients, and are overwritten or unused. */
 static inline __attribute__((always_inline)) void values_impl(const tins_sampler *restrict sp,
-                                                              const double *restrict z, int64_t n,
-                                                              int64_t t_abs, double *restrict xr,
-                                                              double *restrict qp, const double *restrict cr,
-                                                              double *restrict v, const int ng, const int wide) {
+                                                          const double *restrict z, int64_t n,
+                                                          int64_t t_abs, double *restrict xr,
+                                                          double *restrict qp, const double *restrict cr,
+                                                          double *restrict v, const int ng, const int wide) {
     const int64_t C = sp->n_innov, R = sp->n_rec, D = sp->n_dr, nv = row_values(sp), O = C - R;
     const double *restrict phi = sp->phi, *restrict sig = sp->sig, *restrict scale = sp->scale;
     const double *restrict keep = sp->keep, *restrict omega = sp->omega;
@@ -201,8 +248,8 @@ static inline __attribute__((always_inline)) void values_impl(const tins_sampler
 
 /* Add the rows' terms into o (n, n_axes), each output its terms in their order; A3 > 0: n_axes == A3. */
 static inline __attribute__((always_inline)) void sum_impl(const tins_sampler *restrict sp,
-                                                           const double *restrict v, int64_t n,
-                                                           double *restrict o, const int A3) {
+                                                       const double *restrict v, int64_t n,
+                                                       double *restrict o, const int A3) {
     const int64_t A = A3 ? A3 : sp->n_axes, nv = row_values(sp), K = sp->depth;
     const int64_t *restrict src = sp->src;
     int64_t t = 0;
@@ -296,7 +343,7 @@ int tins_sample(const tins_sampler *sp, int64_t B, int64_t t0, int64_t T, const 
             if (!window_rows(s, bl, t0, T, &lo, &hi)) continue;
             for (int64_t a = lo; a < hi; a += ZCH) {
                 int64_t b = hi < a + ZCH ? hi : a + ZCH;
-                block_rows(keys[r * nb + k], C, a, b, buf, C);
+                block_rows(keys[r * nb + k], C, a, b, buf);
                 recur(&f, sp, buf, b - a, s + a, xr, qp, cr, out + (r * T + s + a - t0) * A, v);
             }
         }
