@@ -38,6 +38,8 @@ def test_shipped_configs_run_by_name_from_any_folder(monkeypatch, tmp_path, shar
     for name in builtin_scenarios():
         sc = load_scenario(name)
         assert pathlib.Path(sc.source).parent == CONFIGS and sc.name == name, name
+    (tmp_path / "quickstart").mkdir()  # a folder named as a built-in (an experiment's results) does not hide it
+    assert pathlib.Path(load_scenario("quickstart").source).parent == CONFIGS
 
 
 def test_quickstart_runs_and_resumes(capsys, tmp_path):
@@ -155,7 +157,8 @@ def test_unwritable_output_is_one_line(capsys, monkeypatch, error):
 
 
 def test_config_given_as_a_folder_or_empty_file(capsys, tmp_path):
-    one_line_error(capsys, ["run", str(tmp_path), "--quiet"], r": is a folder: expected a YAML config file$")
+    one_line_error(capsys, ["run", str(tmp_path), "--quiet"], r": is a folder: expected a YAML config file or the "
+                                                              r"name of a built-in scenario \(.*quickstart.*\)$")
     (tmp_path / "empty.yaml").write_text("")
     one_line_error(capsys, ["run", str(tmp_path / "empty.yaml"), "--quiet", "--out", str(tmp_path / "o")],
                    r"empty.yaml: the file holds nothing \(empty or only comments\)")

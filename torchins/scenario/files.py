@@ -15,11 +15,15 @@ def builtin_scenarios() -> list[str]:
 
 
 def resolve(config: str | pathlib.Path) -> pathlib.Path:
-    """The file of `config`: a path, or the name of a built-in scenario."""
+    """The file of `config`: a path, or the name of a built-in scenario (also where a folder of that name is
+    in the working directory, as the study folders of the experiments are)."""
     p = pathlib.Path(config)
-    if p.suffix in (".yaml", ".yml") or p.exists():
+    if p.suffix in (".yaml", ".yml") or p.is_file():
         return p
     if str(config) in builtin_scenarios():
         return pathlib.Path(str(resources.files("torchins.scenarios") / f"{config}.yaml"))
+    if p.is_dir():
+        raise TorchinsError(f"{config}: is a folder: expected a YAML config file or the name of a built-in "
+                            f"scenario ({', '.join(builtin_scenarios())})")
     raise TorchinsError(f"{config}: no such scenario file or built-in scenario; built-ins: "
                         f"{', '.join(builtin_scenarios())}")
