@@ -48,6 +48,7 @@ def parse(argv, name: str):
     p.add_argument("--segment", type=float, nargs=2, metavar=("START", "DURATION"), default=None,
                    help="fly only this part of the flight (s); the outage [300, 360) s must lie inside")
     p.add_argument("--repeats", type=int, default=None, help="calibration draws per instance (config: 5)")
+    p.add_argument("--workers", type=int, default=None, help="cells run in this many processes (default 1)")
     p.add_argument("--store", default=None, help=f"study folder (default experiments/{name}/study)")
     p.add_argument("--out", default=None, help=f"results folder (default experiments/{name})")
     return p.parse_args(argv)
@@ -71,6 +72,8 @@ def run_experiment(config: str, claims, argv=None, compare_with=None, name: str 
         cli += ["--instances", str(args.instances)]
     if args.repeats:
         cli += ["--set", f"calibration.repeats={args.repeats}"]
+    if args.workers:
+        cli += ["--workers", str(args.workers)]
     if args.segment:
         cli += ["--set", f"trajectory.start={args.segment[0]:g}", "--set", f"trajectory.duration={args.segment[1]:g}"]
     t0 = time.perf_counter()
@@ -138,6 +141,8 @@ def write_results(out, data, cli, wall, rows, figures, store, extra=None, notes=
     ]
     lines += [f"| {c} | {p} | {m} | {v} |" for c, p, m, v in rows]
     lines += ["", VERDICTS, "", *notes]
+    if "MLE" in data.filters and "GMWM" in data.filters:
+        lines += mle_section(data)
     if extra:
         lines += ["## Side by side: conventions and AVLR rules", "", *side_by_side({st["name"]: data, **{
             e.study["name"]: e for e in extra.values()}}), ""]
@@ -348,6 +353,52 @@ def side_by_side(studies: dict) -> list[str]:
         out.append(f"| {p} | " + " | ".join(r.get(c, "-") for c in cols) + " |")
     return ["Window-mean error ratios against GMWM in % (median over calibration draws): position / orientation "
             "in the outage (before the outage in brackets).", "", *out]
+
+
+MLE_SIMULATION = HERE / "mle_simulation" / "results.md"
+
+
+def mle_section(data) -> list[str]:
+    """Markdown lines on the third calibration method, maximum likelihood (`torchins.calibration.fit_mle`, the
+    structures of the study's gmwm section): its window-mean error ratios against GMWM and both coverage
+    errors per instance, a summary, and the simulation table of the estimator itself."""
+    w = [k for k in ("before", "outage", "after") if k in windows(data)]
+    pos, att = window_table(data, "MLE", "GMWM")
+    gm = {r["instance"]: r for r in coverage_estimates(data, "GMWM")}
+    ml = {r["instance"]: r for r in coverage_estimates(data, "MLE")}
+    label = f"{data.study['axis']} [{data.study.get('unit', '')}]" if data.is_sweep else "instance"
+    head = " | ".join([f"pos. {k}" for k in w] + [f"att. {k}" for k in w])
+    out = ["## Third method: maximum likelihood", "",
+           "MLE fits the same structures as GMWM (the study's gmwm section) to the same calibration recordings "
+           "by maximising the exact Gaussian likelihood of the static series (Kalman-filter likelihood, "
+           "`torchins.calibration.fit_mle`, started from the GMWM fit and from a multi-start of Whittle fits). "
+           "Mean error of MLE relative to GMWM in % on the same noise realisations (100 = equal, above = MLE "
+           "worse), with the coverage error of each in the outage (points; negative = over-confident):", "",
+           f"| {label} | {head} | GMWM coverage err. outage | MLE coverage err. outage |",
+           "|---|" + "---|" * (2 * len(w) + 2)]
+    meds, sig = [], 0
+    for i in data.instances:
+        cells = [fmt_estimates(t[i].get(k), 100) for t in (pos, att) for k in w]
+        for t in (pos, att):
+            for k in w:
+                if t[i].get(k):
+                    sp = spread(t[i][k], 100)
+                    meds.append(sp["median"])
+                    sig += sp["above"] + sp["below"]
+        out.append(f"| {_fmt_param(data, i)} | " + " | ".join(cells) + f" | "
+                   f"{fmt_estimates(gm[i].get('outage'), 0, '+.1f')} | {fmt_estimates(ml[i].get('outage'), 0, '+.1f')} |")
+    if meds:
+        worst = max(meds, key=lambda m: abs(m - 100))
+        n_est = sum(len(t[i].get(k) or []) for t in (pos, att) for i in data.instances for k in w)
+        out += ["", f"Over all instances and windows the median MLE/GMWM ratio lies in [{min(meds):.0f}, "
+                    f"{max(meds):.0f}]% (furthest from 100: {worst:.0f}%); {sig} of {n_est} per-draw intervals "
+                    "exclude 100%. The paper has no likelihood column; its claims concern GMWM against AVLR."]
+    if MLE_SIMULATION.is_file():
+        sim = MLE_SIMULATION.read_text().split("\n", 1)[1].strip()
+        out += ["", "### The estimator on simulated series", "",
+                "From [experiments/mle_simulation/results.md](../mle_simulation/results.md) "
+                "(`python experiments/mle_simulation.py`):", "", sim.replace("\n### ", "\n#### ")]
+    return out + [""]
 
 
 def _fmt_param(d, i) -> str:
