@@ -1,17 +1,18 @@
 """Which IMU for my mission: the same flight, GNSS outage and filter design with each built-in sensor model.
 
-Runs the study `configs/imu_comparison.yaml` (a fixed-wing survey flight with a 60 s GNSS outage; the IMU
-errors drawn from a built-in model of `torchins.sensors`, the filter given that same model) once per built-in
-sensor, by overriding the file's truth (the iMAR has gyroscopes only: it flies with the LN200
-accelerometers), then the error budget of each (`torchins.budget.error_budget`, linear covariance analysis
-along the same flight, no replicates). It reports side by side, in the window before, in and after the outage:
-the Monte-Carlo RMS of the horizontal and vertical position errors and of the roll/pitch and yaw errors, the
-budget's predicted RMS of the same errors (a cross-check: for a filter given the true model the two agree up
-to the linearisation and the Monte-Carlo error), the average NEES against its bounds and the coverage of the
-70% ellipsoid, and each sensor's largest error sources.
+Runs the study `configs/imu_comparison.yaml` once (a fixed-wing survey flight with a 60 s GNSS outage; one
+instance per built-in sensor of `torchins.sensors`, the IMU errors drawn from its model and the filter given that
+same model; the iMAR has gyroscopes only: it flies with the LN200 accelerometers; one seed, hence the same
+underlying normals for every sensor), then the error budget of each instance (`torchins.budget.error_budget`,
+linear covariance analysis along the same flight, no replicates). It reports side by side, in the window before,
+in and after the outage: the Monte-Carlo RMS of the horizontal and vertical position errors and of the
+roll/pitch and yaw errors (the outage's with 95% Monte-Carlo intervals), the budget's predicted RMS of the same
+errors (a cross-check: for a filter given the true model the two agree up to the linearisation and the
+Monte-Carlo error), the average NEES against its bounds and the coverage of the 70% ellipsoid, and each sensor's
+largest error sources.
 
 Run from the project root:  python experiments/imu_comparison.py [--runs N] [--duration S]
-(the study folders go to experiments/imu_comparison/study/, resumed when rerun with the same sizes)
+(the study folder is experiments/imu_comparison/study/, resumed when rerun with the same sizes)
 Output: experiments/imu_comparison/results.md, imu_comparison.png
 """
 from __future__ import annotations
@@ -29,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from torchins.budget import error_budget
 from torchins.budget_command import scenario_inputs
+from torchins.navigation_errors import rms_interval
 from torchins.results import MonteCarloResult
 from torchins.scenario import load_scenario
 from torchins.study import load_study, run_study
@@ -36,18 +38,15 @@ from torchins.study import load_study, run_study
 CONFIG = ROOT / "configs" / "imu_comparison.yaml"
 OUT = ROOT / "experiments" / "imu_comparison"
 FILTER = "true model"
-#: label -> (gyro model, accel model) of `torchins.sensors`
-SENSORS = {"KVH1750": ("kvh1750", "kvh1750"), "LN200": ("ln200", "ln200"), "iMAR (LN200 accel.)": ("imar", "ln200"),
-           "NavChip": ("navchip", "navchip"), "ADIS16405": ("adis16405", "adis16405")}
 DEG = 180.0 / np.pi
 
 
-def overrides(gyro: str, accel: str, runs: int, duration: float) -> list[str]:
-    """The study file's settings for one sensor: its truth, the flight length (a 60 s outage from its middle,
-    as in the file for 600 s), full results kept (the per-axis errors of every run)."""
+def overrides(runs: int, duration: float) -> list[str]:
+    """The study file's settings for a run of the comparison: the flight length (a 60 s outage from its middle,
+    as in the file for 600 s), the runs, full results kept (the per-axis errors of every run)."""
     mid = duration / 2
-    return [f"truth.gyro=sensor:{gyro}", f"truth.accel=sensor:{accel}", f"n_runs={runs}",
-            f"trajectory.duration={duration:g}", f"gnss.outages=[[{mid:g}, {mid + 60:g}]]", "outputs.runs=true"]
+    return [f"n_runs={runs}", f"trajectory.duration={duration:g}", f"gnss.outages=[[{mid:g}, {mid + 60:g}]]",
+            "outputs.runs=true"]
 
 
 def windows(duration: float, converge: float = 60.0) -> dict:
@@ -67,12 +66,23 @@ def monte_carlo_stats(res: MonteCarloResult, arrays: dict, wins: dict) -> dict:
               "roll/pitch": np.sqrt((a[..., :2] ** 2).sum(-1).mean(0)), "yaw": np.sqrt((a[..., 2] ** 2).mean(0))}
     nees, (lo, hi) = arrays["nees_mean"], arrays["nees_bounds"]
     out = {"curves": curves, "t": t}
+    # per run, the window mean of each squared error: the runs are independent, the epochs of a run are not
+    per_run = {"horizontal": (p[..., :2] ** 2).sum(-1), "vertical": p[..., 2] ** 2,
+               "roll/pitch": (a[..., :2] ** 2).sum(-1), "yaw": a[..., 2] ** 2}  # (N, E)
     for w, (t0, t1) in wins.items():
         sel = (t >= t0) & (t < t1)
         out[w] = {k: float(np.sqrt((v[sel] ** 2).mean())) for k, v in curves.items()}
+        # RMS = sqrt(mean over runs of the per-run window mean square), its 95% interval by the delta method
+        out[w]["interval"] = {k: tuple(float(x) for x in rms_interval(v[:, sel].mean(1))[1:])
+                              for k, v in per_run.items()}
         out[w]["nees_in"] = float(((nees[sel] >= lo) & (nees[sel] <= hi)).mean())
         out[w]["nees"] = float(nees[sel].mean())
         out[w]["coverage"] = float(arrays["coverage"][sel].mean())
+    # the filter's own predicted RMS: its horizontal position variance averaged over the runs, then the window
+    pv, tc = arrays["predicted_var"], arrays["times"]
+    for w, (t0, t1) in wins.items():
+        sel = (tc >= t0) & (tc < t1)
+        out[w]["filter_horizontal"] = float(np.sqrt((pv[sel, 0] + pv[sel, 1]).mean()))
     out["bounds"] = (float(lo), float(hi))
     out["band"] = tuple(float(x) for x in arrays["coverage_band"])
     return out
@@ -159,42 +169,56 @@ def main():
     torch.set_default_dtype(torch.float64)
     OUT.mkdir(parents=True, exist_ok=True)
     wins = windows(args.duration)
+    ov = overrides(args.runs, args.duration)
+    sc = load_scenario(CONFIG, overrides=ov)
+    folder = OUT / "study"
+    t = time.perf_counter()
+    summary = run_study(sc, folder, progress=False, overwrite=True) if not _finished(folder, sc) else None
+    if summary is not None and summary.failed:
+        raise SystemExit(f"{CONFIG.name}: {summary.failed}")
+    t_mc = time.perf_counter() - t
+    data = load_study(folder)
     rows, times = {}, {}
-    for name, (gyro, accel) in SENSORS.items():
-        ov = overrides(gyro, accel, args.runs, args.duration)
-        sc = load_scenario(CONFIG, overrides=ov)
-        folder = OUT / "study" / gyro
-        t = time.perf_counter()
-        summary = run_study(sc, folder, progress=False, overwrite=True) if not _finished(folder, sc) else None
-        if summary is not None and summary.failed:
-            raise SystemExit(f"{name}: {summary.failed}")
-        t_mc = time.perf_counter() - t
-        data = load_study(folder)
-        cell = data.cell(0, FILTER, None)
+    for i in data.instances:
+        name = data.param(i)
+        cell = data.cell(i, FILTER, None)
         res = MonteCarloResult.load(folder / "cells" / f"{cell}.result.npz")
         mc = monte_carlo_stats(res, data.arrays(cell), wins)
-        kw, _ = scenario_inputs(CONFIG, ov, FILTER)
+        kw, _ = scenario_inputs(CONFIG, ov, FILTER, instance=i)
         t = time.perf_counter()
         budget = error_budget(**kw)
         t_b = time.perf_counter() - t
         rows[name] = dict(mc=mc, budget=budget_rms(budget, wins), shares=grouped_shares(budget, wins,
                           "position horizontal"), bt=budget.times.numpy(), bcurves=budget_curves(budget))
-        times[name] = (t_mc, t_b)
-        print(f"{name}: Monte Carlo {t_mc:.0f} s, budget {t_b:.1f} s; outage horizontal RMS "
-              f"{mc['outage']['horizontal']:.3g} m (budget {rows[name]['budget']['outage']['horizontal']:.3g} m)",
-              flush=True)
+        times[name] = (data.cells[cell]["wall_s"]["total"], t_b)
+        lo, hi = mc["outage"]["interval"]["horizontal"]
+        print(f"{name}: Monte Carlo {times[name][0]:.0f} s, budget {t_b:.1f} s; outage horizontal RMS "
+              f"{mc['outage']['horizontal']:.3g} m ({lo:.3g} to {hi:.3g}; budget "
+              f"{rows[name]['budget']['outage']['horizontal']:.3g} m)", flush=True)
+    print(f"study: {t_mc:.0f} s")
     figure(rows, wins, OUT / "imu_comparison.png")
     (OUT / "results.md").write_text(report(rows, wins, args, times))
     print(f"wrote {OUT / 'results.md'}")
 
 
 def _finished(folder: pathlib.Path, sc) -> bool:
-    """Whether `folder` holds this study (same digest) with its cell finished (a rerun only re-reports)."""
+    """Whether `folder` holds this study (same digest) with every instance's cell finished (a rerun only
+    re-reports)."""
     try:
         data = load_study(folder)
     except Exception:  # noqa: BLE001 - absent or another study: run it
         return False
-    return data.study.get("digest") == sc.digest and data.cell(0, FILTER, None) is not None
+    return data.study.get("digest") == sc.digest and all(data.cell(i, FILTER, None) is not None
+                                                         for i in sc.selected)
+
+
+def _estimate_text(m: dict):
+    """(quantity, scale) -> "RMS (low to high)" of a window's Monte-Carlo statistics `m`."""
+    def est(k: str, f: float = 1.0) -> str:
+        lo, hi = m["interval"][k]
+        return f"{f * m[k]:.3g} ({f * lo:.3g} to {f * hi:.3g})"
+
+    return est
 
 
 def report(rows: dict, wins: dict, args, times: dict) -> str:
@@ -206,13 +230,18 @@ def report(rows: dict, wins: dict, args, times: dict) -> str:
              f"Produced by `experiments/imu_comparison.py` from `configs/imu_comparison.yaml`: a {args.duration:g} s "
              f"fixed-wing survey flight at 100 Hz, GNSS position fixes at 1 Hz (sigma 1 m horizontal, 2 m vertical) "
              f"with one outage [{t0:g}, {t1:g}) s; the IMU errors drawn from each built-in sensor model "
-             f"(`torchins.sensors`, at 100 Hz) and the filter given that same model; {args.runs} Monte-Carlo runs "
-             "per sensor, the same seed (the same underlying normals) for all; realistic initial conditions "
+             f"(`torchins.sensors`, at 100 Hz; one instance of the study per sensor) and the filter given that same "
+             f"model; {args.runs} Monte-Carlo runs per sensor, the same seed (the same underlying normals) for "
+             "all; realistic initial conditions "
              "(stationary sensor states, initial errors 1 m, 0.1 m/s, 0.01 rad). The error budget is the linear "
              "covariance analysis of the same filter along the same flight (no replicates).", "",
              f"## Headline: the {t1 - t0:g} s outage", "",
              "RMS over the runs and the outage's epochs (horizontal: of the N-E error norm; roll/pitch: of the "
-             "roll-pitch error norm); budget: the error budget's predicted RMS of the same error; NEES: average "
+             "roll-pitch error norm), with its 95% Monte-Carlo interval in brackets: each run gives its mean "
+             "squared error over the window, the runs are independent, and the interval is the delta method on "
+             "the mean of those over the runs (se of log RMS = sd / (2 sqrt(N) mean), interval RMS exp(-+1.96 se); "
+             "`torchins.navigation_errors.rms_interval`); "
+             "budget: the error budget's predicted RMS of the same error; NEES: average "
              f"over the runs and the outage (bounds {lo:.3g}..{hi:.3g} per epoch) and the fraction of epochs inside "
              f"its bounds; coverage of the 70% ellipsoid (Monte-Carlo band {100 * clo:.0f}..{100 * chi:.0f}%).", "",
              "| IMU | horizontal [m] | budget [m] | vertical [m] | budget [m] | roll/pitch [deg] | yaw [deg] | "
@@ -221,9 +250,30 @@ def report(rows: dict, wins: dict, args, times: dict) -> str:
     for name, r in rows.items():
         m, b = r["mc"]["outage"], r["budget"]["outage"]
         top = ", ".join(f"{g} {100 * s:.0f}%" for g, s in list(r["shares"]["outage"].items())[:3])
-        lines.append(f"| {name} | {m['horizontal']:.3g} | {b['horizontal']:.3g} | {m['vertical']:.3g} | "
-                     f"{b['vertical']:.3g} | {DEG * m['roll/pitch']:.3g} | {DEG * m['yaw']:.3g} | "
+        est = _estimate_text(m)
+
+        lines.append(f"| {name} | {est('horizontal')} | {b['horizontal']:.3g} | {est('vertical')} | "
+                     f"{b['vertical']:.3g} | {est('roll/pitch', DEG)} | {est('yaw', DEG)} | "
                      f"{m['nees']:.2f} ({100 * m['nees_in']:.0f}%) | {100 * m['coverage']:.0f}% | {top} |")
+    kvh = rows.get("KVH1750")
+    if kvh is not None:
+        m, b = kvh["mc"]["outage"], kvh["budget"]["outage"]
+        lo_h, hi_h = m["interval"]["horizontal"]
+        lines += ["", "**The KVH1750's outage RMS against its budget.** An earlier version of these results, drawn "
+                  "with torchins' previous random generator, had the KVH1750's Monte-Carlo horizontal RMS in the "
+                  "outage at 7.28 m against the budget's 8.05 m (10% below, the other sensors within 1-7%). That gap "
+                  "was outside the Monte-Carlo error of 150 runs, but it was that draw's, not a model mismatch: "
+                  f"here {m['horizontal']:.3g} m ({lo_h:.3g} to {hi_h:.3g}) against {b['horizontal']:.3g} m; at "
+                  f"150 runs the standard error of log RMS is about {np.log(hi_h / lo_h) / (2 * 1.96):.3f} (from "
+                  "that interval), so 7.28 m lay 2.6 standard errors below the budget, a draw of about 1 in 100 "
+                  "(two-sided). Independent checks agree: the filter's own "
+                  "horizontal variance averaged over the runs gives "
+                  f"{m['filter_horizontal']:.3g} m in the outage (the budget's total covariance is the same "
+                  "filter's covariance along the same flight, the true model being the filter's), and the "
+                  "KVH1750 instance alone with 1000 runs (`torchins run configs/imu_comparison.yaml --runs 1000 "
+                  "--set instances.select=[0]`, and again with seed 7) gives 7.99 m (7.75 to 8.24) and 7.99 m "
+                  "(7.74 to 8.25). The budget and the simulation start alike (the same initial sigmas, "
+                  "stationary sensor states in both, `scenario_inputs` reading the same file)."]
     lines += ["", "![errors and budget](imu_comparison.png)", "",
               "*RMS errors over time (solid: Monte Carlo; dashed: the error budget's prediction), and each sensor's "
               "sources of horizontal position variance in the outage, grouped by sensor and process kind over the "
@@ -243,7 +293,7 @@ def report(rows: dict, wins: dict, args, times: dict) -> str:
         for w in wins:
             top = ", ".join(f"{g} {100 * s:.1f}" for g, s in r["shares"][w].items() if s >= 0.01)
             lines.append(f"| {name} | {w} | {top} |")
-    lines += ["", "Wall time per sensor (Monte Carlo / error budget, s, on a shared 2-core CPU): "
+    lines += ["", "Wall time per sensor (Monte-Carlo cell / error budget, s, on a shared 2-core CPU): "
               + "; ".join(f"{n} {a:.0f} / {b:.1f}" for n, (a, b) in times.items()) + ".", ""]
     return "\n".join(lines)
 

@@ -350,16 +350,16 @@ def _cell(x) -> str:
     return f"{x:.6g}" if isinstance(x, float) else ("" if x is None else str(x))
 
 
-def write_csv(rows: Sequence[Mapping], path: str | None = None) -> str:
-    """The rows as CSV text with the `COLUMNS` header (numbers to 6 significant digits); written atomically to
-    `path` when given. Returns the text."""
+def write_csv(rows: Sequence[Mapping], path: str | None = None, columns: Sequence[str] = COLUMNS) -> str:
+    """The rows as CSV text with the `columns` header (default `COLUMNS`; numbers to 6 significant digits);
+    written atomically to `path` when given. Returns the text."""
     from .files import write_text
 
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(COLUMNS)
+    w.writerow(columns)
     for r in rows:
-        w.writerow([_cell(r.get(c, "")) for c in COLUMNS])
+        w.writerow([_cell(r.get(c, "")) for c in columns])
     if path is not None:
         write_text(path, buf.getvalue())
     return buf.getvalue()

@@ -130,14 +130,29 @@ def _edges(values: np.ndarray, log: bool) -> np.ndarray:
     return 10**mid if log else mid
 
 
+def _param_axis(params) -> tuple[np.ndarray, list[str] | None]:
+    """(positions (n,), names): the instance parameter as numbers and None, or, for named instances (strings,
+    e.g. sensors), their positions 0..n-1 in instance order and the names (a categorical axis, never log)."""
+    values = list(params)
+    if any(isinstance(v, str) for v in values):
+        return np.arange(len(values), dtype=float), [str(v) for v in values]
+    return np.asarray(values, dtype=float), None
+
+
+def _param_text(v) -> str:
+    return v if isinstance(v, str) else f"{v:.3g}"
+
+
 def heatmaps(t: np.ndarray, params: np.ndarray, panels: Mapping[str, np.ndarray], cbar_label: str, norm,
              ylabel: str, outage: tuple[float, float] | None = None, cmap: str = "RdBu_r", path=None,
              title: str | None = None, note: str | None = None):
     """One heatmap per panel: x = time `t (E,)` s, y = instance parameter `params (n,)` (log axis when all
-    positive and spanning more than a decade), colour = `panels[label] (n, E)` with the shared `norm`."""
-    order = np.argsort(params)
-    p = np.asarray(params, dtype=float)[order]
-    log = bool((p > 0).all() and p.size > 1 and p.max() / p.min() > 10)
+    positive and spanning more than a decade; named instances, strings: one row per name in instance order),
+    colour = `panels[label] (n, E)` with the shared `norm`."""
+    values, names = _param_axis(params)
+    order = np.argsort(values, kind="stable")
+    p = values[order]
+    log = names is None and bool((p > 0).all() and p.size > 1 and p.max() / p.min() > 10)
     xe, ye = _edges(np.asarray(t, dtype=float), False), _edges(p, log)
     k = len(panels)
     fig, axes = plt.subplots(1, k, figsize=(5.6 * k + 0.8, 4.4), squeeze=False, sharey=True)
@@ -146,13 +161,17 @@ def heatmaps(t: np.ndarray, params: np.ndarray, panels: Mapping[str, np.ndarray]
         mesh = ax.pcolormesh(xe, ye, np.asarray(v)[order], norm=norm, cmap=cmap, shading="flat")
         if log:
             ax.set_yscale("log")
+        if names is not None:
+            ax.set_yticks(p, [names[i] for i in order])
         if outage is not None:
             for x in outage:
                 ax.axvline(x, color="k", ls="--", lw=0.8)
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("time from outage start [s]" if outage is not None else "time [s]")
     axes[0][0].set_ylabel(ylabel)
-    fig.subplots_adjust(top=0.84 if title else 0.92, bottom=0.22 if note else 0.13, left=0.06, right=0.99)
+    # room on the left for the names of a categorical axis (about 0.085 in per character at 10 pt)
+    left = 0.06 if names is None else max(0.06, 0.05 + 0.085 * max(map(len, names)) / fig.get_figwidth())
+    fig.subplots_adjust(top=0.84 if title else 0.92, bottom=0.22 if note else 0.13, left=left, right=0.99)
     cb = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.95, pad=0.02)
     cb.set_label(cbar_label)
     if isinstance(norm, colors.LogNorm):
@@ -190,12 +209,16 @@ def nees_figure(t: np.ndarray, curves: Mapping[str, np.ndarray], params: np.ndar
                 ylabel_param: str, outage: tuple[float, float] | None = None, path=None, title: str | None = None,
                 alpha: float = 0.05, n_runs: int | None = None):
     """Average NEES over time, one panel per filter, one line per instance coloured by its parameter, with the
-    chi-square bounds. curves: {filter: (n, E)}."""
-    p = np.asarray(params, dtype=float)
-    log = bool((p > 0).all() and p.size > 1 and p.max() / p.min() > 10)
+    chi-square bounds (named instances, strings: one colour per name). curves: {filter: (n, E)}."""
+    p, names = _param_axis(params)
+    log = names is None and bool((p > 0).all() and p.size > 1 and p.max() / p.min() > 10)
     top = p.max() if p.max() > p.min() else p.min() + 1
-    norm = colors.LogNorm(p.min(), p.max()) if log else colors.Normalize(p.min(), top)
-    cmap = plt.get_cmap("viridis")
+    if names is not None:
+        cmap = colors.ListedColormap([plt.get_cmap("tab10")(k % 10) for k in range(len(p))])
+        norm = colors.BoundaryNorm(np.arange(len(p) + 1) - 0.5, len(p))
+    else:
+        norm = colors.LogNorm(p.min(), p.max()) if log else colors.Normalize(p.min(), top)
+        cmap = plt.get_cmap("viridis")
     k = len(curves)
     fig, axes = plt.subplots(1, k, figsize=(5.6 * k + 0.8, 4.2), squeeze=False, sharey=True)
     for ax, (label, v) in zip(axes[0], curves.items()):
@@ -214,6 +237,9 @@ def nees_figure(t: np.ndarray, curves: Mapping[str, np.ndarray], params: np.ndar
     axes[0][0].set_ylabel("average NEES (6 dof)")
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
     cb = fig.colorbar(sm, ax=axes[0].tolist(), shrink=0.95, pad=0.02)
+    if names is not None:
+        cb.set_ticks(p, labels=names)
+        cb.ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
     cb.set_label(ylabel_param)
     if title:
         fig.suptitle(title)
@@ -257,7 +283,7 @@ def wv_instances_figure(tau: np.ndarray, truth: np.ndarray, params: np.ndarray, 
     """Theoretical WVs of the instances' true models (grey, a few highlighted in colour; the paper's Figs. 4
     and 9) and, when `fitted` is given ({method: (n, J)}), the fitted models' WVs of the highlighted instances.
 
-    tau (J,) s; truth (n, J) unit^2; params (n,) the instance parameter.
+    tau (J,) s; truth (n, J) unit^2; params (n,) the instance parameter (numbers, or names as strings).
     """
     n = len(params)
     if highlight is None:
@@ -269,7 +295,7 @@ def wv_instances_figure(tau: np.ndarray, truth: np.ndarray, params: np.ndarray, 
         if i not in highlight:
             ax.loglog(tau, truth[i], color="0.7", lw=1)
     for c, i in zip(HIGHLIGHT, highlight):
-        ax.loglog(tau, truth[i], color=c, lw=2, label=f"{param_label} = {params[i]:.3g}")
+        ax.loglog(tau, truth[i], color=c, lw=2, label=f"{param_label} = {_param_text(params[i])}")
     ax.set_title("true models")
     if fitted:
         ax2 = axes[0][1]

@@ -150,10 +150,13 @@ GNSS = Table("gnss", "", schema.GnssSection, "GNSS fixes (`torchins.aiding.GNSS`
 
 INSTANCES = Table(
     "instances", "", schema.InstancesSection, "A sweep: one true model per instance, the truth's model strings "
-    "reading the parameters as `{name}` placeholders; every (instance, filter) pair is one cell of the study.", (
-        Key("parameters", "mapping `<name>: values`", "required", "", "the swept parameters, each a list of numbers "
-            "or a [range](#instancesparametersname); lists zip together (equal lengths)"),
-        Key("axis", "a parameter name", "the first parameter", "", "parameter labelling the figures"),
+    "reading the parameters as `{name}` placeholders (a number as its value, a string as written, e.g. "
+    "`gyro: \"sensor:{gyro_imu}\"`); every (instance, filter) pair is one cell of the study.", (
+        Key("parameters", "mapping `<name>: values`", "required", "", "the swept parameters, each a list of numbers, "
+            "a list of non-empty strings (names, e.g. built-in sensors; not mixed with numbers) or a "
+            "[range](#instancesparametersname); lists zip together (equal lengths)"),
+        Key("axis", "a parameter name", "the first parameter", "", "parameter labelling the report, its tables, "
+            "summary.csv and figures (a string parameter: a categorical axis in instance order)"),
         Key("unit", "string", "`\"\"`", "", "unit of `axis` in the figures"),
         Key("select", "integer or list of indices", "`null`: all", "",
             "run only these instance indices, or a count of them spread evenly"),

@@ -191,11 +191,21 @@ def _floats(v):
 
 
 # ------------------------------------------------------------------------------------------------ instances
-def _values(sec: Section, key: str) -> list[float]:
+def _values(sec: Section, key: str) -> list:
+    """A parameter's values: a list of numbers (floats), a list of strings (names such as sensors, kept as they
+    are) or a range of numbers."""
     v = sec.get(key)
     if isinstance(v, list):
+        if v and all(isinstance(x, str) for x in v):
+            empty = [k for k, x in enumerate(v) if not x.strip()]
+            if empty:
+                raise sec.error(key, f"value {empty[0]} is an empty string: expected a non-empty name such as "
+                                     "kvh1750")
+            return list(v)
+        if v and any(isinstance(x, str) for x in v):
+            raise sec.error(key, f"got {describe(v)}: expected all numbers or all strings, not a mix")
         if not v or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
-            raise sec.error(key, f"got {describe(v)}: expected a non-empty list of numbers")
+            raise sec.error(key, f"got {describe(v)}: expected a non-empty list of numbers or of strings")
         return [float(x) for x in v]
     if isinstance(v, dict):
         s = sec.section(key)
@@ -209,7 +219,8 @@ def _values(sec: Section, key: str) -> list[float]:
             raise s.error(kinds[0], f"got {describe(rng)}: expected [lo, hi]")
         n = s.number("count", lo=1, integer=True)
         return [float(x) for x in (np.logspace if kinds[0] == "logspace" else np.linspace)(rng[0], rng[1], n)]
-    raise sec.error(key, f"got {describe(v)}: expected a list of numbers or {{logspace: [lo, hi], count: n}}")
+    raise sec.error(key, f"got {describe(v)}: expected a list of numbers, a list of strings or "
+                         "{logspace: [lo, hi], count: n}")
 
 
 @_frozen

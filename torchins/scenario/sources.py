@@ -129,8 +129,15 @@ def truth_sources(truth: TruthSection, base: pathlib.Path, traj, instances: list
         parts[sensor] = getattr(rec, sensor)
         static_text[sensor] = f"static {r.name}"
     out = []
-    for params in instances:
-        models = {s: parse_sensor_model(sec, s, freq, params) for s in ("gyro", "accel") if s not in parts}
+    for k, params in enumerate(instances):
+        try:
+            models = {s: parse_sensor_model(sec, s, freq, params) for s in ("gyro", "accel") if s not in parts}
+        except TorchinsError as e:
+            if not params:
+                raise
+            # the same key fails for one instance only: say which, with its values
+            values = ", ".join(f"{n} = {v!r}" if isinstance(v, str) else f"{n} = {v:g}" for n, v in params.items())
+            raise TorchinsError(f"{e} (instance {k}: {values})") from None
         if not parts:
             m = ImuModel(gyro=models["gyro"], accel=models["accel"])
             out.append((m, ModelNoise(gyro=m.gyro, accel=m.accel, start=start),

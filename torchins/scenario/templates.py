@@ -55,7 +55,8 @@ _CONTINUOUS_GM = re.compile(r"\b(GM|AR1)\s*\(([^()]*\btau_c\b[^()]*)\)", re.IGNO
 
 
 def fill_parameters(text: str, params: dict | None, sec: Section, key: str) -> str:
-    """`text` with each `{name}` replaced by the instance's value; params None: a model that is the same for
+    """`text` with each `{name}` replaced by the instance's value (a string parameter as written, a number as
+    its repr); params None: a model that is the same for
     every instance (a filter's, a GMWM structure), where a placeholder is an error."""
     def sub(m):
         name = m.group(1).strip()
@@ -69,7 +70,9 @@ def fill_parameters(text: str, params: dict | None, sec: Section, key: str) -> s
             hint = f"; did you mean {{{close[0]}}}?" if close else ""
             raise sec.error(key, f"placeholder {{{name}}} is not an instance parameter{hint} "
                                  f"(parameters: {', '.join(known) or 'none; add an instances section'})")
-        return repr(float(params[name]))
+        v = params[name]
+        # a name (a sensor, a recording) goes in as written; a number as its exact repr
+        return v if isinstance(v, str) else repr(float(v))
 
     return _PLACEHOLDER.sub(sub, text)
 
@@ -104,7 +107,8 @@ def parse_sensor_model(sec: Section, key: str, freq: float, params: dict | None 
     """A `SensorModel` from a model string or 3 of them (one per axis); `structure`: unset parameters allowed."""
     v = sec.get(key)
     if isinstance(v, str) and v.strip().lower().startswith("sensor:") and not structure:
-        return builtin_sensor(sec, key, v.split(":", 1)[1].strip(), freq)
+        # `sensor:{name}` names the instance's sensor
+        return builtin_sensor(sec, key, fill_parameters(v, params, sec, key).split(":", 1)[1].strip(), freq)
     texts = [v] if isinstance(v, str) else v
     if not (isinstance(texts, list) and len(texts) in (1, 3) and all(isinstance(x, str) for x in texts)):
         raise sec.error(key, f"got {describe(v)}: expected a model string such as 'WN(sigma2=1e-6) + "

@@ -2,8 +2,9 @@
 
 `report(out)` reads only the store (`torchins.study.store`), so it can be rerun at any time, also while or
 after a study runs elsewhere; it writes the figures `out/*.png` and the tidy table `out/summary.csv` (names in
-`FIGURES`), `out/report.md` and `out/report.html` (the same content, figures embedded as PNG data) and returns
-the Markdown text. The plan view and the roll / pitch / yaw errors need the reference trajectory, rebuilt from
+`FIGURES`; a sweep's has a column after `instance`, named after the axis parameter, holding its value),
+`out/report.md` and `out/report.html` (the same content, figures embedded as PNG data) and returns the Markdown
+text. The plan view and the roll / pitch / yaw errors need the reference trajectory, rebuilt from
 the study's validated configuration; where that fails (its data moved) the report says so and goes on.
 
 Navigation errors (`torchins.navigation_errors`: NED, horizontal, vertical, velocity, attitude; RMS, mean,
@@ -97,7 +98,7 @@ def report(out: str | pathlib.Path) -> str:
         doc.p("No finished cell yet.")
         if data.failed:
             doc.table(["cell", "error"], [[c, e] for c, e in data.failed.items()])
-        return _write(doc, root, st["name"], rows)
+        return _write(doc, root, st["name"], rows, data)
     walls = [m["wall_s"]["total"] for m in data.cells.values()]
     rates = [m.get("replicate_steps_per_s", math.nan) for m in data.cells.values()]
     doc.p(f"Cell wall time: {sum(walls):.1f} s in total ({np.mean(walls):.1f} s per cell), Monte-Carlo throughput "
@@ -120,11 +121,19 @@ def report(out: str | pathlib.Path) -> str:
     if data.failed:
         doc.h(2, "Failed cells")
         doc.table(["cell", "error"], [[c, e] for c, e in data.failed.items()])
-    return _write(doc, root, st["name"], rows)
+    return _write(doc, root, st["name"], rows, data)
 
 
-def _write(doc: Doc, root: pathlib.Path, name: str, rows: list[dict]) -> str:
-    navigation_errors.write_csv(rows, root / "summary.csv")
+def _write(doc: Doc, root: pathlib.Path, name: str, rows: list[dict], data: StudyData | None = None) -> str:
+    columns = navigation_errors.COLUMNS
+    if data is not None and data.is_sweep:
+        # a sweep's rows also name the instance by its axis parameter's value (a number, or a name)
+        axis = data.study["axis"]
+        col = axis if axis not in columns else f"parameter {axis}"
+        k = columns.index("instance") + 1
+        columns = columns[:k] + (col,) + columns[k:]
+        rows = [dict(r, **{col: data.param(r["instance"])}) for r in rows]
+    navigation_errors.write_csv(rows, root / "summary.csv", columns)
     text = doc.markdown(root)
     write_text(root / "report.md", text)
     write_text(root / "report.html", doc.html(f"{name}: study report"))

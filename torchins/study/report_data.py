@@ -56,8 +56,19 @@ class StudyData:
     def is_sweep(self) -> bool:
         return self.study.get("axis") is not None
 
-    def param(self, i: int) -> float:
-        return float(self.study["instances"][i][self.study["axis"]]) if self.is_sweep else float(i)
+    def param(self, i: int) -> float | str:
+        """Instance i's value of the sweep's axis parameter: a number (float), or a name (str) for a parameter
+        given as strings (e.g. sensor names); without a sweep, i as a float."""
+        if not self.is_sweep:
+            return float(i)
+        v = self.study["instances"][i][self.study["axis"]]
+        return v if isinstance(v, str) else float(v)
+
+    @property
+    def is_categorical(self) -> bool:
+        """Whether the sweep's axis parameter is given as names (strings), not numbers: its figures show the
+        names in instance order on a categorical axis."""
+        return self.is_sweep and any(isinstance(self.param(i), str) for i in range(len(self.study["instances"])))
 
     def cell(self, i: int, f: str, draw: int | None = None) -> str | None:
         """The cell of instance i and filter f: of calibration `draw` (None: the first draw, or the only cell
@@ -313,4 +324,7 @@ def _instance_label(data: StudyData, i: int) -> str:
 
 
 def _f(x, fmt=".3g") -> str:
+    """A number formatted with `fmt` ("-" for None / not finite); a string (a named instance) as it is."""
+    if isinstance(x, str):
+        return x
     return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)

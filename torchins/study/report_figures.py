@@ -70,7 +70,7 @@ def sweep_figures(doc: Doc, data: StudyData, figdir: pathlib.Path, plots: Module
     time and the swept parameter, NEES) and its tables, added to `doc`, the PNG files written into `figdir`;
     `plots` is `torchins.plots` (loaded by the caller, with matplotlib)."""
     st, inst = data.study, data.instances
-    params = np.array([data.param(i) for i in inst])
+    params = [data.param(i) for i in inst]  # numbers, or names (strings) on a categorical axis
     t, outage = data.t_rel(), data.outage
     level, alpha = st["level"], st["alpha"]
     filters = data.filters

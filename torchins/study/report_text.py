@@ -130,9 +130,11 @@ def _conclusion_tables(doc: "Doc", data: StudyData):
         cov, err = coverage_estimates(data, f), error_estimates(data, f)
         for rc, re_ in zip(cov, err):
             if any(w in rc for w in wins):
-                body.append([_f(rc["param"]), f] + [fmt_estimates(rc.get(w), 0, "+.1f") for w in wins]
-                            + [fmt_estimates(re_.get(w), None, ".3g") for w in wins])
-    body.sort(key=lambda r: (float(r[0]) if r[0] not in ("-", "") else 0.0))
+                # by the parameter's value; named instances (strings) in instance order
+                key = rc["instance"] if data.is_categorical or not data.is_sweep else rc["param"]
+                body.append((key, [_f(rc["param"]), f] + [fmt_estimates(rc.get(w), 0, "+.1f") for w in wins]
+                             + [fmt_estimates(re_.get(w), None, ".3g") for w in wins]))
+    body = [r for _, r in sorted(body, key=lambda kr: kr[0])]  # stable: filters keep their order
     doc.p(f"Coverage error of the {st['level']:.0%} ellipsoid (window-mean coverage minus {st['level']:.0%}; "
           "negative = over-confident) and mean absolute position error (over runs, the N, E, D axes and the "
           "window) per filter:")
