@@ -155,7 +155,9 @@ def heatmaps(t: np.ndarray, params: np.ndarray, panels: Mapping[str, np.ndarray]
     log = names is None and bool((p > 0).all() and p.size > 1 and p.max() / p.min() > 10)
     xe, ye = _edges(np.asarray(t, dtype=float), False), _edges(p, log)
     k = len(panels)
-    fig, axes = plt.subplots(1, k, figsize=(5.6 * k + 0.8, 4.4), squeeze=False, sharey=True)
+    # room for the names of a categorical axis (about 0.085 in per character at 10 pt), the panels kept as wide
+    extra = 0.0 if names is None else 0.085 * max(map(len, names))
+    fig, axes = plt.subplots(1, k, figsize=(5.6 * k + 0.8 + extra, 4.4), squeeze=False, sharey=True)
     mesh = None
     for ax, (label, v) in zip(axes[0], panels.items()):
         mesh = ax.pcolormesh(xe, ye, np.asarray(v)[order], norm=norm, cmap=cmap, shading="flat")
@@ -169,8 +171,7 @@ def heatmaps(t: np.ndarray, params: np.ndarray, panels: Mapping[str, np.ndarray]
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("time from outage start [s]" if outage is not None else "time [s]")
     axes[0][0].set_ylabel(ylabel)
-    # room on the left for the names of a categorical axis (about 0.085 in per character at 10 pt)
-    left = 0.06 if names is None else max(0.06, 0.05 + 0.085 * max(map(len, names)) / fig.get_figwidth())
+    left = 0.06 + (extra and (extra + 0.15) / fig.get_figwidth())
     fig.subplots_adjust(top=0.84 if title else 0.92, bottom=0.22 if note else 0.13, left=left, right=0.99)
     cb = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.95, pad=0.02)
     cb.set_label(cbar_label)
@@ -220,7 +221,8 @@ def nees_figure(t: np.ndarray, curves: Mapping[str, np.ndarray], params: np.ndar
         norm = colors.LogNorm(p.min(), p.max()) if log else colors.Normalize(p.min(), top)
         cmap = plt.get_cmap("viridis")
     k = len(curves)
-    fig, axes = plt.subplots(1, k, figsize=(5.6 * k + 0.8, 4.2), squeeze=False, sharey=True)
+    extra = 0.0 if names is None else 0.6 + 0.085 * max(map(len, names))  # the colour bar's names and label
+    fig, axes = plt.subplots(1, k, figsize=(5.6 * k + 0.8 + extra, 4.2), squeeze=False, sharey=True)
     for ax, (label, v) in zip(axes[0], curves.items()):
         if outage is not None:
             _shade(ax, [outage])
