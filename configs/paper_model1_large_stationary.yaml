@@ -29,6 +29,7 @@ calibration:
     - avlr                 # white noise from the shortest -1/2 region (tangent at the first level if none)
     - {method: avlr, name: AVLR-long, rule: long}   # white noise from the longest -1/2 region
     - {method: avlr, name: AVLR-bias, turn_on_bias: true}   # + RC(recording variance - white noise)
+    - mle                  # maximum likelihood (Kalman-filter likelihood), the gmwm section's structures
   duration: 10800          # s: 3 h synthetic static recording per instance
   repeats: 5               # independent recordings (draws) per instance; every method fits each
   gmwm: {gyro: "WN + AR1", accel: "WN"}
@@ -41,5 +42,5 @@ n_runs: 500
 seed: 2023
 output_rate: 1             # Hz
 outputs:
-  compare: [[AVLR, GMWM], [AVLR-long, GMWM], [AVLR-bias, GMWM]]
+  compare: [[AVLR, GMWM], [AVLR-long, GMWM], [MLE, GMWM], [AVLR-bias, GMWM]]
   level: 0.7

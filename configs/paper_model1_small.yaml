@@ -28,6 +28,7 @@ calibration:
     - gmwm
     - avlr                 # white noise from the shortest -1/2 region (tangent at the first level if none)
     - {method: avlr, name: AVLR-long, rule: long}   # white noise from the longest -1/2 region
+    - mle                  # maximum likelihood (Kalman-filter likelihood), the gmwm section's structures
   repeats: 5               # independent recordings (draws) per instance; every method fits each
   duration: 10800          # s: 3 h synthetic static recording per instance
   gmwm: {gyro: "WN + AR1", accel: "WN"}
@@ -40,5 +41,5 @@ n_runs: 500
 seed: 2023
 output_rate: 1             # Hz
 outputs:
-  compare: [[AVLR, GMWM], [AVLR-long, GMWM]]
+  compare: [[AVLR, GMWM], [AVLR-long, GMWM], [MLE, GMWM]]
   level: 0.7

@@ -24,6 +24,7 @@ calibration:
     - gmwm
     - avlr
     - {method: avlr, name: AVLR-long, rule: long}
+    - mle                  # maximum likelihood (Kalman-filter likelihood), the gmwm section's structures
   duration: 7200           # s: 2 h synthetic static recording per draw
   repeats: 5
   gmwm: {gyro: "WN + 2*AR1", accel: "WN + 3*AR1"}
@@ -35,5 +36,5 @@ n_runs: 500
 seed: 2023
 output_rate: 1
 outputs:
-  compare: [[AVLR, GMWM], [AVLR-long, GMWM], [true model, GMWM]]
+  compare: [[AVLR, GMWM], [AVLR-long, GMWM], [MLE, GMWM], [true model, GMWM]]
   level: 0.7

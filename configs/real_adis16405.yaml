@@ -22,6 +22,7 @@ calibration:
     - gmwm
     - avlr
     - {method: avlr, name: AVLR-long, rule: long}
+    - mle                  # maximum likelihood (Kalman-filter likelihood), the gmwm section's structures
   static: adis16405_imu1   # real calibration recording (data folder static/)
   repeats: 5               # draws: consecutive windows of duration s
   duration: 2000
@@ -35,5 +36,5 @@ n_runs: 500
 seed: 2023
 output_rate: 1
 outputs:
-  compare: [[AVLR, GMWM], [AVLR-long, GMWM]]
+  compare: [[AVLR, GMWM], [AVLR-long, GMWM], [MLE, GMWM]]
   level: 0.7

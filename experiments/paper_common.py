@@ -393,6 +393,14 @@ def mle_section(data) -> list[str]:
         out += ["", f"Over all instances and windows the median MLE/GMWM ratio lies in [{min(meds):.0f}, "
                     f"{max(meds):.0f}]% (furthest from 100: {worst:.0f}%); {sig} of {n_est} per-draw intervals "
                     "exclude 100%. The paper has no likelihood column; its claims concern GMWM against AVLR."]
+    cal = {f: [m["wall_s"]["calibration"] for m in data.cells.values() if m.get("filter") == f and "wall_s" in m]
+           for f in ("GMWM", "MLE")}
+    if all(cal.values()):
+        n = (data.study.get("calibration") or {}).get("n_samples")
+        of = f" of {n:,} samples per channel" if n else ""
+        out += ["", f"Calibration time per recording{of} (all channels; median over the study's cells, on a "
+                    f"machine shared with the study's other cells): GMWM {_med(cal['GMWM']):.1f} s, MLE "
+                    f"{_med(cal['MLE']):.1f} s."]
     if MLE_SIMULATION.is_file():
         sim = MLE_SIMULATION.read_text().split("\n", 1)[1].strip()
         out += ["", "### The estimator on simulated series", "",
@@ -402,7 +410,10 @@ def mle_section(data) -> list[str]:
 
 
 def _fmt_param(d, i) -> str:
-    return f"{d.param(i):.3g}" if d.is_sweep else "-"
+    if not d.is_sweep:
+        return "-"
+    p = d.param(i)
+    return p if isinstance(p, str) else f"{p:.3g}"
 
 
 def single_claims(data, extra=None):

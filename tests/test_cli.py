@@ -56,14 +56,20 @@ def test_quickstart_runs_and_resumes(capsys, tmp_path):
     assert code == 0 and "| true model |" in capsys.readouterr().out
 
 
+# the maximum-likelihood fits dominate these runs: one sweep keeps them, the others run the other methods
+WITHOUT_MLE = ["--set", "calibration.methods=[gmwm, avlr, {method: avlr, name: AVLR-long, rule: long}]",
+               "--set", "outputs.compare=[[AVLR, GMWM], [AVLR-long, GMWM]]"]
+
+
 @pytest.mark.parametrize("name", ["paper_model1_large", "paper_model1_small", "paper_model2"])
 def test_paper_sweeps_at_reduced_size(capsys, tmp_path, shared_data, name):
     out = tmp_path / name
-    code, text, err = run(capsys, CONFIGS / f"{name}.yaml", "--out", out, *SMALL_SWEEP)
+    mle = name == "paper_model1_large"
+    code, text, err = run(capsys, CONFIGS / f"{name}.yaml", "--out", out, *SMALL_SWEEP, *([] if mle else WITHOUT_MLE))
     assert code == 0, err
     study = json.loads((out / "study.json").read_text())
     assert sorted(study["cells"]) == sorted(f"i{i:03d}-d{d:02d}-{f}" for i in (0, 11) for d in (0, 1)
-                                            for f in ("GMWM", "AVLR", "AVLR-long"))
+                                            for f in ("GMWM", "AVLR", "AVLR-long") + (("MLE",) if mle else ()))
     for f in ("wv_instances.png", "relative_error.png", "coverage_error.png", "nees.png", "report.md"):
         assert (out / f).is_file(), f
     assert "Mean error of AVLR relative to GMWM" in text
@@ -76,7 +82,7 @@ def test_real_sensor_at_reduced_size(capsys, tmp_path, shared_data):
     out = tmp_path / "real"
     code, text, err = run(capsys, CONFIGS / "real_adis16405.yaml", "--out", out, "--runs", "4", "--set",
                           "calibration.gmwm={gyro: WN + AR1, accel: WN + AR1, n_starts: 20}", "--set",
-                          "calibration.repeats=1", "--set", "calibration.duration=10000", *SMALL_FLIGHT)
+                          "calibration.repeats=1", "--set", "calibration.duration=10000", *WITHOUT_MLE, *SMALL_FLIGHT)
     assert code == 0, err
     for f in ("navigation.png", "relative_error.png", "calibration_wv.png"):
         assert (out / f).is_file(), f

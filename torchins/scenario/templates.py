@@ -56,8 +56,8 @@ _CONTINUOUS_GM = re.compile(r"\b(GM|AR1)\s*\(([^()]*\btau_c\b[^()]*)\)", re.IGNO
 
 def fill_parameters(text: str, params: dict | None, sec: Section, key: str) -> str:
     """`text` with each `{name}` replaced by the instance's value (a string parameter as written, a number as
-    its repr); params None: a model that is the same for
-    every instance (a filter's, a GMWM structure), where a placeholder is an error."""
+    its repr); params None: a model that is the same for every instance (a filter's, a GMWM structure), where a
+    placeholder is an error."""
     def sub(m):
         name = m.group(1).strip()
         if params is None:
