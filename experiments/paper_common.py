@@ -378,7 +378,7 @@ def mle_section(data) -> list[str]:
            "|---|" + "---|" * (2 * len(w) + 2)]
     meds, sig = [], 0
     for i in data.instances:
-        cells = [fmt_estimates(t[i].get(k), 100) for t in (pos, att) for k in w]
+        cells = [fmt_estimates(t[i].get(k), 100, ".1f") for t in (pos, att) for k in w]
         for t in (pos, att):
             for k in w:
                 if t[i].get(k):
@@ -390,8 +390,8 @@ def mle_section(data) -> list[str]:
     if meds:
         worst = max(meds, key=lambda m: abs(m - 100))
         n_est = sum(len(t[i].get(k) or []) for t in (pos, att) for i in data.instances for k in w)
-        out += ["", f"Over all instances and windows the median MLE/GMWM ratio lies in [{min(meds):.0f}, "
-                    f"{max(meds):.0f}]% (furthest from 100: {worst:.0f}%); {sig} of {n_est} per-draw intervals "
+        out += ["", f"Over all instances and windows the median MLE/GMWM ratio lies in [{min(meds):.1f}, "
+                    f"{max(meds):.1f}]% (furthest from 100: {worst:.1f}%); {sig} of {n_est} per-draw intervals "
                     "exclude 100%. The paper has no likelihood column; its claims concern GMWM against AVLR."]
     cal = {f: [m["wall_s"]["calibration"] for m in data.cells.values() if m.get("filter") == f and "wall_s" in m]
            for f in ("GMWM", "MLE")}

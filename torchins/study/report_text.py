@@ -49,6 +49,10 @@ def _conventions_text(st: dict) -> str:
             f"{ini.get('velocity', 0):g} m/s, {ini.get('attitude', 0):g} rad).")
 
 
+# calibrators registered with torchins, by the name their cells record
+_BUILTIN_CALIBRATORS = {"mle": "maximum likelihood"}
+
+
 def _calibration_text(st: dict, cells: dict) -> str:
     """The calibrated filters and their methods; a calibrator of the plug-in protocol is named as its cells
     recorded it (`cells`: cell -> metadata)."""
@@ -61,7 +65,8 @@ def _calibration_text(st: dict, cells: dict) -> str:
         elif v.get("method") == "plugin":
             used = next(((m.get("calibration") or {}).get("method") for m in cells.values()
                          if m.get("filter") == name), None)
-            parts.append(f"{name}: calibrator {used or 'plug-in'}" + ("" if used else " (no finished cell)"))
+            label = _BUILTIN_CALIBRATORS.get(used, f"calibrator {used or 'plug-in'}")
+            parts.append(f"{name}: {label}" + ("" if used else " (no finished cell)"))
         else:
             parts.append(f"{name}: {str(v.get('method')).upper()}")
     k = st.get("repeats", 1)
