@@ -173,7 +173,7 @@ def heatmaps(t: np.ndarray, params: np.ndarray, panels: Mapping[str, np.ndarray]
     axes[0][0].set_ylabel(ylabel)
     left = 0.06 + (extra and (extra + 0.15) / fig.get_figwidth())
     fig.subplots_adjust(top=0.84 if title else 0.92, bottom=0.22 if note else 0.13, left=left, right=0.99)
-    cb = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.95, pad=0.02)
+    cb = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.95, pad=0.02, fraction=_colorbar_fraction(fig))
     cb.set_label(cbar_label)
     if isinstance(norm, colors.LogNorm):
         ticks = [t for t in _RATIO_TICKS[norm.vmax > 130] if norm.vmin <= t <= norm.vmax]
@@ -238,7 +238,7 @@ def nees_figure(t: np.ndarray, curves: Mapping[str, np.ndarray], params: np.ndar
         ax.legend(fontsize=8, loc="upper left")
     axes[0][0].set_ylabel("average NEES (6 dof)")
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-    cb = fig.colorbar(sm, ax=axes[0].tolist(), shrink=0.95, pad=0.02)
+    cb = fig.colorbar(sm, ax=axes[0].tolist(), shrink=0.95, pad=0.02, fraction=_colorbar_fraction(fig))
     if names is not None:
         cb.set_ticks(p, labels=names)
         cb.ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
@@ -246,6 +246,12 @@ def nees_figure(t: np.ndarray, curves: Mapping[str, np.ndarray], params: np.ndar
     if title:
         fig.suptitle(title)
     return _save(fig, path)
+
+
+def _colorbar_fraction(fig) -> float:
+    """Width share of a row of panels given to their colour bar: about 1.3 in (the bar, its ticks and label),
+    which matplotlib's default of 15% exceeds on a row of several panels, leaving a blank margin."""
+    return min(0.15, 1.3 / fig.get_figwidth())
 
 
 def relative_error_figure(t: np.ndarray, position: np.ndarray, orientation: np.ndarray,
