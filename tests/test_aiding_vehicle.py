@@ -167,6 +167,14 @@ def test_outages_outside_the_span_are_refused(car):
         Heading(outages=[(150.0, 250.0)]).plan(car)
 
 
+@pytest.mark.parametrize("cls", [GNSS, NonHolonomic, Odometer, Heading])
+def test_bad_outage_windows_name_their_source(cls):
+    with pytest.raises(TorchinsError, match=rf"^{cls.__name__}: outages = .*overlap \(one window \[0, 12\]"):
+        cls(outages=[[0, 10], [5, 12]])
+    with pytest.raises(TorchinsError, match=rf"^{cls.__name__}: outages = 3: expected a list of"):
+        cls(outages=[3])
+
+
 @pytest.mark.parametrize("m", SOURCES, ids=IDS)
 def test_noise_does_not_depend_on_batching_or_on_the_epochs_asked(m):
     index = np.array([0, 3, 4, 9, 300, 301])

@@ -48,10 +48,10 @@ class Outage:
             raise bad_input("Outage", "end", self.end, f"a time after start = {self.start:g} s")
 
 
-def validated_outages(windows: object) -> tuple:
+def validated_outages(windows: object, where: str = "GNSS") -> tuple:
     """The outage windows `windows` (`Outage`s or (t_start, t_end) pairs, s) as `Outage`s sorted by start, the
     one list every use (fix plan, window statistics) reads; overlapping windows are refused (their union is
-    ambiguous as "the first outage"), touching ones kept."""
+    ambiguous as "the first outage"), touching ones kept. `where` names the source in the error messages."""
     outs = []
     for o in windows or ():
         if isinstance(o, Outage):
@@ -59,11 +59,11 @@ def validated_outages(windows: object) -> tuple:
         elif isinstance(o, (tuple, list)) and len(o) == 2:
             outs.append(Outage(*o))
         else:
-            raise bad_input("GNSS", "outages", o, "a list of (t_start, t_end) pairs in s")
+            raise bad_input(where, "outages", o, "a list of (t_start, t_end) pairs in s")
     outs.sort(key=lambda o: (o.start, o.end))
     for a, b in zip(outs, outs[1:]):
         if b.start < a.end:
-            raise bad_input("GNSS", "outages", [[a.start, a.end], [b.start, b.end]],
+            raise bad_input(where, "outages", [[a.start, a.end], [b.start, b.end]],
                             f"disjoint windows, but these overlap (one window [{a.start:g}, {max(a.end, b.end):g}] "
                             "covers both)")
     return tuple(outs)

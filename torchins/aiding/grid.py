@@ -14,7 +14,7 @@ import re
 import numpy as np
 import torch
 
-from ..errors import TorchinsError, bad_input
+from ..errors import bad_input
 from .base import Measurement, MeasurementPlan, Reference, integer_ratio, positive, validated_outages
 
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
@@ -45,11 +45,7 @@ class GridMeasurement(Measurement):
         """Validate rate, name and outages; store the outages sorted (called by the subclass's __post_init__)."""
         positive(where, "rate", self.rate)
         check_name(where, self.name)
-        try:
-            outages = validated_outages(self.outages)
-        except TorchinsError as e:  # its messages name the GNSS receiver, the first user of outage windows
-            raise TorchinsError(f"{where}: {str(e).removeprefix('GNSS: ')}") from None
-        object.__setattr__(self, "outages", outages)
+        object.__setattr__(self, "outages", validated_outages(self.outages, where))
 
     def keep(self, reference: Reference, epochs: np.ndarray) -> np.ndarray:
         """Boolean mask (J,) of the grid epochs `epochs` (J,) at which the source measures (default: all)."""
