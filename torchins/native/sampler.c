@@ -128,7 +128,7 @@ static void fill_normals(uint64_t key, uint64_t j0, int64_t n, double *restrict 
         for (int t = 0; t < k; t++) o[tail[t]] = flip[tail[t]] ? lw[t] : -lw[t];
         if (rare)
             for (int t = 0; t < k; t++)
-                if (!(w[t] < 8.0)) o[tail[t]] = ndtri(flip[tail[t]] ? 1.0 - a[tail[t]] : a[tail[t]]);
+                if (!(w[t] < 8.0)) o[tail[t]] = ndtri(counter_uniform(key, j0 + (uint64_t)(base + tail[t])));
     }
 }
 
@@ -180,10 +180,10 @@ static inline int64_t row_values(const tins_sampler *sp) { return sp->n_innov + 
  * channels are computed in one vector. Their lanes past the channels compute on padding, with zero
  * coefficients, and are overwritten or unused. */
 static inline __attribute__((always_inline)) void values_impl(const tins_sampler *restrict sp,
-                                                          const double *restrict z, int64_t n,
-                                                          int64_t t_abs, double *restrict xr,
-                                                          double *restrict qp, const double *restrict cr,
-                                                          double *restrict v, const int ng, const int wide) {
+                                                              const double *restrict z, int64_t n,
+                                                              int64_t t_abs, double *restrict xr,
+                                                              double *restrict qp, const double *restrict cr,
+                                                              double *restrict v, const int ng, const int wide) {
     const int64_t C = sp->n_innov, R = sp->n_rec, D = sp->n_dr, nv = row_values(sp), O = C - R;
     const double *restrict phi = sp->phi, *restrict sig = sp->sig, *restrict scale = sp->scale;
     const double *restrict keep = sp->keep, *restrict omega = sp->omega;
@@ -248,8 +248,8 @@ static inline __attribute__((always_inline)) void values_impl(const tins_sampler
 
 /* Add the rows' terms into o (n, n_axes), each output its terms in their order; A3 > 0: n_axes == A3. */
 static inline __attribute__((always_inline)) void sum_impl(const tins_sampler *restrict sp,
-                                                       const double *restrict v, int64_t n,
-                                                       double *restrict o, const int A3) {
+                                                           const double *restrict v, int64_t n,
+                                                           double *restrict o, const int A3) {
     const int64_t A = A3 ? A3 : sp->n_axes, nv = row_values(sp), K = sp->depth;
     const int64_t *restrict src = sp->src;
     int64_t t = 0;
