@@ -62,13 +62,13 @@ def monte_carlo_stats(res: MonteCarloResult, arrays: dict, wins: dict) -> dict:
     t = res.times.numpy()
     p = res.position_error.detach().numpy()  # (N, E, 3) m, NED
     a = res.orientation_error.detach().numpy()  # (N, E, 3) rad, body
-    curves = {"horizontal": np.sqrt((p[..., :2] ** 2).sum(-1).mean(0)), "vertical": np.sqrt((p[..., 2] ** 2).mean(0)),
-              "roll/pitch": np.sqrt((a[..., :2] ** 2).sum(-1).mean(0)), "yaw": np.sqrt((a[..., 2] ** 2).mean(0))}
-    nees, (lo, hi) = arrays["nees_mean"], arrays["nees_bounds"]
-    out = {"curves": curves, "t": t}
-    # per run, the window mean of each squared error: the runs are independent, the epochs of a run are not
+    # per run, each squared error (N, E); the runs are independent, the epochs of a run are not
     per_run = {"horizontal": (p[..., :2] ** 2).sum(-1), "vertical": p[..., 2] ** 2,
-               "roll/pitch": (a[..., :2] ** 2).sum(-1), "yaw": a[..., 2] ** 2}  # (N, E)
+               "roll/pitch": (a[..., :2] ** 2).sum(-1), "yaw": a[..., 2] ** 2}
+    curves = {k: np.sqrt(v.mean(0)) for k, v in per_run.items()}
+    nees, (lo, hi) = arrays["nees_mean"], arrays["nees_bounds"]
+    pv, tc = arrays["predicted_var"], arrays["times"]
+    out = {"curves": curves, "t": t}
     for w, (t0, t1) in wins.items():
         sel = (t >= t0) & (t < t1)
         out[w] = {k: float(np.sqrt((v[sel] ** 2).mean())) for k, v in curves.items()}
@@ -78,11 +78,9 @@ def monte_carlo_stats(res: MonteCarloResult, arrays: dict, wins: dict) -> dict:
         out[w]["nees_in"] = float(((nees[sel] >= lo) & (nees[sel] <= hi)).mean())
         out[w]["nees"] = float(nees[sel].mean())
         out[w]["coverage"] = float(arrays["coverage"][sel].mean())
-    # the filter's own predicted RMS: its horizontal position variance averaged over the runs, then the window
-    pv, tc = arrays["predicted_var"], arrays["times"]
-    for w, (t0, t1) in wins.items():
-        sel = (tc >= t0) & (tc < t1)
-        out[w]["filter_horizontal"] = float(np.sqrt((pv[sel, 0] + pv[sel, 1]).mean()))
+        # the filter's own predicted RMS: its horizontal position variance averaged over the runs, then the window
+        sel_c = (tc >= t0) & (tc < t1)
+        out[w]["filter_horizontal"] = float(np.sqrt((pv[sel_c, 0] + pv[sel_c, 1]).mean()))
     out["bounds"] = (float(lo), float(hi))
     out["band"] = tuple(float(x) for x in arrays["coverage_band"])
     return out
@@ -212,13 +210,10 @@ def _finished(folder: pathlib.Path, sc) -> bool:
                                                          for i in sc.selected)
 
 
-def _estimate_text(m: dict):
-    """(quantity, scale) -> "RMS (low to high)" of a window's Monte-Carlo statistics `m`."""
-    def est(k: str, f: float = 1.0) -> str:
-        lo, hi = m["interval"][k]
-        return f"{f * m[k]:.3g} ({f * lo:.3g} to {f * hi:.3g})"
-
-    return est
+def _estimate_text(m: dict, k: str, f: float = 1.0) -> str:
+    """"RMS (low to high)" of quantity `k` in a window's Monte-Carlo statistics `m`, scaled by `f`."""
+    lo, hi = m["interval"][k]
+    return f"{f * m[k]:.3g} ({f * lo:.3g} to {f * hi:.3g})"
 
 
 def report(rows: dict, wins: dict, args, times: dict) -> str:
@@ -250,10 +245,9 @@ def report(rows: dict, wins: dict, args, times: dict) -> str:
     for name, r in rows.items():
         m, b = r["mc"]["outage"], r["budget"]["outage"]
         top = ", ".join(f"{g} {100 * s:.0f}%" for g, s in list(r["shares"]["outage"].items())[:3])
-        est = _estimate_text(m)
-
-        lines.append(f"| {name} | {est('horizontal')} | {b['horizontal']:.3g} | {est('vertical')} | "
-                     f"{b['vertical']:.3g} | {est('roll/pitch', DEG)} | {est('yaw', DEG)} | "
+        lines.append(f"| {name} | {_estimate_text(m, 'horizontal')} | {b['horizontal']:.3g} | "
+                     f"{_estimate_text(m, 'vertical')} | {b['vertical']:.3g} | {_estimate_text(m, 'roll/pitch', DEG)} | "
+                     f"{_estimate_text(m, 'yaw', DEG)} | "
                      f"{m['nees']:.2f} ({100 * m['nees_in']:.0f}%) | {100 * m['coverage']:.0f}% | {top} |")
     kvh = rows.get("KVH1750")
     if kvh is not None:

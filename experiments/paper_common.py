@@ -376,7 +376,7 @@ def mle_section(data) -> list[str]:
            "worse), with the coverage error of each in the outage (points; negative = over-confident):", "",
            f"| {label} | {head} | GMWM coverage err. outage | MLE coverage err. outage |",
            "|---|" + "---|" * (2 * len(w) + 2)]
-    meds, sig = [], 0
+    meds, sig, n_est = [], 0, 0
     for i in data.instances:
         cells = [fmt_estimates(t[i].get(k), 100, ".1f") for t in (pos, att) for k in w]
         for t in (pos, att):
@@ -385,11 +385,11 @@ def mle_section(data) -> list[str]:
                     sp = spread(t[i][k], 100)
                     meds.append(sp["median"])
                     sig += sp["above"] + sp["below"]
+                    n_est += sp["k"]
         out.append(f"| {_fmt_param(data, i)} | " + " | ".join(cells) + f" | "
                    f"{fmt_estimates(gm[i].get('outage'), 0, '+.1f')} | {fmt_estimates(ml[i].get('outage'), 0, '+.1f')} |")
     if meds:
         worst = max(meds, key=lambda m: abs(m - 100))
-        n_est = sum(len(t[i].get(k) or []) for t in (pos, att) for i in data.instances for k in w)
         out += ["", f"Over all instances and windows the median MLE/GMWM ratio lies in [{min(meds):.1f}, "
                     f"{max(meds):.1f}]% (furthest from 100: {worst:.1f}%); {sig} of {n_est} per-draw intervals "
                     "exclude 100%. The paper has no likelihood column; its claims concern GMWM against AVLR."]
