@@ -257,12 +257,17 @@ def test_budget_command_writes_figures_table_and_arrays(tmp_path):
     assert sh.rms[1, 0] ** 2 > b.filter_covariance[10:20, 0, 0].mean() + b.filter_covariance[10:20, 1, 1].mean()
 
 
-def test_budget_refuses_what_it_cannot_analyse():
+def test_budget_refuses_a_calibrated_filter(shared_data):
     from torchins import TorchinsError
     from torchins.budget_command import scenario_inputs
 
-    with pytest.raises(TorchinsError, match="calibrated"):
+    with pytest.raises(TorchinsError, match="calibrated"):  # the config flies the real UAV trajectory
         scenario_inputs("configs/paper_model1_small.yaml", overrides=("instances.select=[0]",), filter_name="GMWM")
+
+
+def test_budget_refuses_what_it_cannot_analyse():
+    from torchins import TorchinsError
+
     traj = generators.figure_eight(duration=5.0, freq=50.0)
     with pytest.raises(TorchinsError, match="truth"):
         error_budget(traj, truth=ImuNoise(), filter_model=RICH, gnss=GNSS())
